@@ -1,0 +1,51 @@
+# phasebench: `make all` runs the main job on the committed reference data, `make test` the tests.
+SHELL := /bin/bash
+VENV := .venv
+PY := $(VENV)/bin/python
+PRESET ?= paper
+JOBS ?= $(shell nproc)
+STAMP := $(VENV)/.installed
+
+.PHONY: help setup test all dem calibrate figures bench clean
+
+help: ## list the targets
+	@grep -E '^[a-z]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-10s %s\n", $$1, $$2}'
+
+setup: $(STAMP) /usr/bin/yade ## install YADE (Debian) and the package into .venv (idempotent)
+
+/usr/bin/yade:
+	@if [ "$$(id -u)" = 0 ]; then SUDO=; else SUDO=sudo; fi; \
+	$$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq --no-install-recommends yade >/dev/null
+	@yade --version | head -1
+
+$(STAMP): pyproject.toml
+	@test -x $(PY) || python3 -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q -e '.[test]'
+	@touch $@
+
+test: setup ## run the tests (model, pipeline and reduced-size YADE runs)
+	$(PY) -m pytest -q
+
+all: setup data/calibration/$(PRESET).toml ## calibrate if missing or older than its inputs, then every figure and figures/REPORT.md
+	$(VENV)/bin/phasebench figures --preset $(PRESET)
+
+# The calibration is redone when the DEM data, the model, the calibration code or the campaign changed.
+data/calibration/$(PRESET).toml: $(wildcard data/dem/$(PRESET)/*.csv) $(wildcard constitutive/*.py) pipeline/calibrate.py campaign.toml | setup
+	$(VENV)/bin/phasebench calibrate --preset $(PRESET)
+
+dem: setup ## regenerate the DEM reference data of PRESET (default paper) on JOBS cores
+	$(VENV)/bin/snakemake -s dem/Snakefile --cores $(JOBS) --config preset=$(PRESET) --keep-going
+
+calibrate: setup ## fit the model to the DEM of PRESET (Section 4)
+	$(VENV)/bin/phasebench calibrate --preset $(PRESET)
+
+figures: setup ## draw every figure and figures/REPORT.md from the data of PRESET
+	$(VENV)/bin/phasebench figures --preset $(PRESET)
+
+bench: setup ## benchmarks: model speed per test, DEM steps/s and overhead
+	$(PY) bench/bench_model.py
+	$(PY) bench/bench_dem.py
+
+clean: ## remove scratch DEM runs (work/) and caches, never the committed data
+	rm -rf work .pytest_cache

@@ -1,0 +1,78 @@
+"""The `phasebench` command: the front door. Parses, then dispatches to one module per command.
+
+Bad input raises pipeline.errors.UserError (or a ValueError subclass from the parameter and
+campaign parsers): printed as one line `phasebench: error: ...`, exit status 2.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from constitutive.params import ParamsError
+from pipeline.errors import UserError
+
+# command -> module whose main(args) does the work (imported only when used)
+_COMMANDS = {
+    "campaign": "pipeline.campaign_cmd",
+    "model": "pipeline.model_run",
+    "dem": "pipeline.dem_run",
+    "calibrate": "pipeline.calibrate",
+    "figures": "figures.report",
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="phasebench", description=__doc__.splitlines()[0])
+    p.add_argument("--campaign", default=None, help="campaign file (default: the repository's campaign.toml)")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    camp = sub.add_parser("campaign", help="what the campaign holds").add_subparsers(dest="campaign_command", required=True)
+    cl = camp.add_parser("list", help="list the tests (and what a preset would run)")
+    cl.add_argument("--preset", default=None)
+
+    model = sub.add_parser("model", help="the continuum model").add_subparsers(dest="model_command", required=True)
+    mr = model.add_parser("run", help="run one test with the model")
+    mr.add_argument("test")
+    mr.add_argument("--params", default=None, help="parameter file (TOML); default: the paper's values")
+    mr.add_argument("--out", default=None, help="output table (CSV, with a JSON beside it)")
+
+    dem = sub.add_parser("dem", help="the YADE DEM").add_subparsers(dest="dem_command", required=True)
+    dr = dem.add_parser("run", help="run one DEM test and what it needs")
+    dr.add_argument("test")
+    dr.add_argument("--preset", required=True)
+    dr.add_argument("--force", action="store_true", help="rerun even if the output exists")
+    ds = dem.add_parser("specimen", help="prepare one specimen (Appendix A.1)")
+    ds.add_argument("name")
+    ds.add_argument("--preset", required=True)
+    ds.add_argument("--force", action="store_true")
+    dt = dem.add_parser("stage", help="run one test whose inputs exist (for the Snakefile)")
+    dt.add_argument("test")
+    dt.add_argument("--preset", required=True)
+    dt.add_argument("--force", action="store_true")
+
+    cal = sub.add_parser("calibrate", help="staged calibration on the DEM (Section 4)")
+    cal.add_argument("--preset", required=True)
+    cal.add_argument("--out", default=None)
+
+    fig = sub.add_parser("figures", help="every figure and figures/REPORT.md")
+    fig.add_argument("--preset", required=True)
+    fig.add_argument("--out", default=None)
+    return p
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        module = importlib.import_module(_COMMANDS[args.command])
+        return int(module.main(args) or 0)
+    except (UserError, ParamsError) as exc:
+        print(f"phasebench: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("phasebench: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
