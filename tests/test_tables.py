@@ -1,0 +1,32 @@
+"""Table I/O: schema order, metadata beside every CSV, atomic writes."""
+import json
+
+import numpy as np
+import pytest
+
+from pipeline.errors import UserError
+from pipeline.tables import COLUMNS, read_table, write_table
+
+
+def test_round_trip_with_schema_order_and_metadata(tmp_path):
+    cols = {"extra": np.array([1.0, 2.0]), "J_e": np.array([0.0, 0.5]), "t": np.array([0.0, 1e-3])}
+    path = tmp_path / "sub" / "T.csv"
+    write_table(path, cols, {"test": "T"})
+    back, meta = read_table(path)
+    assert list(back) == ["t", "J_e", "extra"]  # schema columns first, then extras
+    assert np.array_equal(back["J_e"], cols["J_e"]) and meta["test"] == "T" and meta["rows"] == 2
+    assert json.loads(path.with_suffix(".json").read_text())["columns"] == ["t", "J_e", "extra"]
+    assert sorted(p.name for p in path.parent.iterdir()) == ["T.csv", "T.json"]
+    assert COLUMNS[0] == "t"
+
+
+def test_unequal_columns_write_nothing(tmp_path):
+    path = tmp_path / "T.csv"
+    with pytest.raises(ValueError):
+        write_table(path, {"t": np.zeros(2), "e": np.zeros(3)}, {})
+    assert not path.exists() and not path.with_suffix(".json").exists()
+
+
+def test_missing_table_is_a_user_error(tmp_path):
+    with pytest.raises(UserError, match="no such table"):
+        read_table(tmp_path / "none.csv")
