@@ -1,0 +1,235 @@
+"""Cooling tests: Figs. 15-16 (from 100/s), 17 (arrest time, model), 18 (from 10/s) and 19
+(stress ratio at rest against arrest time, a model sweep of heating rates x decelerations)."""
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+from matplotlib.lines import Line2D
+
+from constitutive.critical_state import ETA_FACTOR, M_cs
+from figures import style
+from figures.derived import at_rest, invariants, since_start
+from figures.drawn import Drawn, kpa, num
+from figures.panels import DJE_LABEL, curves, describe_missing, legend
+from pipeline.campaign import Cooling, Heating
+
+FROM_100 = ("C_100-0_7", "C_100-0_8")
+FROM_10 = ("C_10-0_6", "C_10-0_9")
+#: Fig. 17: a third deceleration between the campaign's 1e4 and 1e6 s^-2 (model only)
+EXTRA_DECEL = 1.0e5
+#: Fig. 19 sweep: initial strain rates [1/s] and arrest times t1 [s] (Eq. 38: decel = Je_dot_h / t1)
+SWEEP_RATES = (10.0, 30.0, 100.0, 300.0)
+SWEEP_T1 = (1e-4, 3e-4, 1e-3, 3e-3, 1e-2, 3e-2, 1e-1)
+#: Fig. 19: compression and extension, each from the campaign's 10/s heating test at that angle
+SWEEP_BASES = ("H_0-10_1", "H_0-10_5")
+
+
+def _labels(inp, names):
+    out = {}
+    for n in names:
+        t = inp.test(n)
+        out[n] = f"{n} (from {t.Je_dot_0:g}/s, {t.lode_deg:g} deg, {t.decel:.0e} s$^{{-2}}$)"
+    return out
+
+
+def _rest_summary(inp, names, quantities) -> str:
+    """'name: DEM q start -> at rest, ...; model ...' for the quantities shown."""
+    def fmt(q, v):
+        return kpa(v) if q == "J_s" else f"{v:.3f}"
+
+    parts = []
+    for n in names:
+        for src, table in (("DEM", inp.dem(n)), ("model", inp.model(n, "cal"))):
+            if table is None:
+                parts.append(f"{n} {src} n/a")
+                continue
+            qs = ", ".join(f"{q} {fmt(q, float(table[q][0]))} -> {fmt(q, float(table[q][-1]))}" for q in quantities)
+            parts.append(f"{n} {src}: {qs}, eta at rest {at_rest(table)['eta']:.3f}")
+    return "; ".join(parts)
+
+
+def _cooling_grid(inp, names, quantities, stem, title, intro) -> Drawn:
+    """A row per quantity, a column per test, against J_e since the start of cooling."""
+    fig, axes = style.figure(len(quantities), len(names))
+    missing = []
+    for r, q in enumerate(quantities):
+        for c, n in enumerate(names):
+            ax = axes[r * len(names) + c]
+            missing += curves(ax, inp, [n], q, relative=True)
+            ax.set_title(n, loc="right")
+    style.panel_letters(axes)
+    legend(fig, names, _labels(inp, names))
+    caption = (intro + " From the start of cooling to rest: " + _rest_summary(inp, names, quantities) + "."
+               + describe_missing(missing))
+    return Drawn(stem, title, fig, caption)
+
+
+def fig15(inp) -> Drawn:
+    return _cooling_grid(
+        inp, FROM_100, ("J_s", "e"), "fig15_cooling_100", "Fig. 15: cooling from 100/s",
+        "Cooling from the steady state of H_0-100_2 at two decelerations (1e6 and 1e4 s^-2, Eq. 38), then rest: "
+        "(A, B) J_s and (C, D) e against the deviatoric strain accumulated since cooling began. The paper "
+        "expects most of the stress drop at the end of cooling and little change of volume.")
+
+
+def fig16(inp) -> Drawn:
+    return _cooling_grid(
+        inp, FROM_100, ("chi_xx",), "fig16_cooling_fabric", "Fig. 16: fabric during cooling",
+        "chi_xx during the two cooling tests from 100/s: the model's back-stress is frozen while the material is "
+        "collisional, whereas the DEM fabric relaxes during the arrest; look at the agreement at rest.")
+
+
+def fig18(inp) -> Drawn:
+    return _cooling_grid(
+        inp, FROM_10, ("J_s", "e"), "fig18_cooling_10", "Fig. 18: cooling from 10/s",
+        "Cooling from the steady state of the 10/s tests, compression C_10-0_6 (the paper's Fig. 18) and "
+        "extension C_10-0_9 (ERRATA A6), at 1e6 s^-2: J_s (top) and e (bottom). The paper expects J_s to fall "
+        "while e stays constant.")
+
+
+def extra_cooling(inp, source: str, decel: float) -> Cooling:
+    """A model-only cooling test from campaign heating test `source` at `decel` [1/s^2]."""
+    ref = next(t for t in inp.campaign.tests.values() if isinstance(t, Cooling))
+    return Cooling(name=f"F_C_{source}_{decel:.0e}", source=inp.test(source), decel=decel,
+                   rest_time=ref.rest_time, groups=("figures",))
+
+
+def fig17_tests(inp) -> list:
+    """The three cooling tests of Fig. 17, fastest arrest first."""
+    tests = [inp.test(n) for n in FROM_100] + [extra_cooling(inp, "H_0-100_2", EXTRA_DECEL)]
+    return sorted(tests, key=lambda t: t.t1)
+
+
+def fig17(inp) -> Drawn:
+    """Fig. 17: quasi-static stress paths and r_c for three arrest times (model)."""
+    fig, axes = style.figure(1, 2, height=3.8)
+    heat = inp.model("H_0-100_2", "cal")
+    ax = axes[0]
+    i1, js = invariants(heat, "sigqs")
+    hc = style.colour("H_0-100_2")
+    ax.plot(i1, js, color=hc, **style.line("cal"))
+    for lab, k in (("A", 0), ("B", -1)):
+        ax.annotate(lab, (i1[k], js[k]), textcoords="offset points", xytext=(5, 3), fontweight="bold", color=hc)
+    cols = ("#1b9e77", "#7570b3", "#e6ab02")
+    tests = fig17_tests(inp)
+    gamma = inp.params["cal"].quasi_static.gamma
+    facts = {}
+    for t, c, lab in zip(tests, cols, "CDE"):
+        m = inp.model(t, "cal")
+        a, b = invariants(m, "sigqs")
+        ax.plot(a, b, color=c, **style.line("cal"))
+        ax.plot(a[-1], b[-1], "o", color=c, ms=5)
+        ax.annotate(lab, (a[-1], b[-1]), textcoords="offset points", xytext=(5, -10), fontweight="bold", color=c)
+        axes[1].plot(since_start(m)[1:], np.asarray(m["r_c"], float)[1:], color=c, **style.line("cal"))
+        rest = at_rest(m)
+        facts[lab] = {"t1": t.t1, "eta_rest": rest["eta"], "ratio": rest["eta"] / M_cs(0.0, gamma),
+                      "rc_end": float(m["r_c"][-1])}
+    xmax = ax.get_xlim()[1]
+    x = np.linspace(0.0, xmax, 2)
+    ax.plot(x, M_cs(0.0, gamma) * x / ETA_FACTOR, color="k", ls=(0, (6, 3)), lw=1.0)
+    ax.set_xlim(0.0, xmax)
+    ax.set_xlabel(r"$I_{1\sigma}^{qs}$ [kPa]")
+    ax.set_ylabel(r"$J_s^{qs}$ [kPa]")
+    style.kpa_axis(ax.xaxis)
+    style.kpa_axis(ax.yaxis)
+    axes[1].set_xscale("log")
+    axes[1].set_yscale("log")
+    axes[1].set_xlabel(DJE_LABEL + " (log)")
+    axes[1].set_ylabel(r"$r_c$ [kPa] (log)")
+    style.kpa_axis(axes[1].yaxis)
+    style.panel_letters(axes)
+    handles = [Line2D([], [], color=hc, lw=3, label="heating H_0-100_2 (A-B)")]
+    handles += [Line2D([], [], color=c, lw=3, label=f"{lab}: t1 = {t.t1:.0e} s ({t.name})")
+                for t, c, lab in zip(tests, cols, "CDE")]
+    handles.append(Line2D([], [], color="k", ls=(0, (6, 3)), lw=1.0, label="critical state line"))
+    style.figure_legend(fig, handles[:2] + handles[4:], handles[2:4])
+    txt = ", ".join(f"{lab} (t1 = {f['t1']:.0e} s) {f['ratio']:.3f}" for lab, f in facts.items())
+    caption = ("Calibrated model: the quasi-static stress path of the 100/s heating test (A-B, the dry liquefaction) "
+               "and of its arrest at three decelerations (B-C, B-D, B-E; the middle one is model-only), with the "
+               "critical state line J_s = M_cs(0) I1 / (3 sqrt(3/2)); (B) r_c during the arrest. The paper expects "
+               "the end points off the critical state line, the final obliquity depending on the arrest time. "
+               f"eta/M_cs(0) at rest: {txt}.")
+    return Drawn("fig17_arrest_time", "Fig. 17: arrest time", fig, caption, facts)
+
+
+def _same_heating(a: Heating, b: Heating) -> bool:
+    """Same loading as far as the model is concerned (name and groups aside)."""
+    return dataclasses.replace(a, name="", groups=()) == dataclasses.replace(b, name="", groups=())
+
+
+def sweep_heating(inp, base: str, rate: float) -> Heating:
+    """The heating test like campaign test `base` but ending at `rate`: the campaign's own
+    test when one matches (its model run is shared), else a model-only test."""
+    h = dataclasses.replace(inp.test(base), Je_dot_f=rate, stop_when_steady=False)
+    for t in inp.campaign.tests.values():
+        if isinstance(t, Heating) and _same_heating(t, h):
+            return t
+    return dataclasses.replace(h, name=f"F_H_{rate:g}_{h.lode_deg:g}deg", groups=("figures",))
+
+
+def sweep_tests(inp) -> dict:
+    """Fig. 19 grid: {(base, rate, t1): Cooling}."""
+    ref = next(t for t in inp.campaign.tests.values() if isinstance(t, Cooling))
+    out = {}
+    for base in SWEEP_BASES:
+        for rate in SWEEP_RATES:
+            h = sweep_heating(inp, base, rate)
+            for t1 in SWEEP_T1:
+                out[(base, rate, t1)] = Cooling(name=f"F_C_{h.name}_{t1:.0e}s", source=h, decel=rate / t1,
+                                                rest_time=ref.rest_time, groups=("figures",))
+    return out
+
+
+def fig19(inp) -> Drawn:
+    """Fig. 19: eta/M_cs(alpha) at rest against the arrest time t1, compression and extension."""
+    fig, axes = style.figure(1, 2, height=3.8)
+    gamma = inp.params["cal"].quasi_static.gamma
+    grid = sweep_tests(inp)
+    cmap = style.plt.get_cmap("viridis")
+    rate_col = {r: cmap(k / max(1, len(SWEEP_RATES) - 1) * 0.9) for k, r in enumerate(SWEEP_RATES)}
+    facts = {}
+    for ax, base in zip(axes, SWEEP_BASES):
+        lode = inp.test(base).lode_deg
+        mcs = M_cs(math.radians(lode), gamma)
+        for rate in SWEEP_RATES:
+            ratio = [at_rest(inp.model(grid[(base, rate, t1)], "cal"))["eta"] / mcs for t1 in SWEEP_T1]
+            facts[(lode, rate)] = ratio
+            ax.plot(SWEEP_T1, ratio, marker="o", ms=4, color=rate_col[rate], **style.line("cal"))
+        for t in inp.campaign.tests.values():  # the DEM's own arrests at this Lode angle
+            if isinstance(t, Cooling) and t.lode_deg == lode and inp.dem(t.name) is not None:
+                r = at_rest(inp.dem(t.name))["eta"] / mcs
+                ax.plot(t.t1, r, marker="s", ms=8, mfc=style.colour(t.name), mec="k", ls="none", zorder=5)
+                ax.annotate(t.name, (t.t1, r), textcoords="offset points", xytext=(6, -3), fontsize=8)
+        ax.set_xscale("log")
+        ax.set_xlabel(r"arrest time $t_1$ [s] (log)")
+        ax.set_ylabel(rf"$\eta / M_{{cs}}({lode:g}^\circ)$ at rest [-]")
+        ax.set_title(f"{'compression' if lode == 0 else 'extension'} ({lode:g} deg)", loc="right")
+    style.panel_letters(axes)
+    handles = [Line2D([], [], color=rate_col[r], marker="o", ms=4, label=f"model, from {r:g}/s", **style.line("cal"))
+               for r in SWEEP_RATES]
+    handles.append(Line2D([], [], color="0.5", marker="s", mec="k", ms=8, ls="none", label="DEM (campaign cooling tests)"))
+    style.figure_legend(fig, handles)
+    parts = []
+    for (lode, rate), ratio in facts.items():
+        parts.append(f"{lode:g} deg from {rate:g}/s: {ratio[0]:.3f} at t1 = {SWEEP_T1[0]:.0e} s to "
+                     f"{ratio[-1]:.3f} at {SWEEP_T1[-1]:.0e} s")
+    caption = ("Stress ratio at rest over the critical stress ratio M_cs(alpha) (Eq. 36, calibrated gamma) against the "
+               "arrest time t1 of Eq. 38, for several initial strain rates: calibrated-model sweep (lines; "
+               f"{len(grid)} cooling runs, each from the steady end of its heating test, then {grid[next(iter(grid))].rest_time:g} s "
+               "at rest) and the DEM's cooling tests (squares). The paper expects fast arrests from high rates to "
+               "leave an almost isotropic stress (small ratio) and the effect to fade at low rates. "
+               + "; ".join(parts) + ".")
+    return Drawn("fig19_rest_ratio", "Fig. 19: stress ratio at rest", fig, caption,
+                 {"ratio": {f"{k[0]:g}deg_{k[1]:g}": v for k, v in facts.items()}})
+
+
+def model_plan(inp) -> list:
+    """Every model run the cooling figures need beyond the campaign's tests."""
+    plan = [(t, "cal") for t in fig17_tests(inp)]
+    plan += [(t, "cal") for t in sweep_tests(inp).values()]
+    return plan
+
+
+FIGURES = (fig15, fig16, fig17, fig18, fig19)

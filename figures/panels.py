@@ -1,0 +1,78 @@
+"""Panels shared by the figures: one quantity against J_e for several tests, DEM solid,
+calibrated model dashed, paper-parameter model dotted, one colour per test."""
+from __future__ import annotations
+
+from typing import Callable
+
+import numpy as np
+
+from figures import style
+from figures.derived import since_start
+
+#: quantity -> (axis label, function of a table returning the y values, kPa axis?)
+QUANTITIES: dict[str, tuple[str, Callable[[dict], np.ndarray], bool]] = {
+    "J_s": (r"$J_s$ [kPa]", lambda t: t["J_s"], True),
+    "e": (r"void ratio $e$ [-]", lambda t: t["e"], False),
+    "chi_xx": (r"$\chi_{xx}$ [-]", lambda t: t["chi_xx"], False),
+    "I1": (r"$I_{1\sigma}$ [kPa]", lambda t: t["I1"], True),
+    "r_c": (r"$r_c$ [kPa]", lambda t: t["r_c"], True),
+    "eta": (r"$\eta = q/p$ [-]", lambda t: t["eta"], False),
+}
+
+JE_LABEL = r"$J_e$ [-]"
+DJE_LABEL = r"$J_e - J_{e,0}$ since the start of cooling [-]"
+
+
+def x_of(table: dict, relative: bool) -> np.ndarray:
+    """The x values: J_e, or J_e counted from the table's first row (cooling tests)."""
+    return since_start(table, "J_e") if relative else np.asarray(table["J_e"], float)
+
+
+def curves(ax, inp, names, quantity: str, *, sources=("dem", "cal", "paper"), relative=False,
+           xmax: float | None = None, logx=False, logy=False) -> list[str]:
+    """Draw `quantity` against J_e for the tests `names` from each of `sources`.
+
+    Returns what was missing (e.g. "DEM H_0-10_3"), so the caption can say so; a panel with
+    nothing at all gets a visible 'no data' mark.
+    """
+    label, fn, kpa = QUANTITIES[quantity]
+    missing, drawn = [], 0
+    for name in names:
+        for src in sources:
+            table = inp.dem(name) if src == "dem" else inp.model(name, src)
+            if table is None:
+                missing.append(f"DEM {name}")
+                continue
+            if quantity not in table and quantity in ("r_c",):
+                continue
+            x = x_of(table, relative)
+            y = np.asarray(fn(table), float)
+            keep = np.ones(x.shape, bool) if xmax is None else x <= xmax
+            if logx:
+                keep &= x > 0
+            x, y = x[keep], y[keep]
+            ax.plot(x, y, color=style.colour(name), **style.line(src))
+            drawn += 1
+    if drawn == 0:
+        style.no_data(ax, ", ".join(missing) or quantity)
+    if logx:
+        ax.set_xscale("log")
+    if logy:
+        ax.set_yscale("log")
+    ax.set_xlabel((DJE_LABEL if relative else JE_LABEL) + (" (log)" if logx else ""))
+    ax.set_ylabel(label + (" (log)" if logy else ""))
+    if kpa:
+        style.kpa_axis(ax.yaxis)
+    return missing
+
+
+def legend(fig, names, labels=None, sources=("dem", "cal", "paper"), extra=()) -> None:
+    """The figure's legend: a row of the tests' colours, a row of the sources' line styles
+    (and `extra` handles after them)."""
+    style.figure_legend(fig, style.test_handles(names, labels), style.source_handles(sources) + list(extra))
+
+
+def describe_missing(missing) -> str:
+    """' Missing: ...' for a caption, or ''."""
+    missing = sorted(set(missing))
+    return f" Missing (not drawn): {', '.join(missing)}." if missing else ""

@@ -1,0 +1,129 @@
+"""What the figures are drawn from: the DEM tables of a preset, its steady table, the
+calibrated and the paper's parameters, and model runs of any campaign-style test.
+
+The DEM side is read from files (data/dem/<preset>/<test>.csv + .json, steady.csv); the
+model side is run on demand through pipeline.model_run and kept in memory for the rest of
+the report (nothing is cached on disk). Model runs are labelled by parameter set:
+"cal" (data/calibration/<preset>.toml) and "paper" (constitutive.params defaults, Table 3).
+"""
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+from tqdm import tqdm
+
+from constitutive.params import Params, load_params
+from pipeline.campaign import Campaign, Cooling, Heating
+from pipeline.errors import UserError
+from pipeline.tables import ROOT, read_table
+
+DEM_ROOT = ROOT / "data" / "dem"
+CAL_ROOT = ROOT / "data" / "calibration"
+STEADY_FILE = "steady.csv"
+
+Runner = Callable[[Heating | Cooling, Params], dict]
+
+
+def default_runner(test, params: Params) -> dict:
+    """One model run of `test` with `params` through the project's model driver."""
+    from pipeline import model_run  # the model side is imported only when a run is needed
+
+    columns, _meta = model_run.run_test(test, params)
+    return columns
+
+
+def file_digest(paths) -> str:
+    """Short SHA-256 over the bytes of `paths` (sorted by name): the data version."""
+    h = hashlib.sha256()
+    for p in sorted(paths, key=lambda p: p.name):
+        h.update(p.name.encode())
+        h.update(p.read_bytes())
+    return h.hexdigest()[:12]
+
+
+@dataclass
+class Inputs:
+    """Everything one report is drawn from. `dem` and `dem_meta` hold the DEM tables found
+    for the preset (missing tests are listed in `missing`); model runs go through `model()`."""
+
+    campaign: Campaign
+    preset: str
+    dem_dir: Path
+    calibration: Path
+    params: dict[str, Params]
+    dem_tables: dict[str, dict]
+    dem_meta: dict[str, dict]
+    steady: dict | None
+    missing: list[str]
+    runner: Runner = default_runner
+    _runs: dict = field(default_factory=dict, repr=False)
+
+    def dem(self, name: str) -> dict | None:
+        """The DEM table of test `name`, or None if the preset has none."""
+        return self.dem_tables.get(name)
+
+    def test(self, name: str):
+        return self.campaign.test(name)
+
+    def model(self, test, which: str = "cal") -> dict:
+        """The model table of `test` (a campaign test or its name) with parameter set `which`."""
+        if isinstance(test, str):
+            test = self.campaign.test(test)
+        key = (test, which)
+        if key not in self._runs:
+            self._runs[key] = self.runner(test, self.params[which])
+        return self._runs[key]
+
+    def run_all(self, plan) -> None:
+        """Run every (test, which) of `plan` not yet run, with a progress bar on stderr."""
+        todo = [(t, w) for t, w in dict.fromkeys(plan) if (t, w) not in self._runs]
+        for test, which in tqdm(todo, desc="model runs", unit="run", leave=False):
+            self.model(test, which)
+
+    def data_version(self) -> str:
+        """Digest of the DEM tables, their metadata, the steady table and the calibration."""
+        files = [p for n in self.dem_tables for p in (self.dem_dir / f"{n}.csv", self.dem_dir / f"{n}.json")
+                 if p.exists()]
+        if (self.dem_dir / STEADY_FILE).exists():
+            files.append(self.dem_dir / STEADY_FILE)
+        files.append(self.calibration)
+        return file_digest(files)
+
+    def fixture_note(self) -> str | None:
+        """If the DEM tables say they are not DEM (a test fixture), what they say."""
+        notes = sorted({m["fixture"] for m in self.dem_meta.values() if m.get("fixture")})
+        return "; ".join(notes) or None
+
+
+def load_inputs(campaign: Campaign, preset: str, dem_dir=None, calibration=None,
+                runner: Runner = default_runner) -> Inputs:
+    """Collect the inputs of preset `preset`; UserError (one line) if there are no DEM tables
+    for it or no calibration: a report without either would compare nothing."""
+    campaign.preset(preset)  # unknown preset -> one line naming the known ones
+    dem_dir = Path(dem_dir) if dem_dir is not None else DEM_ROOT / preset
+    calibration = Path(calibration) if calibration is not None else CAL_ROOT / f"{preset}.toml"
+    tables, metas, missing = {}, {}, []
+    for name in campaign.tests:
+        path = dem_dir / f"{name}.csv"
+        if path.exists():
+            tables[name], metas[name] = read_table(path)
+        else:
+            missing.append(name)
+    if not tables:
+        raise UserError(f"no DEM tables for preset {preset!r} in {dem_dir}: run `make dem PRESET={preset}` first")
+    if not calibration.exists():
+        raise UserError(f"{calibration}: no calibration for preset {preset!r}: run `make calibrate PRESET={preset}` first")
+    steady_path = dem_dir / STEADY_FILE
+    steady = read_steady(steady_path) if steady_path.exists() else None
+    params = {"cal": load_params(calibration), "paper": Params()}
+    return Inputs(campaign=campaign, preset=preset, dem_dir=dem_dir, calibration=calibration, params=params,
+                  dem_tables=tables, dem_meta=metas, steady=steady, missing=missing, runner=runner)
+
+
+def read_steady(path: Path) -> dict:
+    """The steady table of the post-processing (one row per DEM test)."""
+    columns, _meta = read_table(path)
+    return columns
