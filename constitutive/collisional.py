@@ -8,20 +8,35 @@ With eta = rho_p d F_shear T^(1/2), kappa = rho_p d F_bulk T^(1/2), p_col = rho_
     h_col = p_col I                                                    (Eq. 10)
     sigma_col = 2 eta D' + kappa tr(D) I + p_col I
 
-(compression positive; D the strain rate in 1/s). The `*_kc` kernels take plain floats and a
-`kinetic.KineticConsts` (build it once with `kinetic.kinetic_consts`); the wrappers taking
-(alpha, params) compute e_c(alpha) (Eq. 12) and are for tests and one-off use.
+(compression positive; D the strain rate in 1/s). The `*_kc` kernels take plain floats (and
+D as a 3x3 array) and a `kinetic.KineticConsts` (build it once with `kinetic.kinetic_consts`);
+`jit_kernels(numba.njit(cache=True))` compiles them (numba is not imported here). The
+wrappers taking (alpha, params) compute e_c(alpha) (Eq. 12) and are for one-off use.
 """
 
 from __future__ import annotations
 
 import math
+import types
 
 import numpy as np
 
 from constitutive import critical_state as cs
 from constitutive import kinetic as kin
-from constitutive.kinetic import KineticConsts
+from constitutive.kinetic import (
+    C_VISC,
+    F_all,
+    KineticConsts,
+    dg0_de,
+    eta_star_over_G,
+    f_r_kc,
+    g0,
+    g1_from,
+    g1_kc,
+    inv_correlation_length_kc,
+    inv_G,
+    phi_all,
+)
 from constitutive.params import Params
 from constitutive.tensors import I4_SYM, IXI
 
@@ -38,7 +53,7 @@ def coeffs_kc(e: float, T: float, e_c: float, kc: KineticConsts):
     """(p_col [Pa], eta [Pa s], kappa [Pa s], F4 [-], f_r [-]) at (e, T) (Eqs. 9-11):
     p_col = rho_p F1 T, eta = rho_p d F_shear T^(1/2) (shear viscosity, ERRATA B3),
     kappa = rho_p d F_bulk T^(1/2) (bulk viscosity)."""
-    F1, Fs, Fb, F4, fr = kin.F_all(e, T, e_c, kc)
+    F1, Fs, Fb, F4, fr = F_all(e, T, e_c, kc)
     rd_sT = kc.rho_p * kc.d * math.sqrt(T)
     return kc.rho_p * F1 * T, rd_sT * Fs, rd_sT * Fb, F4, fr
 
@@ -47,19 +62,19 @@ def point_kc(e: float, T: float, Je_dot: float, e_c: float, g2: float, kc: Kinet
     """Everything the collisional part needs at one point, in one pass (shared G, g0):
     (p_col [Pa], eta [Pa s], kappa [Pa s], Gamma_col [W/m^3], f_r [-]) (Eqs. 5, 8-11, as
     `coeffs_kc` and `dissipation_kc`)."""
-    invG = kin.inv_G(e, e_c, kc.e_m)
+    invG = inv_G(e, e_c, kc.e_m)
     nu = 1.0 / (1.0 + e)
     sT = math.sqrt(T)
     den = sT + kc.soft * invG
     fac = kc.soft / den  # Eq. 11: F_i = phi_i fac
-    es = kin.eta_star_over_G(nu, invG, kc)
+    es = eta_star_over_G(nu, invG, kc)
     rd_sT = kc.rho_p * kc.d * sT
-    ell = kc.d * kc.d * kin.g1_from(e, es, kc) * g2 * Je_dot  # L = max(d, ell/sqrt(T))
+    ell = kc.d * kc.d * g1_from(e, es, kc) * g2 * Je_dot  # L = max(d, ell/sqrt(T))
     inv_L = 1.0 / kc.d if ell <= kc.d * sT else sT / ell
     return (
         kc.rho_p * nu * (kc.c1 + invG) * fac * T,  # Eq. 10
-        rd_sT * kin.C_VISC * es * fac,  # Eq. 9, shear (ERRATA B3)
-        rd_sT * kin.C_VISC * kc.A_g * nu * fac,  # Eq. 9, bulk (ERRATA B3)
+        rd_sT * C_VISC * es * fac,  # Eq. 9, shear (ERRATA B3)
+        rd_sT * C_VISC * kc.A_g * nu * fac,  # Eq. 9, bulk (ERRATA B3)
         kc.rho_p * kc.c4 * nu * fac * T * sT * inv_L,  # Eq. 5
         sT / den,  # ERRATA B6
     )
@@ -78,7 +93,7 @@ def H_col(e: float, T: float, alpha: float, params: Params) -> np.ndarray:
 def h_col(e: float, T: float, alpha: float, params: Params) -> np.ndarray:
     """h_col = rho_p F1 T I (Eq. 10) [Pa]."""
     ec, kc = _ec_kc(alpha, params)
-    return kc.rho_p * kin.F_all(e, T, ec, kc)[0] * T * np.eye(3)
+    return kc.rho_p * F_all(e, T, ec, kc)[0] * T * np.eye(3)
 
 
 def stress_kc(D: np.ndarray, e: float, T: float, e_c: float, kc: KineticConsts) -> np.ndarray:
@@ -105,8 +120,8 @@ def collisional_stress(D: np.ndarray, e: float, T: float, alpha: float, params: 
 def dissipation_kc(e: float, T: float, Je_dot: float, e_c: float, g2: float, kc: KineticConsts) -> float:
     """Gamma_col = (rho_p / L) F4 T^(3/2) [W/m^3] (Eq. 5), L from `kinetic.correlation_length_kc`
     (g2 = kinetic.g2_kc(e_c, M_cs(alpha), kc)). T >= 0."""
-    F4 = kin.F_all(e, T, e_c, kc)[3]
-    return kc.rho_p * F4 * T * math.sqrt(T) * kin.inv_correlation_length_kc(e, T, Je_dot, e_c, g2, kc)
+    F4 = F_all(e, T, e_c, kc)[3]
+    return kc.rho_p * F4 * T * math.sqrt(T) * inv_correlation_length_kc(e, T, Je_dot, e_c, g2, kc)
 
 
 def dissipation(e: float, T: float, Je_dot: float, alpha: float, params: Params) -> float:
@@ -126,12 +141,12 @@ def E_f_k(e: float, T: float, params: Params) -> float:
 def E_f_el(e: float, T: float, alpha: float, params: Params) -> float:
     """Elastic energy stored in collisions E_f,el = E_f,k f_r(T, e) [J/m^3] (Eq. 8, ERRATA B6)."""
     ec, kc = _ec_kc(alpha, params)
-    return E_f_k(e, T, params) * kin.f_r_kc(e, T, ec, kc)
+    return E_f_k(e, T, params) * f_r_kc(e, T, ec, kc)
 
 
 def E_f_kc(e: float, T: float, e_c: float, kc: KineticConsts) -> float:
     """E_f = E_f,k + E_f,el = (3/2) rho_p T (1 + f_r) / (1+e) [J/m^3] (Eqs. 6-8)."""
-    return 1.5 * kc.rho_p * T / (1.0 + e) * (1.0 + kin.f_r_kc(e, T, e_c, kc))
+    return 1.5 * kc.rho_p * T / (1.0 + e) * (1.0 + f_r_kc(e, T, e_c, kc))
 
 
 def E_f(e: float, T: float, alpha: float, params: Params) -> float:
@@ -144,7 +159,7 @@ def dEf_dT_kc(e: float, T: float, e_c: float, kc: KineticConsts) -> float:
     """dE_f/dT at constant e [kg/m^3]. With s = T^(1/2), a = soft/G (f_r = s/(s+a)):
     d(T f_r)/dT = s (2 s + 3 a) / (2 (s + a)^2), so dE_f/dT = (3/2) rho_p nu [1 + that]."""
     s = math.sqrt(T)
-    a_ = kc.soft * kin.inv_G(e, e_c, kc.e_m)
+    a_ = kc.soft * inv_G(e, e_c, kc.e_m)
     return 1.5 * kc.rho_p / (1.0 + e) * (1.0 + s * (2.0 * s + 3.0 * a_) / (2.0 * (s + a_) ** 2))
 
 
@@ -161,9 +176,9 @@ def dEf_de_kc(e: float, T: float, e_c: float, kc: KineticConsts) -> float:
     s = math.sqrt(T)
     if e <= e_c:
         return -3.0 * kc.rho_p * T * nu * nu  # f_r = 1 (ERRATA B2)
-    g = kin.g0(e, e_c, kc.e_m)
+    g = g0(e, e_c, kc.e_m)
     a_ = kc.soft * (1.0 + e) / g
-    da = kc.soft * (1.0 / g - (1.0 + e) * kin.dg0_de(e, e_c, kc.e_m) / (g * g))
+    da = kc.soft * (1.0 / g - (1.0 + e) * dg0_de(e, e_c, kc.e_m) / (g * g))
     fr = s / (s + a_)
     return 1.5 * kc.rho_p * T * (-nu * nu * (1.0 + fr) - nu * s * da / (s + a_) ** 2)
 
@@ -187,7 +202,7 @@ def T_from_Ef_kc(E_f_val: float, e: float, e_c: float, kc: KineticConsts) -> flo
     if E_f_val <= 0.0:
         return 0.0
     K = E_f_val * (1.0 + e) / (1.5 * kc.rho_p)
-    a_ = kc.soft * kin.inv_G(e, e_c, kc.e_m)
+    a_ = kc.soft * inv_G(e, e_c, kc.e_m)
     if a_ == 0.0:
         return 0.5 * K
     s = math.sqrt(K)
@@ -217,10 +232,10 @@ def steady_temperature_kc(e: float, Je_dot: float, e_c: float, g2: float, kc: Ki
     T / L(T) = K with K = 2 d Je_dot^2 phi_s/phi_4. With L = max(d, c/T^(1/2)),
     c = d^2 g1 g2 Je_dot, T/L = min(T/d, T^(3/2)/c) is increasing: T = max(K d, (K c)^(2/3)).
     """
-    invG = kin.inv_G(e, e_c, kc.e_m)
-    _, ps, _, p4 = kin.phi_all(1.0 / (1.0 + e), invG, kc)
+    invG = inv_G(e, e_c, kc.e_m)
+    _, ps, _, p4 = phi_all(1.0 / (1.0 + e), invG, kc)
     K = 2.0 * kc.d * Je_dot * Je_dot * ps / p4
-    c = kc.d * kc.d * kin.g1_kc(e, e_c, kc) * g2 * Je_dot
+    c = kc.d * kc.d * g1_kc(e, e_c, kc) * g2 * Je_dot
     return max(K * kc.d, (K * c) ** (2.0 / 3.0))
 
 
@@ -238,3 +253,18 @@ def steady_state(e: float, Je_dot: float, alpha: float, params: Params) -> tuple
     T = steady_temperature_kc(e, Je_dot, ec, kin.g2(alpha, params), kc)
     p, eta, _, _, _ = coeffs_kc(e, T, ec, kc)
     return T, 3.0 * p, 2.0 * eta * Je_dot
+
+
+#: Kernels of this module, callees before callers (see `jit_kernels`).
+KERNELS = (
+    "coeffs_kc", "point_kc", "stress_kc", "dissipation_kc", "E_f_kc", "dEf_dT_kc", "dEf_de_kc",
+    "T_from_Ef_kc", "steady_temperature_kc",
+)
+
+
+def jit_kernels(jit) -> types.SimpleNamespace:
+    """Compiled copies of this module's and kinetic's kernels, e.g.
+    `K = jit_kernels(numba.njit(cache=True)); K.point_kc(e, T, Je_dot, e_c, g2, kc)`."""
+    kin_compiled = kin.compile_kernels(jit, kin.KERNELS, vars(kin))
+    own = kin.compile_kernels(jit, KERNELS, globals(), kin_compiled)
+    return types.SimpleNamespace(**kin_compiled, **own)

@@ -17,9 +17,10 @@ collision duration. With Y = (5 sqrt(pi)/24) sqrt(E_p/(rho_p T)):
 with 1/G = 0 for e <= e_c (ERRATA B2: the 1/G -> 0 limit), so F_i and f_r are continuous at
 e_c, F_i -> f_i for rigid particles (E_p -> inf) and f_r -> 1 when flight time is negligible.
 
-Per-point functions take plain floats (numba-compatible style). Hot paths take a
-`KineticConsts` tuple built once by `kinetic_consts(micro, col)`; the wrappers taking
-dataclasses are for tests and one-off use. SI units: T [m^2/s^2], E_p [Pa], rho_p [kg/m^3],
+Per-point functions take plain floats. Hot paths take a `KineticConsts` tuple built once by
+`kinetic_consts(micro, col)`; the wrappers taking dataclasses are for tests and one-off use.
+The kernels (names in `KERNELS`) are numba-compatible: `jit_kernels(numba.njit(cache=True))`
+returns compiled copies that call each other compiled (this module does not import numba). SI units: T [m^2/s^2], E_p [Pa], rho_p [kg/m^3],
 d [m]; void ratios and the f_i, F_i are dimensionless.
 """
 
@@ -27,6 +28,7 @@ from __future__ import annotations
 
 import functools
 import math
+import types
 from typing import NamedTuple
 
 from constitutive import critical_state as cs
@@ -355,3 +357,32 @@ def correlation_length(e: float, T: float, Je_dot: float, alpha: float, params: 
     col = params.collisional
     ec = cs.e_c(alpha, col.e_cc, col.e_ce)
     return correlation_length_kc(e, T, Je_dot, ec, g2(alpha, params), kinetic_consts(params.micro, col))
+
+
+# --- optional compilation --------------------------------------------------------------
+
+#: Plain-float kernels, callees before callers.
+KERNELS = (
+    "q", "g0", "dg0_de", "inv_G", "g0_tilde", "eta_star_over_G", "phi_all", "f_all", "F_all",
+    "f_r_kc", "J_fn", "g1_from", "g1_kc", "g2_kc", "correlation_length_kc", "inv_correlation_length_kc",
+)
+
+
+def compile_kernels(jit, names, module_globals: dict, bound: dict | None = None) -> dict:
+    """Compile `names` (functions of `module_globals`, callees first) with `jit`, each bound
+    to a copy of the module's globals in which its callees (and `bound`) are the compiled
+    versions, so compiled kernels call compiled kernels. Returns {name: compiled}."""
+    g = dict(module_globals)
+    g.update(bound or {})
+    out = {}
+    for n in names:
+        f = module_globals[n]
+        out[n] = g[n] = jit(types.FunctionType(f.__code__, g, n, f.__defaults__, f.__closure__))
+    return out
+
+
+def jit_kernels(jit) -> types.SimpleNamespace:
+    """Compiled copies of `KERNELS` (e.g. jit = numba.njit(cache=True)); attribute access:
+    `K = jit_kernels(njit(cache=True)); K.F_all(e, T, e_c, kc)`. Beware numba's on-disk
+    cache: a caller's cache is not invalidated when only a callee's file changes."""
+    return types.SimpleNamespace(**compile_kernels(jit, KERNELS, globals()))
