@@ -54,6 +54,10 @@ def build_parser() -> argparse.ArgumentParser:
     cal = sub.add_parser("calibrate", help="staged calibration on the DEM (Section 4)")
     cal.add_argument("--preset", required=True)
     cal.add_argument("--out", default=None)
+    # -- calibrate options (helper "calibration", issue 5) --
+    cal.add_argument("--spec", default=None, help="stages, start values and bounds (default: data/calibration/stages.toml)")
+    cal.add_argument("--jobs", type=int, default=None, help="model runs in parallel (default: min(2, cores))")
+    # -- end calibrate options --
 
     fig = sub.add_parser("figures", help="every figure and figures/REPORT.md")
     fig.add_argument("--preset", required=True)

@@ -1,0 +1,700 @@
+"""`phasebench calibrate --preset P [--out F]`: the staged calibration of Section 4 on the DEM.
+
+Inputs fixed, not fitted: Table 1 (campaign.toml [micro], the DEM's own particles) and e_m
+(ERRATA A3). e_cc and e_ce come from the DEM critical states, the steady points of the
+compression and extension calibration tests (H_0-10_1, H_0-10_5): at critical state Psi = 0
+(Eqs. 22, 34), so e_c = e + 2 I1/(3 a E_p) with a = 0.75 mu_p + 1.23 (Eq. 23). The DEM cannot
+split I1 into its quasi-static and collisional parts, so the total I1 is used; the pressure term
+is 2 I1/(3 a E_p) = 9e-5 at 150 kPa, so the error this makes in e_c is below 1e-4.
+
+The 13 quasi-static parameters are fitted in the paper's stages (data/calibration/stages.toml),
+each a bounded scipy.optimize.least_squares of the model run through the same driver and test
+definition (campaign.toml) as the DEM. Residuals compare model and DEM at common J_e values,
+each curve divided by its DEM range and by sqrt(points), so a stage's sum of squares is the sum
+of its curves' squared normalised RMSEs. The Jacobian is by forward differences, its columns
+run in a process pool (both cores). An optional final joint refinement of all 13 is kept only
+if it lowers the joint RMSE. Per parameter, the report gives a standard error (J^T J inverse
+scaled by the residual variance) and its linearised profile: how much the fit worsens when the
+parameter is moved by `identify_tol` of its value and the others are re-optimised. A rise
+below `profile_rmse` is a flat profile: the parameter is named unidentifiable.
+"""
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import math
+import os
+import sys
+import time
+import tomllib
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, fields
+from pathlib import Path
+
+import numpy as np
+from scipy.optimize import least_squares
+from tqdm import tqdm
+
+from constitutive import critical_state
+from constitutive.params import Collisional, Micro, Params, ParamsError, QuasiStatic, save_params
+from pipeline.campaign import Heating, load_campaign
+from pipeline.compare import CURVES, curve_on_grid, curve_range, je_grid, nrmse
+from pipeline.errors import UserError
+from pipeline.tables import ROOT, _atomic_write, code_version, provenance, read_table
+
+QS_NAMES = tuple(f.name for f in fields(QuasiStatic))
+#: compression and extension calibration tests (Section 4): they give e_cc and e_ce
+COMPRESSION, EXTENSION = "H_0-10_1", "H_0-10_5"
+DEFAULT_SPEC = ROOT / "data" / "calibration" / "stages.toml"
+#: model runs end this far past the last J_e a curve needs, so the interpolation is covered
+JE_MARGIN = 1.02
+#: largest relative change of the other parameters when a profile is linearised
+REOPT = 0.5
+#: scaled residual of a point the model could not reach (its run failed): 100% of the range
+PENALTY = 1.0
+
+
+# ---------------------------------------------------------------------------------------------
+# The specification: stages, start values, bounds, numerics
+
+@dataclass(frozen=True)
+class Curve:
+    """One residual block: `column` of `test` against J_e on [lo, hi] [-]."""
+
+    test: str
+    column: str
+    lo: float
+    hi: float
+
+    def label(self) -> str:
+        return f"{self.test} {self.column}-J_e [{self.lo:g}, {self.hi:g}]"
+
+
+@dataclass(frozen=True)
+class Stage:
+    """A bounded least-squares fit of `params` on `curves`; max_nfev residual evaluations."""
+
+    name: str
+    note: str
+    params: tuple[str, ...]
+    curves: tuple[Curve, ...]
+    max_nfev: int
+
+
+@dataclass(frozen=True)
+class Spec:
+    """The whole calibration: stages in order, the optional joint refinement, start values and
+    bounds of the 13 (SI), and the numerics: n_points J_e values per curve, driver time step
+    dt [s], diff_step (relative finite-difference step), profile_rmse and identify_tol [-]."""
+
+    stages: tuple[Stage, ...]
+    joint: Stage | None
+    start: dict
+    bounds: dict
+    n_points: int
+    dt: float
+    diff_step: float
+    profile_rmse: float
+    identify_tol: float
+
+    def __post_init__(self):
+        for name in QS_NAMES:
+            lo, hi = self.bounds[name]
+            x0 = self.start[name]
+            if not lo < hi:
+                raise UserError(f"bounds.{name} = [{lo:g}, {hi:g}]: lower must be below upper")
+            if not lo <= x0 <= hi:
+                raise UserError(f"start.{name} = {x0:g} lies outside bounds.{name} = [{lo:g}, {hi:g}]")
+            if x0 == 0.0:
+                raise UserError(f"start.{name} = 0: start values set the parameter scale and must be non-zero")
+            for v in (lo, hi):  # every point of the box must be a valid parameter set
+                try:
+                    QuasiStatic(**dict(self.start, **{name: v}))
+                except ParamsError as exc:
+                    raise UserError(f"bounds.{name}: {exc}") from None
+
+    @property
+    def tests(self) -> tuple[str, ...]:
+        """Every test a curve of the spec uses, in first-use order."""
+        stages = self.stages + ((self.joint,) if self.joint else ())
+        return tuple(dict.fromkeys(c.test for s in stages for c in s.curves))
+
+
+def _keys(where: str, table, required: set, optional: set = frozenset()) -> dict:
+    if not isinstance(table, dict):
+        raise UserError(f"{where} must be a table")
+    unknown = sorted(set(table) - required - optional)
+    if unknown:
+        raise UserError(f"{where}: unknown key(s) {', '.join(unknown)}; allowed: {', '.join(sorted(required | optional))}")
+    missing = sorted(required - set(table))
+    if missing:
+        raise UserError(f"{where}: missing key(s) {', '.join(missing)}")
+    return table
+
+
+def _number(where: str, v, lo=-math.inf, hi=math.inf) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or not lo <= v <= hi:
+        raise UserError(f"{where} = {v!r}: must be a number in [{lo}, {hi}]")
+    return float(v)
+
+
+def _curve(where: str, t: dict) -> Curve:
+    _keys(where, t, {"test", "column", "Je"})
+    if t["column"] not in CURVES:
+        raise UserError(f"{where}.column = {t['column']!r}; allowed: {', '.join(CURVES)}")
+    je = t["Je"]
+    if not (isinstance(je, list) and len(je) == 2):
+        raise UserError(f"{where}.Je must be [lo, hi]")
+    lo, hi = (_number(f"{where}.Je", v, 0.0, 10.0) for v in je)
+    if not lo < hi:
+        raise UserError(f"{where}.Je = {je}: need lo < hi")
+    return Curve(str(t["test"]), t["column"], lo, hi)
+
+
+def _params_list(where: str, names) -> tuple[str, ...]:
+    if not (isinstance(names, list) and names and all(n in QS_NAMES for n in names)) or len(set(names)) != len(names):
+        raise UserError(f"{where} = {names!r}: a list of distinct names among {', '.join(QS_NAMES)}")
+    return tuple(names)
+
+
+def spec_from_dict(data: dict, where: str = "calibration spec") -> Spec:
+    """Spec from the TOML layout of data/calibration/stages.toml; UserError names the key."""
+    _keys(where, data, {"settings", "start", "bounds", "stages", "joint"})
+    s = _keys(f"{where} [settings]", data["settings"],
+              {"n_points", "dt", "diff_step", "max_nfev", "profile_rmse", "identify_tol"})
+    max_nfev = int(_number(f"{where} settings.max_nfev", s["max_nfev"], 1, 10_000))
+    start = {n: _number(f"{where} start.{n}", v) for n, v in _keys(f"{where} [start]", data["start"], set(QS_NAMES)).items()}
+    bounds = {}
+    for n, v in _keys(f"{where} [bounds]", data["bounds"], set(QS_NAMES)).items():
+        if not (isinstance(v, list) and len(v) == 2):
+            raise UserError(f"{where} bounds.{n} must be [lower, upper]")
+        bounds[n] = tuple(_number(f"{where} bounds.{n}", x) for x in v)
+    stages = []
+    if not (isinstance(data["stages"], list) and data["stages"]):
+        raise UserError(f"{where}: [[stages]] must list at least one stage")
+    for i, st in enumerate(data["stages"], 1):
+        w = f"{where} stages[{i}]"
+        _keys(w, st, {"name", "params", "curves"}, {"note", "max_nfev"})
+        stages.append(Stage(str(st["name"]), str(st.get("note", "")), _params_list(f"{w}.params", st["params"]),
+                            tuple(_curve(f"{w}.curves[{j}]", c) for j, c in enumerate(st["curves"], 1)),
+                            int(_number(f"{w}.max_nfev", st.get("max_nfev", max_nfev), 1, 10_000))))
+    j = _keys(f"{where} [joint]", data["joint"], {"enabled", "curves"}, {"max_nfev", "params"})
+    joint = None
+    if not isinstance(j["enabled"], bool):
+        raise UserError(f"{where} joint.enabled must be true or false")
+    if j["enabled"]:
+        joint = Stage("joint refinement", "all parameters on every curve; kept only if it lowers the joint RMSE",
+                      _params_list(f"{where} joint.params", j.get("params", list(QS_NAMES))),
+                      tuple(_curve(f"{where} joint.curves[{k}]", c) for k, c in enumerate(j["curves"], 1)),
+                      int(_number(f"{where} joint.max_nfev", j.get("max_nfev", max_nfev), 1, 10_000)))
+    return Spec(tuple(stages), joint, start, bounds,
+                n_points=int(_number(f"{where} settings.n_points", s["n_points"], 4, 10_000)),
+                dt=_number(f"{where} settings.dt", s["dt"], 1e-9, 1.0),
+                diff_step=_number(f"{where} settings.diff_step", s["diff_step"], 1e-8, 0.5),
+                profile_rmse=_number(f"{where} settings.profile_rmse", s["profile_rmse"], 1e-6, 1.0),
+                identify_tol=_number(f"{where} settings.identify_tol", s["identify_tol"], 1e-6, 10.0))
+
+
+def load_spec(path: str | os.PathLike = DEFAULT_SPEC) -> Spec:
+    """Read and validate a calibration spec (TOML)."""
+    path = Path(path)
+    try:
+        with open(path, "rb") as fh:
+            data = tomllib.load(fh)
+    except FileNotFoundError:
+        raise UserError(f"{path}: no such calibration spec") from None
+    except (OSError, tomllib.TOMLDecodeError) as exc:
+        raise UserError(f"{path}: cannot read calibration spec: {exc}") from None
+    try:
+        return spec_from_dict(data, where=str(path))
+    except UserError as exc:
+        raise UserError(str(exc) if str(exc).startswith(str(path)) else f"{path}: {exc}") from None
+
+
+# ---------------------------------------------------------------------------------------------
+# The reference data (DEM tables, or model tables standing in for them)
+
+@dataclass(frozen=True)
+class Reference:
+    """Reference curves per test, the steady point (e [-], I1 [Pa], steady?) of each, and
+    where they come from (`source`, per-test `version`: content hash and producer)."""
+
+    source: str
+    tables: dict
+    steady: dict
+    version: dict
+
+
+def steady_point(table: dict) -> tuple[float, float, bool]:
+    """(e [-], I1 [Pa], steady?) at the end of a test. steady? is the post-processing's
+    criterion (pipeline.postprocess.detect_steady, the one behind steady.csv); e and I1 are
+    means over its shortest trailing window (window_Je), not over the whole steady window,
+    so that a slow residual compaction the criterion tolerates does not bias e_c."""
+    from pipeline.postprocess import SteadyCriterion, detect_steady
+    res = detect_steady(table)
+    Je = np.asarray(table["J_e"], float)
+    sel = Je >= res.Je_end - SteadyCriterion().window_Je
+    return float(np.nanmean(table["e"][sel])), float(np.nanmean(table["I1"][sel])), bool(res.steady)
+
+
+def load_reference(dem_dir: str | os.PathLike, tests) -> Reference:
+    """The DEM tables data/dem/<preset>/<test>.csv of `tests`; UserError if one is missing."""
+    dem_dir = Path(dem_dir)
+    tables, steady, version = {}, {}, {}
+    for name in tests:
+        path = dem_dir / f"{name}.csv"
+        if not path.exists():
+            raise UserError(f"{path}: no DEM table for calibration test {name} "
+                            f"(run `make dem PRESET={dem_dir.name}` or `phasebench dem run {name} --preset {dem_dir.name}`)")
+        table, meta = read_table(path)
+        for col in ("J_e", "I1", "T") + CURVES:
+            if col not in table:
+                raise UserError(f"{path}: no column {col!r}")
+        tables[name] = table
+        steady[name] = steady_point(table)
+        digest = hashlib.sha256(path.read_bytes()).hexdigest()[:12]
+        producer = meta.get("code_version") or meta.get("postprocess", {}).get("provenance", {}).get("code_version", "?")
+        version[name] = f"sha256 {digest}, {meta.get('rows', len(table['J_e']))} rows, N = {meta.get('n_particles', '?')}, produced by {producer}"
+    return Reference(str(dem_dir), tables, steady, version)
+
+
+def critical_void_ratio(e_steady: float, I1: float, micro: Micro) -> float:
+    """e_c from a steady (critical) state: Psi = 0 (Eq. 22) => e_c = e + 2 I1/(3 a E_p), a of Eq. 23."""
+    return critical_state.Psi(e_steady, 0.0, I1, critical_state.a(micro.mu_p), micro.E_p)
+
+
+# ---------------------------------------------------------------------------------------------
+# Model runs: one job = one parameter set on one test, curves read at the grid points
+
+def model_table(params: Params, test: Heating, dt: float | None) -> dict:
+    """The model's table of `test` (driver of helper "plasticity"): the same test definition as the DEM."""
+    from pipeline.model_run import run_test
+    return run_test(test, params, dt=dt)
+
+
+_CAMPAIGN = {}
+
+
+def _run_job(job) -> dict | str:
+    """Worker: run one model test, return {column: values at its grid} or the error text."""
+    simulate, campaign_path, params, test_name, Je_end, dt, wanted = job
+    if campaign_path not in _CAMPAIGN:
+        _CAMPAIGN[campaign_path] = load_campaign(campaign_path)
+    test = dataclasses.replace(_CAMPAIGN[campaign_path].test(test_name), Je_end=Je_end)
+    try:
+        table = simulate(params, test, dt)
+    except (ArithmeticError, ValueError, RuntimeError) as exc:  # non-convergence, overflow, invalid state
+        return f"{type(exc).__name__}: {exc}"
+    return {key: curve_on_grid(table, column, grid) for key, (column, grid) in wanted.items()}
+
+
+class Pool:
+    """Runs jobs serially (jobs = 1) or on a process pool; counts model runs and failures."""
+
+    def __init__(self, jobs: int):
+        self.jobs = jobs
+        self.runs = 0
+        self.failures = 0
+        self._ex = ProcessPoolExecutor(max_workers=jobs) if jobs > 1 else None
+
+    def map(self, jobs: list) -> list:
+        self.runs += len(jobs)
+        out = list(self._ex.map(_run_job, jobs)) if self._ex else [_run_job(j) for j in jobs]
+        self.failures += sum(isinstance(o, str) for o in out)
+        return out
+
+    def close(self):
+        if self._ex:
+            self._ex.shutdown()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+class Problem:
+    """Scaled residuals of parameters `names` on `curves`, the rest fixed by `base`.
+
+    Residual block of a curve: (model - DEM)/range(DEM)/sqrt(points) at the curve's grid, so
+    sum(r^2) = sum over curves of NRMSE^2; a point the model did not reach counts PENALTY.
+    """
+
+    def __init__(self, curves, names, base: Params, reference: Reference, spec: Spec, pool: Pool,
+                 simulate, campaign_path):
+        self.curves, self.names, self.base = tuple(curves), tuple(names), base
+        self.pool, self.simulate, self.campaign_path, self.dt = pool, simulate, str(campaign_path), spec.dt
+        self.grids, self.dem, self.weights = [], [], []
+        for c in self.curves:
+            table = reference.tables[c.test]
+            Je_max = float(np.nanmax(table["J_e"]))
+            if c.lo >= Je_max:
+                raise UserError(f"curve {c.label()}: the reference test reaches only J_e = {Je_max:g}")
+            grid = je_grid(c.lo, min(c.hi, Je_max), spec.n_points)
+            d = curve_on_grid(table, c.column, grid)
+            ok = np.isfinite(d)
+            self.grids.append(grid[ok])
+            self.dem.append(d[ok])
+            self.weights.append(1.0 / (curve_range(table, c.column) * math.sqrt(ok.sum())))
+        self.tests = tuple(dict.fromkeys(c.test for c in self.curves))
+        self.Je_end = {t: JE_MARGIN * max(g[-1] for c, g in zip(self.curves, self.grids) if c.test == t)
+                       for t in self.tests}
+
+    def params(self, x) -> Params:
+        """The full parameter set with `names` set to x (SI)."""
+        qs = dataclasses.replace(self.base.quasi_static, **dict(zip(self.names, map(float, x))))
+        return dataclasses.replace(self.base, quasi_static=qs)
+
+    def residuals(self, xs) -> list[np.ndarray]:
+        """Scaled residual vectors of several parameter vectors, model runs in parallel."""
+        jobs = []
+        for x in xs:
+            p = self.params(x)
+            for t in self.tests:
+                wanted = {i: (c.column, g) for i, (c, g) in enumerate(zip(self.curves, self.grids)) if c.test == t}
+                jobs.append((self.simulate, self.campaign_path, p, t, self.Je_end[t], self.dt, wanted))
+        results = iter(self.pool.map(jobs))
+        out = []
+        for _ in xs:
+            values = {}
+            for _t in self.tests:
+                r = next(results)
+                if not isinstance(r, str):
+                    values.update(r)
+            blocks = []
+            for i, (d, w) in enumerate(zip(self.dem, self.weights)):
+                r = (values[i] - d) * w if i in values else np.full(d.shape, np.nan)
+                blocks.append(np.where(np.isfinite(r), r, PENALTY / math.sqrt(len(d))))
+            out.append(np.concatenate(blocks))
+        return out
+
+    def curve_nrmse(self, r: np.ndarray) -> list[float]:
+        """Normalised RMSE of each curve from a residual vector."""
+        sizes = np.cumsum([0] + [len(d) for d in self.dem])
+        return [float(np.sqrt(np.sum(r[a:b] ** 2))) for a, b in zip(sizes[:-1], sizes[1:])]
+
+    def rmse(self, r: np.ndarray) -> float:
+        """The stage's RMSE: root of the mean over curves of NRMSE^2."""
+        return float(np.sqrt(np.sum(r**2) / len(self.curves)))
+
+
+# ---------------------------------------------------------------------------------------------
+# One stage: bounded least squares with a parallel finite-difference Jacobian
+
+@dataclass(frozen=True)
+class StageResult:
+    """Outcome of one stage. Values SI; sigma: standard errors (SI); rise: profile rise at
+    +-identify_tol (profile_rise) [-]; rmse_* and curve_nrmse [-]; runs: model runs used."""
+
+    name: str
+    note: str
+    names: tuple
+    start: tuple
+    lower: tuple
+    upper: tuple
+    x: tuple
+    rmse_start: float
+    rmse: float
+    curves: tuple
+    curve_nrmse: tuple
+    sigma: tuple
+    rise: tuple
+    identifiable: tuple
+    runs: int
+    failures: int
+    nfev: int
+    njev: int
+    seconds: float
+    message: str
+
+
+def standard_errors(J: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """Standard errors relative to each parameter's value: sqrt(s^2 [(J^T J)^-1]_ii), with J
+    the Jacobian of the residuals per relative change of each parameter at the optimum and
+    s^2 = r.r/(m - n) the residual variance. [(J^T J)^-1]_ii = 1/|J_i - P J_i|^2, P the
+    projection on the other columns; a column the others explain gives inf."""
+    m, n = J.shape
+    c = np.empty(n)
+    for i in range(n):
+        others = np.delete(J, i, axis=1)
+        resid = J[:, i] - others @ np.linalg.lstsq(others, J[:, i], rcond=1e-10)[0] if n > 1 else J[:, i]
+        norm2 = float(resid @ resid)
+        c[i] = 1.0 / norm2 if norm2 > 1e-24 * max(float(J[:, i] @ J[:, i]), 1e-300) else math.inf
+    return np.sqrt(float(r @ r) / max(m - n, 1) * c)
+
+
+def profile_rise(J: np.ndarray, tol: float, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
+    """Linearised profile of each parameter: the rise of sqrt(sum r^2) (in quadrature, i.e.
+    the NRMSE one curve would gain) when parameter i is moved by +-tol of its value and the
+    others are re-optimised within [lower, upper] (relative changes: their bounds, capped to
+    +-REOPT so that the linearisation is not stretched). The flatter side is returned;
+    J: residuals per relative change of each parameter at the optimum."""
+    from scipy.optimize import lsq_linear
+    n = J.shape[1]
+    out = np.empty(n)
+    for i in range(n):
+        rises = []
+        for step in (tol, -tol):
+            if not lower[i] <= step <= upper[i]:
+                continue  # that side lies beyond the bound
+            b = -step * J[:, i]
+            if n == 1:
+                rises.append(float(np.linalg.norm(b)))
+                continue
+            lo, hi = np.delete(lower, i), np.delete(upper, i)
+            fit = lsq_linear(np.delete(J, i, axis=1), b, bounds=(lo, hi))
+            rises.append(float(np.linalg.norm(np.delete(J, i, axis=1) @ fit.x - b)))
+        out[i] = min(rises) if rises else 0.0
+    return out
+
+
+def fit_stage(problem: Problem, stage: Stage, x0: np.ndarray, lower: np.ndarray, upper: np.ndarray,
+              spec: Spec, label: str, progress: bool = True) -> StageResult:
+    """Bounded least squares (trf) of one stage, in variables scaled by the start values."""
+    t0, runs0, fail0 = time.perf_counter(), problem.pool.runs, problem.pool.failures
+    scale = np.abs(x0)
+    cache: dict[bytes, np.ndarray] = {}
+    best = [math.inf]
+    bar = tqdm(desc=label, unit="run", file=sys.stderr, disable=not progress, leave=True)
+
+    def note(rs):
+        for r in rs:
+            best[0] = min(best[0], problem.rmse(r))
+        bar.update(problem.pool.runs - runs0 - bar.n)
+        bar.set_postfix_str(f"best RMSE {best[0]:.4f}")
+
+    def fun(u):
+        key = u.tobytes()
+        if key not in cache:
+            cache[key] = problem.residuals([u * scale])[0]
+            note([cache[key]])
+        return cache[key]
+
+    def jac(u):
+        r0 = fun(u)
+        h = spec.diff_step * np.maximum(np.abs(u), 1.0)
+        hi = upper / scale
+        h = np.where(u + h > hi, -h, h)  # step inwards at an upper bound
+        us = [u + h[i] * np.eye(len(u))[i] for i in range(len(u))]
+        rs = problem.residuals([v * scale for v in us])
+        note(rs)
+        return np.column_stack([(r - r0) / step for r, step in zip(rs, h)])
+
+    u0 = x0 / scale
+    r_start = fun(u0)
+    res = least_squares(fun, u0, jac=jac, bounds=(lower / scale, upper / scale), method="trf",
+                        x_scale=1.0, max_nfev=stage.max_nfev, ftol=1e-8, xtol=1e-8, gtol=1e-10)
+    bar.close()
+    x = res.x * scale
+    r = fun(res.x)
+    J = jac(res.x) * (np.abs(x) / scale)  # per relative change of each parameter at x
+    sigma = standard_errors(J, r) * np.abs(x)
+    rel_lo = np.maximum((lower - x) / np.abs(x), -REOPT)
+    rel_hi = np.minimum((upper - x) / np.abs(x), REOPT)
+    rise = profile_rise(J, spec.identify_tol, rel_lo, rel_hi)
+    ident = tuple(bool(v >= spec.profile_rmse) for v in rise)
+    return StageResult(stage.name, stage.note, problem.names, tuple(x0), tuple(lower), tuple(upper), tuple(x),
+                       problem.rmse(r_start), problem.rmse(r), tuple(c.label() for c in problem.curves),
+                       tuple(problem.curve_nrmse(r)), tuple(sigma), tuple(rise), ident,
+                       problem.pool.runs - runs0, problem.pool.failures - fail0, int(res.nfev),
+                       int(res.njev or 0), time.perf_counter() - t0, str(res.message))
+
+
+# ---------------------------------------------------------------------------------------------
+# The whole calibration
+
+@dataclass(frozen=True)
+class Result:
+    """A finished calibration: the parameters, every stage, the joint refinement (kept or
+    not), the critical-state derivation, the final fit per curve and the provenance."""
+
+    params: Params
+    staged: dict
+    stages: tuple
+    joint: StageResult | None
+    joint_kept: bool
+    critical: dict
+    fit: dict
+    seconds: float
+    runs: int
+    jobs: int
+    reference: Reference
+    spec: Spec
+
+    def identifiability(self) -> dict[str, tuple[bool, float, float]]:
+        """name -> (identifiable?, profile rise at +-identify_tol, relative standard error), from
+        the kept joint refinement if any, else from the stage that fitted the parameter."""
+        out = {}
+        for st in self.stages + ((self.joint,) if self.joint_kept else ()):
+            for n, v, ok, w, s in zip(st.names, st.x, st.identifiable, st.rise, st.sigma):
+                out[n] = (ok, w, s / abs(v))
+        return out
+
+
+def calibrate(reference: Reference, spec: Spec, micro: Micro, campaign_path=None, jobs: int = 1,
+              simulate=model_table, progress: bool = True, final_dt: float | None = None) -> Result:
+    """Run every stage of `spec` on `reference`, then the joint refinement, then the final fit.
+
+    The final fit runs both calibration tests whole at the driver time step `final_dt` (None:
+    the driver's default) and gives compare.nrmse of every curve of CURVES.
+    """
+    t0 = time.perf_counter()
+    campaign = load_campaign(campaign_path)
+    for t in spec.tests + (COMPRESSION, EXTENSION):
+        if t not in reference.tables:
+            raise UserError(f"{reference.source}: no reference table for calibration test {t}")
+        if not isinstance(campaign.test(t), Heating):
+            raise UserError(f"calibration test {t} must be a heating test")
+    critical = {}
+    for key, test in (("e_cc", COMPRESSION), ("e_ce", EXTENSION)):
+        e_ss, I1_ss, steady = reference.steady[test]
+        critical[key] = (critical_void_ratio(e_ss, I1_ss, micro), e_ss, I1_ss, steady, test)
+    base = Params(micro=micro,
+                  collisional=Collisional(e_cc=critical["e_cc"][0], e_ce=critical["e_ce"][0]),  # e_m: ERRATA A3
+                  quasi_static=QuasiStatic(**spec.start))
+    x = dict(spec.start)
+    all_stages = spec.stages + ((spec.joint,) if spec.joint else ())
+    with Pool(jobs) as pool:
+        def run(k: int, stage: Stage) -> StageResult:
+            problem = Problem(stage.curves, stage.params, dataclasses.replace(base, quasi_static=QuasiStatic(**x)),
+                              reference, spec, pool, simulate, campaign.path)
+            bounds = np.array([spec.bounds[n] for n in stage.params], dtype=float)
+            return fit_stage(problem, stage, np.array([x[n] for n in stage.params], dtype=float),
+                             bounds[:, 0], bounds[:, 1], spec, f"stage {k}/{len(all_stages)} {stage.name}", progress)
+
+        results = []
+        for k, stage in enumerate(spec.stages, 1):
+            results.append(run(k, stage))
+            x.update(zip(stage.params, results[-1].x))
+        staged = dict(x)
+        joint = run(len(all_stages), spec.joint) if spec.joint else None
+        kept = bool(joint and joint.rmse < joint.rmse_start)
+        if kept:
+            x.update(zip(joint.names, joint.x))
+        runs = pool.runs
+    params = dataclasses.replace(base, quasi_static=QuasiStatic(**x))
+    fit = {}
+    for t in (COMPRESSION, EXTENSION):
+        table = simulate(params, campaign.test(t), final_dt)
+        fit.update({(t, c): nrmse(table, reference.tables[t], c) for c in CURVES})
+    return Result(params, staged, tuple(results), joint, kept, critical, fit, time.perf_counter() - t0,
+                  runs + 2, jobs, reference, spec)
+
+
+# ---------------------------------------------------------------------------------------------
+# The report and the command
+
+def _g(v: float) -> str:
+    return "inf" if not math.isfinite(v) else f"{v:.4g}"
+
+
+def _pct(v: float) -> str:
+    return "inf" if not math.isfinite(v) else (f"{100 * v:.3g}%" if v < 10 else ">1000%")
+
+
+def report(result: Result, header: dict) -> str:
+    """The calibration report (Markdown): provenance, e_c derivation, every stage, the joint
+    refinement, the calibrated set beside Table 3, identifiability and the fit per curve."""
+    spec, ref, table3 = result.spec, result.reference, dataclasses.asdict(QuasiStatic())
+    L = [f"# Calibration on the DEM: {header['title']}", "",
+         f"Produced by `{header['command']}` (pipeline/calibrate.py, Section 4 of the paper), code version "
+         f"{header['code_version']}, {header['created_utc']} on {header['host']}; spec {header['spec']}. "
+         f"Wall time {result.seconds:.0f} s on {result.jobs} process(es), {result.runs} model runs "
+         f"(driver time step {spec.dt:g} s in the stages, {header['final_dt']} in the fit report), "
+         f"{spec.n_points} J_e points per curve.", "",
+         f"Reference data: {ref.source}", ""]
+    L += [f"- {t}: {v}" for t, v in ref.version.items()]
+    m = result.params.micro
+    col = result.params.collisional
+    a = critical_state.a(m.mu_p)
+    L += ["", "## Fixed inputs", "",
+          f"Table 1 (campaign.toml [micro], the DEM's particles): rho_p = {m.rho_p:g} kg/m^3, d = {m.d:g} m, "
+          f"E_p = {m.E_p / 1e6:g} MPa, mu_p = {m.mu_p:g}, eps_n = {m.eps_n:g}; e_m = {col.e_m:g} (ERRATA A3), "
+          f"e_rcp = {col.e_rcp:g}, e_f = {col.e_f:g} (Appendix B).", "",
+          "## Critical void ratios from the DEM steady states", "",
+          f"At critical state Psi = 0 (Eqs. 22, 34): e_c = e + 2 I1/(3 a E_p), a = 0.75 mu_p + 1.23 = {a:.4g} "
+          "(Eq. 23). Steady e and I1: means over the last window (J_e width of the post-processing's "
+          "criterion, pipeline.postprocess.detect_steady, which also says whether the test is steady). The DEM gives only the total I1, not its quasi-static part: "
+          "the pressure term is below 1e-4 at 150 kPa, so this choice moves e_c by less than 1e-4.", "",
+          "| parameter | test | steady e | I1 [kPa] | steady by the criterion | e_c | ERRATA estimate |",
+          "|---|---|---|---|---|---|---|"]
+    for key, (ec, e_ss, I1, steady, test) in result.critical.items():
+        L.append(f"| {key} | {test} | {e_ss:.4f} | {I1 / 1e3:.1f} | {'yes' if steady else 'NO (end window used)'} "
+                 f"| {ec:.4f} | {getattr(Collisional(), key):g} |")
+    L += ["", "## Stages", "",
+          "Each stage: scipy.optimize.least_squares (trf, bounded), variables scaled by their start values, "
+          "forward-difference Jacobian (step "
+          f"{spec.diff_step:g} relative) with its columns run in parallel. Residuals: model minus DEM at common "
+          "J_e, each curve divided by its DEM range and by sqrt(points); RMSE = root of the mean over the "
+          "stage's curves of NRMSE^2. Standard error: (J^T J)^-1 scaled by the residual variance (it ignores "
+          "the correlation of the residuals along a curve, so read it as a lower bound). Profile rise: the "
+          f"parameter moved by {_pct(spec.identify_tol)} of its value, the others re-optimised (linearised, "
+          f"within their bounds and +-{_pct(REOPT)}), the root of the rise of the sum of squared NRMSEs; below "
+          f"{spec.profile_rmse:g} the profile is flat and the parameter is called unidentifiable.", ""]
+    for k, st in enumerate(result.stages + ((result.joint,) if result.joint else ()), 1):
+        title = st.name if st is not result.joint else (
+            f"{st.name} ({'kept' if result.joint_kept else 'not kept: it did not lower the joint RMSE'})")
+        L += [f"### {k}. {title}", "", st.note + ".", "", "Curves: " + "; ".join(st.curves) + ".", "",
+              f"| parameter | start | bounds | fitted | std. error | profile rise at +-{_pct(spec.identify_tol)} "
+              "| identifiable |", "|---|---|---|---|---|---|---|"]
+        for n, x0, lo, hi, x, s, w, ok in zip(st.names, st.start, st.lower, st.upper, st.x, st.sigma, st.rise,
+                                              st.identifiable):
+            L.append(f"| {n} | {_g(x0)} | [{_g(lo)}, {_g(hi)}] | {_g(x)} | {_g(s)} ({_pct(s / abs(x))}) | {w:.4f} "
+                     f"| {'yes' if ok else 'no'} |")
+        L += ["", f"RMSE {st.rmse_start:.4f} at the start, {st.rmse:.4f} at the end; per curve "
+              + ", ".join(f"{c}: {v:.4f}" for c, v in zip(st.curves, st.curve_nrmse))
+              + f". {st.runs} model runs ({st.failures} failed), {st.nfev} evaluations, {st.njev} Jacobians, "
+              f"{st.seconds:.0f} s; optimizer: {st.message}", ""]
+    ident = result.identifiability()
+    cal = dataclasses.asdict(result.params.quasi_static)
+    L += ["## The calibrated set beside Table 3", "",
+          "Joint refinement " + ("not run." if result.joint is None else
+                                 ("kept: the values below are the refined ones." if result.joint_kept else
+                                  "not kept: the values below are the staged ones.")), "",
+          "| parameter | calibrated | Table 3 | calibrated / Table 3 | rel. std. error "
+          f"| profile rise at +-{_pct(spec.identify_tol)} | identifiable |", "|---|---|---|---|---|---|---|"]
+    for n in QS_NAMES:
+        ok, w, s = ident.get(n, (False, 0.0, math.inf))
+        L.append(f"| {n} | {_g(cal[n])} | {_g(table3[n])} | {cal[n] / table3[n]:.3f} | {_pct(s)} | {w:.4f} "
+                 f"| {'yes' if ok else 'no'} |")
+    flat = [n for n in QS_NAMES if not ident.get(n, (False,))[0]]
+    L += ["", "## Parameters the data do not identify", ""]
+    if flat:
+        L += [f"- {n}: flat profile: moved by {_pct(spec.identify_tol)}, the others re-optimised, the fit "
+              f"worsens by {ident[n][1]:.4f} < {spec.profile_rmse:g} (NRMSE in quadrature)" if n in ident else
+              f"- {n}: fitted in no stage" for n in flat]
+    else:
+        L.append(f"None: moving any parameter by {_pct(spec.identify_tol)} worsens the fit by at least "
+                 f"{spec.profile_rmse:g}.")
+    L += ["", f"## Fit quality (whole tests, driver time step {header['final_dt']})", "",
+          "Normalised RMSE (pipeline.compare.nrmse: RMS difference at common J_e over the DEM curve's range).", "",
+          "| test | " + " | ".join(f"{c}-J_e" for c in CURVES) + " |", "|---|" + "---|" * len(CURVES)]
+    for t in (COMPRESSION, EXTENSION):
+        L.append(f"| {t} | " + " | ".join(f"{result.fit[(t, c)]:.4f}" for c in CURVES) + " |")
+    return "\n".join(L) + "\n"
+
+
+def main(args) -> int:
+    """`phasebench calibrate --preset P [--out F]`: writes F (default data/calibration/P.toml)
+    and F's stem + _report.md beside it; nothing is written if the input is bad."""
+    campaign = load_campaign(args.campaign)
+    campaign.preset(args.preset)
+    spec_path = Path(getattr(args, "spec", None) or DEFAULT_SPEC)
+    spec = load_spec(spec_path)
+    out = Path(args.out) if args.out else ROOT / "data" / "calibration" / f"{args.preset}.toml"
+    reference = load_reference(ROOT / "data" / "dem" / args.preset, spec.tests + (COMPRESSION, EXTENSION))
+    jobs = getattr(args, "jobs", None) or min(2, os.cpu_count() or 1)
+    result = calibrate(reference, spec, campaign.micro, campaign.path, jobs=jobs)
+    prov = provenance()
+    header = dict(prov, title=f"preset {args.preset}", command=f"phasebench calibrate --preset {args.preset}",
+                  spec=f"{spec_path.relative_to(ROOT) if spec_path.is_relative_to(ROOT) else spec_path} "
+                       f"(sha256 {hashlib.sha256(spec_path.read_bytes()).hexdigest()[:12]})",
+                  final_dt="the driver's default")
+    report_path = out.with_name(out.stem + "_report.md")
+    _atomic_write(report_path, report(result, header))
+    save_params(result.params, out, header=(
+        f"Calibrated on data/dem/{args.preset} by `phasebench calibrate --preset {args.preset}`\n"
+        f"code version {prov['code_version']}, {prov['created_utc']}; report: {report_path.name}"))
+    print(f"calibrated parameters: {out}\nreport: {report_path}", file=sys.stderr)
+    return 0

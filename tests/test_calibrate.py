@@ -1,0 +1,182 @@
+"""pipeline.calibrate: the staging machinery, uncertainty, report and bad input (analytic toy
+model), and the identifiability of the real model on synthetic data (Table 3 tables as DEM)."""
+import dataclasses
+import math
+import tomllib
+
+import numpy as np
+import pytest
+
+from constitutive import critical_state
+from constitutive.params import Params, QuasiStatic
+from pipeline import calibrate as cal
+from pipeline.campaign import load_campaign
+from pipeline.cli import main as cli_main
+from pipeline.errors import UserError
+
+CAMPAIGN = load_campaign()
+
+
+def toy_model(params: Params, test, dt):
+    """An analytic stand-in for the driver (machinery tests only): J_s, e, chi_xx against J_e
+    shaped like a loose heating test. G = E/(2(1 + nu)) is all that E and nu enter through, and
+    c_ppsi, B_p enter nowhere: their profiles are flat by construction."""
+    q, c, m = params.quasi_static, params.collisional, params.micro
+    Je = np.linspace(0.0, test.Je_end, 600)
+    ext = test.lode_deg / 60.0
+    G = q.E / (2 * (1 + q.nu))
+    A = 2e4 * (q.gamma - 2.0) * (1 - 0.2 * ext)
+    Js = A * (1 - np.exp(-Je * G / 1e7)) * (1 + 0.3 * q.beta * np.exp(-Je * q.xi_psi / 0.3))
+    e_c = critical_state.e_c(math.radians(test.lode_deg), c.e_cc, c.e_ce)
+    e_inf = e_c - critical_state.Psi(0.0, 0.0, test.I1, critical_state.a(m.mu_p), m.E_p)  # Psi = 0 at the end
+    e0 = test.specimen.e0
+    e = e_inf + (e0 - e_inf) * np.exp(-Je * q.delta_1 * 2) + 0.01 * q.delta_2 * Je * np.exp(-Je * 8)
+    th = q.theta_ce if ext else q.theta_cc
+    chi = 1 / math.sqrt(3) + th * (1 - np.exp(-q.c_pc * Je)) * (1 + 0.5 * q.theta_psi * np.exp(-5 * Je))
+    n = Je.size
+    return {"J_e": Je, "J_s": Js, "e": e, "chi_xx": chi, "T": np.full(n, 1e-6), "I1": np.full(n, test.I1)}
+
+
+def toy_reference(params=Params()) -> cal.Reference:
+    tables = {t: toy_model(params, CAMPAIGN.test(t), None) for t in (cal.COMPRESSION, cal.EXTENSION)}
+    return cal.Reference("toy", tables, {t: cal.steady_point(tb) for t, tb in tables.items()},
+                         {t: "toy" for t in tables})
+
+
+def repo_spec(**settings) -> dict:
+    with open(cal.DEFAULT_SPEC, "rb") as fh:
+        data = tomllib.load(fh)
+    data["settings"].update(settings)
+    return data
+
+
+def perturbed_start(data: dict, seed: int) -> dict:
+    """Start values 20-50% off Table 3, random sign (seeded), kept inside the bounds."""
+    rng = np.random.default_rng(seed)
+    true = dataclasses.asdict(QuasiStatic())
+    for n, v in true.items():
+        lo, hi = data["bounds"][n]
+        for _ in range(100):
+            x = v * (1 + rng.choice([-1, 1]) * rng.uniform(0.2, 0.5))
+            if lo < x < hi:
+                break
+        data["start"][n] = float(x)
+    return data
+
+
+def test_standard_errors_are_the_gauss_newton_formula_and_inf_for_dependent_columns():
+    rng = np.random.default_rng(0)
+    J = rng.normal(size=(30, 3))
+    r = rng.normal(size=30) * 0.1
+    cov = np.linalg.inv(J.T @ J) * (r @ r) / (30 - 3)
+    assert np.allclose(cal.standard_errors(J, r), np.sqrt(np.diag(cov)))
+    # two parameters entering as one combination: neither has a finite standard error
+    s2 = cal.standard_errors(np.column_stack([J[:, 0], 2 * J[:, 0], J[:, 2]]), r)
+    assert math.isinf(s2[0]) and math.isinf(s2[1]) and math.isfinite(s2[2])
+    assert math.isinf(cal.standard_errors(np.column_stack([J[:, 0], np.zeros(30)]), r)[1])
+
+
+def test_profile_rise_reoptimises_the_others_within_their_bounds():
+    rng = np.random.default_rng(1)
+    a, b = rng.normal(size=40), rng.normal(size=40)
+    wide, narrow = np.full(2, -0.5), np.full(2, 0.5)
+    # independent columns: moving one by 5% raises the residual norm by 5% of its column
+    J = np.column_stack([a, b - (a @ b) / (a @ a) * a])
+    assert np.allclose(cal.profile_rise(J, 0.05, wide, narrow), 0.05 * np.linalg.norm(J, axis=0))
+    # one combination (p1 + 2 p2): the other parameter compensates a 5% move exactly -> flat
+    Jc = np.column_stack([a, 2 * a])
+    assert np.allclose(cal.profile_rise(Jc, 0.05, wide, narrow), 0.0, atol=1e-12)
+    # ... unless its bounds forbid the compensation (p1 needs p2 to move 2.5%, allowed 1%)
+    box = lambda i: (np.where(np.arange(2) == i, -0.5, -0.01), np.where(np.arange(2) == i, 0.5, 0.01))
+    assert cal.profile_rise(Jc, 0.05, *box(1))[1] == pytest.approx(np.linalg.norm(a) * (0.1 - 0.01), rel=1e-6)
+    assert cal.profile_rise(Jc, 0.05, *box(0))[0] == pytest.approx(np.linalg.norm(a) * (0.05 - 0.02), rel=1e-6)
+
+
+def test_critical_void_ratio_adds_the_pressure_term_of_eq22():
+    m = CAMPAIGN.micro
+    ec = cal.critical_void_ratio(0.69, 150e3, m)
+    # Psi = e - e_c + 2 I1/(3 a E_p) = 0, a = 0.75 mu_p + 1.23 (Eq. 23)
+    assert ec == pytest.approx(0.69 + 2 * 150e3 / (3 * (0.75 * 0.35 + 1.23) * 750e6), rel=1e-12)
+    assert 5e-5 < ec - 0.69 < 1e-4
+
+
+def test_staged_toy_recovers_identifiable_parameters_and_names_flat_ones():
+    data = perturbed_start(repo_spec(n_points=30), seed=3)
+    spec = cal.spec_from_dict(data)
+    ref = toy_reference()
+    res = cal.calibrate(ref, spec, CAMPAIGN.micro, jobs=1, simulate=toy_model, progress=False)
+    assert res.critical["e_cc"][0] == pytest.approx(0.69, abs=1e-4)  # derived from the steady state
+    assert res.critical["e_ce"][0] == pytest.approx(0.705, abs=1e-4)
+    ident = res.identifiability()
+    flat = {n for n, (ok, _, _) in ident.items() if not ok}
+    # by construction c_ppsi and B_p enter nowhere, and E and nu only through G: flat profiles
+    assert {"c_ppsi", "B_p", "E", "nu"} <= flat
+    assert {"gamma", "theta_cc", "theta_ce"} <= set(ident) - flat  # the strong ones are seen
+    true = dataclasses.asdict(QuasiStatic())
+    got = dataclasses.asdict(res.params.quasi_static)
+    for n in set(cal.QS_NAMES) - flat:  # every parameter called identifiable is recovered
+        assert got[n] == pytest.approx(true[n], rel=0.05), n
+    assert max(res.fit.values()) < 0.01
+    text = cal.report(res, dict(title="toy", command="test", code_version="v", created_utc="now",
+                                host="h", spec="toy", final_dt="toy"))
+    for n in flat:
+        assert f"- {n}: flat profile" in text
+    assert "| gamma |" in text and "Table 3" in text and "## Fit quality" in text
+    assert text.count("### ") == len(spec.stages) + 1  # every stage and the joint refinement
+
+
+def test_pool_of_two_gives_the_serial_residuals():
+    spec = cal.spec_from_dict(repo_spec(n_points=12))
+    ref = toy_reference()
+    base = Params()
+    xs = [np.array([0.14, 30.0]), np.array([0.15, 40.0])]
+    curves = spec.stages[1].curves
+    out = []
+    for jobs in (1, 2):
+        with cal.Pool(jobs) as pool:
+            prob = cal.Problem(curves, ("theta_cc", "c_pc"), base, ref, spec, pool, toy_model, CAMPAIGN.path)
+            out.append(prob.residuals(xs))
+            assert pool.runs == 2
+    assert all(np.array_equal(a, b) for a, b in zip(*out))
+
+
+def test_spec_errors_are_one_clear_line():
+    data = repo_spec()
+    data["start"]["E"] = 1e12
+    with pytest.raises(UserError, match=r"start.E = 1e\+12 lies outside bounds.E"):
+        cal.spec_from_dict(data)
+    data = repo_spec()
+    data["stages"][0]["params"] = ["E", "zeta"]
+    with pytest.raises(UserError, match="zeta"):
+        cal.spec_from_dict(data)
+    data = repo_spec()
+    data["settings"]["speed"] = 1
+    with pytest.raises(UserError, match="unknown key"):
+        cal.spec_from_dict(data)
+    data = repo_spec()
+    data["bounds"]["gamma"] = [2.0, 8.0]  # gamma <= 3 is no valid parameter (Eq. 36)
+    with pytest.raises(UserError, match="bounds.gamma"):
+        cal.spec_from_dict(data)
+
+
+def test_missing_dem_table_is_a_user_error(tmp_path):
+    with pytest.raises(UserError, match="no DEM table for calibration test H_0-10_1"):
+        cal.load_reference(tmp_path / "paper", ("H_0-10_1",))
+
+
+def test_cli_bad_input_exits_2_with_one_line_and_writes_nothing(tmp_path, monkeypatch, capsys):
+    import tomli_w
+    bad = repo_spec()
+    bad["bounds"]["c_pc"] = [40.0, 500.0]  # excludes the start 35
+    spec = tmp_path / "bad.toml"
+    spec.write_text(tomli_w.dumps(bad))
+    out = tmp_path / "out" / "p.toml"
+    assert cli_main(["calibrate", "--preset", "tiny", "--spec", str(spec), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "start.c_pc = 35 lies outside bounds.c_pc = [40, 500]" in err[0]
+    # missing DEM data: a repository root without data/dem/<preset>
+    monkeypatch.setattr(cal, "ROOT", tmp_path)
+    assert cli_main(["calibrate", "--preset", "tiny", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no DEM table for calibration test" in err[0]
+    assert not out.parent.exists()
