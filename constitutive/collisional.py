@@ -25,7 +25,6 @@ from constitutive import critical_state as cs
 from constitutive import kinetic as kin
 from constitutive.kinetic import (
     C_VISC,
-    F_all,
     KineticConsts,
     dg0_de,
     eta_star_over_G,
@@ -50,33 +49,36 @@ def _ec_kc(alpha: float, params: Params) -> tuple[float, KineticConsts]:
 
 
 def coeffs_kc(e: float, T: float, e_c: float, kc: KineticConsts):
-    """(p_col [Pa], eta [Pa s], kappa [Pa s], F4 [-], f_r [-]) at (e, T) (Eqs. 9-11):
+    """(p_col [Pa], eta [Pa s], kappa [Pa s], f_r [-]) at (e, T) (Eqs. 9-11):
     p_col = rho_p F1 T, eta = rho_p d F_shear T^(1/2) (shear viscosity, ERRATA B3),
-    kappa = rho_p d F_bulk T^(1/2) (bulk viscosity)."""
-    F1, Fs, Fb, F4, fr = F_all(e, T, e_c, kc)
-    rd_sT = kc.rho_p * kc.d * math.sqrt(T)
-    return kc.rho_p * F1 * T, rd_sT * Fs, rd_sT * Fb, F4, fr
+    kappa = rho_p d F_bulk T^(1/2) (bulk viscosity). Written with F_i T^(1/2) = phi_i soft f_r
+    so that T = 0 is finite in both branches."""
+    invG = inv_G(e, e_c, kc.e_m)
+    sT = math.sqrt(T)
+    fr = 1.0 if invG == 0.0 else sT / (sT + kc.soft * invG)  # ERRATA B2, B6
+    p1, ps, pb, _ = phi_all(1.0 / (1.0 + e), invG, kc)
+    w = kc.rho_p * kc.soft * fr  # rho_p F_i T^(1/2) / phi_i
+    return w * p1 * sT, w * kc.d * ps, w * kc.d * pb, fr
 
 
 def point_kc(e: float, T: float, Je_dot: float, e_c: float, g2: float, kc: KineticConsts):
     """Everything the collisional part needs at one point, in one pass (shared G, g0):
     (p_col [Pa], eta [Pa s], kappa [Pa s], Gamma_col [W/m^3], f_r [-]) (Eqs. 5, 8-11, as
-    `coeffs_kc` and `dissipation_kc`)."""
+    `coeffs_kc` and `dissipation_kc`); finite at T = 0."""
     invG = inv_G(e, e_c, kc.e_m)
     nu = 1.0 / (1.0 + e)
     sT = math.sqrt(T)
-    den = sT + kc.soft * invG
-    fac = kc.soft / den  # Eq. 11: F_i = phi_i fac
+    fr = 1.0 if invG == 0.0 else sT / (sT + kc.soft * invG)  # ERRATA B2, B6
+    w = kc.rho_p * kc.soft * fr  # Eq. 11: rho_p F_i T^(1/2) = w phi_i
     es = eta_star_over_G(nu, invG, kc)
-    rd_sT = kc.rho_p * kc.d * sT
     ell = kc.d * kc.d * g1_from(e, es, kc) * g2 * Je_dot  # L = max(d, ell/sqrt(T))
     inv_L = 1.0 / kc.d if ell <= kc.d * sT else sT / ell
     return (
-        kc.rho_p * nu * (kc.c1 + invG) * fac * T,  # Eq. 10
-        rd_sT * C_VISC * es * fac,  # Eq. 9, shear (ERRATA B3)
-        rd_sT * C_VISC * kc.A_g * nu * fac,  # Eq. 9, bulk (ERRATA B3)
-        kc.rho_p * kc.c4 * nu * fac * T * sT * inv_L,  # Eq. 5
-        sT / den,  # ERRATA B6
+        w * nu * (kc.c1 + invG) * sT,  # Eq. 10: rho_p F1 T
+        w * kc.d * C_VISC * es,  # Eq. 9, shear (ERRATA B3)
+        w * kc.d * C_VISC * kc.A_g * nu,  # Eq. 9, bulk (ERRATA B3)
+        w * kc.c4 * nu * T * inv_L,  # Eq. 5: rho_p F4 T^(3/2) / L
+        fr,
     )
 
 
@@ -86,19 +88,19 @@ def H_col(e: float, T: float, alpha: float, params: Params) -> np.ndarray:
     H_iiii = rho_p d (4/3 F_s + F_b) T^(1/2), H_iijj = rho_p d (-2/3 F_s + F_b) T^(1/2),
     H_ijij = H_ijji = rho_p d F_s T^(1/2) (i != j)."""
     ec, kc = _ec_kc(alpha, params)
-    _, eta, kappa, _, _ = coeffs_kc(e, T, ec, kc)
+    _, eta, kappa, _ = coeffs_kc(e, T, ec, kc)
     return 2.0 * eta * I4_SYM + (kappa - 2.0 * eta / 3.0) * IXI  # ERRATA B3
 
 
 def h_col(e: float, T: float, alpha: float, params: Params) -> np.ndarray:
     """h_col = rho_p F1 T I (Eq. 10) [Pa]."""
     ec, kc = _ec_kc(alpha, params)
-    return kc.rho_p * F_all(e, T, ec, kc)[0] * T * np.eye(3)
+    return coeffs_kc(e, T, ec, kc)[0] * np.eye(3)
 
 
 def stress_kc(D: np.ndarray, e: float, T: float, e_c: float, kc: KineticConsts) -> np.ndarray:
     """sigma_col = H_col : D + h_col (Eqs. 2, 9, 10) [Pa]; D strain rate (3x3, 1/s)."""
-    p, eta, kappa, _, _ = coeffs_kc(e, T, e_c, kc)
+    p, eta, kappa, _ = coeffs_kc(e, T, e_c, kc)
     trD = D[0, 0] + D[1, 1] + D[2, 2]
     s = (2.0 * eta) * D
     iso = (kappa - 2.0 * eta / 3.0) * trD + p
@@ -119,9 +121,13 @@ def collisional_stress(D: np.ndarray, e: float, T: float, alpha: float, params: 
 
 def dissipation_kc(e: float, T: float, Je_dot: float, e_c: float, g2: float, kc: KineticConsts) -> float:
     """Gamma_col = (rho_p / L) F4 T^(3/2) [W/m^3] (Eq. 5), L from `kinetic.correlation_length_kc`
-    (g2 = kinetic.g2_kc(e_c, M_cs(alpha), kc)). T >= 0."""
-    F4 = F_all(e, T, e_c, kc)[3]
-    return kc.rho_p * F4 * T * math.sqrt(T) * inv_correlation_length_kc(e, T, Je_dot, e_c, g2, kc)
+    (g2 = kinetic.g2_kc(e_c, M_cs(alpha), kc)). T >= 0 [m^2/s^2]."""
+    invG = inv_G(e, e_c, kc.e_m)
+    sT = math.sqrt(T)
+    fr = 1.0 if invG == 0.0 else sT / (sT + kc.soft * invG)
+    # rho_p F4 T^(3/2) = rho_p phi_4 soft f_r T (finite at T = 0)
+    w = kc.rho_p * kc.c4 / (1.0 + e) * kc.soft * fr * T
+    return w * inv_correlation_length_kc(e, T, Je_dot, e_c, g2, kc)
 
 
 def dissipation(e: float, T: float, Je_dot: float, alpha: float, params: Params) -> float:
@@ -160,6 +166,8 @@ def dEf_dT_kc(e: float, T: float, e_c: float, kc: KineticConsts) -> float:
     d(T f_r)/dT = s (2 s + 3 a) / (2 (s + a)^2), so dE_f/dT = (3/2) rho_p nu [1 + that]."""
     s = math.sqrt(T)
     a_ = kc.soft * inv_G(e, e_c, kc.e_m)
+    if a_ == 0.0:
+        return 3.0 * kc.rho_p / (1.0 + e)  # f_r = 1 (ERRATA B2)
     return 1.5 * kc.rho_p / (1.0 + e) * (1.0 + s * (2.0 * s + 3.0 * a_) / (2.0 * (s + a_) ** 2))
 
 
@@ -251,7 +259,7 @@ def steady_state(e: float, Je_dot: float, alpha: float, params: Params) -> tuple
     flow at (e, J_e-dot, alpha): I1_col = 3 rho_p F1 T, J_s,col = 2 eta J_e-dot."""
     ec, kc = _ec_kc(alpha, params)
     T = steady_temperature_kc(e, Je_dot, ec, kin.g2(alpha, params), kc)
-    p, eta, _, _, _ = coeffs_kc(e, T, ec, kc)
+    p, eta, _, _ = coeffs_kc(e, T, ec, kc)
     return T, 3.0 * p, 2.0 * eta * Je_dot
 
 

@@ -288,8 +288,11 @@ def f_r_kc(e: float, T: float, e_c: float, kc: KineticConsts) -> float:
     """Collision time over collision-plus-flight time, f_r = 1/(1 + X),
     X = (5/24)(sqrt(pi)/G) sqrt(E_p/(rho_p T)) (Appendix B; ERRATA B6, printed 1 + X);
     f_r = 1 for e <= e_c (1/G -> 0, ERRATA B2). Decreases to 0 in a dilute gas."""
+    invG = inv_G(e, e_c, kc.e_m)
+    if invG == 0.0:
+        return 1.0  # ERRATA B2
     sT = math.sqrt(T)
-    return sT / (sT + kc.soft * inv_G(e, e_c, kc.e_m))  # ERRATA B6
+    return sT / (sT + kc.soft * invG)  # ERRATA B6
 
 
 def F_coeffs(e: float, T: float, e_c: float, micro: Micro, col: Collisional):

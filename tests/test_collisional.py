@@ -121,10 +121,26 @@ def test_point_kernel_matches_parts():
     for e, T, J in [(0.68, 1e-4, 10.0), (0.70, 1e-2, 100.0), (1.0, 1e-6, 1.0)]:
         p, eta, kappa, gam, fr = col.point_kc(e, T, J, EC0, g2, KC)
         ref = col.coeffs_kc(e, T, EC0, KC)
-        np.testing.assert_allclose([p, eta, kappa, fr], [ref[0], ref[1], ref[2], ref[4]], rtol=1e-13)
+        np.testing.assert_allclose([p, eta, kappa, fr], ref, rtol=1e-13)
         assert gam == pytest.approx(col.dissipation(e, T, J, 0.0, P), rel=1e-13)
         L = kin.correlation_length(e, T, J, 0.0, P)
-        assert gam == pytest.approx(P.micro.rho_p * ref[3] * T**1.5 / L, rel=1e-13)  # Eq. 5
+        F4 = kin.F_all(e, T, EC0, KC)[3]
+        assert gam == pytest.approx(P.micro.rho_p * F4 * T**1.5 / L, rel=1e-13)  # Eq. 5
+        eta_F = P.micro.rho_p * P.micro.d * kin.F_all(e, T, EC0, KC)[1] * math.sqrt(T)
+        assert eta == pytest.approx(eta_F, rel=1e-13)
+
+
+def test_zero_temperature_is_finite():
+    """T = 0: no collisional pressure or dissipation; the dense-branch viscosity stays finite
+    (F_i ~ T^(-1/2) there), the rigid one vanishes; f_r = 1 (dense) or 0."""
+    g2 = kin.g2(0.0, P)
+    p, eta, kappa, gam, fr = col.point_kc(0.66, 0.0, 10.0, EC0, g2, KC)
+    assert p == 0.0 and gam == 0.0 and fr == 1.0 and eta > 0.0 and kappa > 0.0
+    assert eta == pytest.approx(col.coeffs_kc(0.66, 1e-12, EC0, KC)[1], rel=1e-12)
+    p, eta, kappa, gam, fr = col.point_kc(0.75, 0.0, 10.0, EC0, g2, KC)
+    assert p == eta == kappa == gam == fr == 0.0
+    assert col.dissipation_kc(0.66, 0.0, 10.0, EC0, g2, KC) == 0.0
+    assert col.dEf_dT_kc(0.66, 0.0, EC0, KC) == pytest.approx(3 * P.micro.rho_p / 1.66)
 
 
 def _isochoric_D(Je_dot, alpha):
