@@ -1,0 +1,198 @@
+"""What dem/Snakefile needs besides rules: run inputs and their hash, stamps, checkpoint
+validity, and the end-of-campaign status read from the job logs.
+
+A DEM run (a specimen or a test) is determined by its definition in campaign.toml (tags
+excluded), the preset, the DEM numerics, the micro parameters and the content of
+dem/yade_scripts/*.py. Their hash is written to a stamp file (rewritten only when it changes,
+so its mtime drives Snakemake) and recorded in every finalized table (so a committed table
+stays final on a fresh clone).
+"""
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+import re
+import shutil
+import time
+from pathlib import Path
+
+from pipeline.campaign import Campaign, Cooling, Heating
+from pipeline.errors import UserError
+
+ROOT = Path(__file__).resolve().parent.parent
+SCRIPTS_DIR = ROOT / "dem" / "yade_scripts"
+FAILED = "phasebench-dem: FAILED"  # the line a failed job's log ends with (dem/Snakefile appends it)
+PROGRESS = "PHASEBENCH "           # progress lines of the YADE scripts
+
+
+def scripts_hash(directory: str | os.PathLike = SCRIPTS_DIR) -> str:
+    """Content hash (sha256, hex) of every *.py in `directory`: names and bytes, sorted by name."""
+    h = hashlib.sha256()
+    for path in sorted(Path(directory).glob("*.py")):
+        h.update(path.name.encode() + b"\0" + path.read_bytes() + b"\0")
+    return h.hexdigest()
+
+
+def _definition(obj) -> dict:
+    """A test or specimen as plain data, without `groups` (tags that change no run)."""
+    d = dataclasses.asdict(obj)
+    d.pop("groups", None)
+    if isinstance(obj, (Heating, Cooling)):
+        d["kind"] = obj.kind
+    if isinstance(obj, Cooling):
+        d["source"].pop("groups", None)
+    return d
+
+
+def run_inputs(campaign: Campaign, preset: str, *, test: str | None = None, specimen: str | None = None,
+               scripts: str | None = None) -> dict:
+    """Everything that determines one DEM run (give test= or specimen=), as plain data.
+
+    scripts: the scripts_hash() to record (computed if None).
+    """
+    if (test is None) == (specimen is None):
+        raise ValueError("give exactly one of test= and specimen=")
+    if test is not None:
+        what = {"test": _definition(campaign.test(test))}
+    else:
+        if specimen not in campaign.specimens:
+            raise UserError(f"unknown specimen {specimen!r} in {campaign.path}; known: {', '.join(campaign.specimens)}")
+        what = {"specimen": _definition(campaign.specimens[specimen])}
+    return dict(what, preset=dataclasses.asdict(campaign.preset(preset)), micro=dataclasses.asdict(campaign.micro),
+                dem=dataclasses.asdict(campaign.dem), scripts_sha256=scripts if scripts is not None else scripts_hash())
+
+
+def inputs_hash(inputs: dict) -> str:
+    """sha256 (hex) of the canonical JSON of run_inputs(...)."""
+    return hashlib.sha256(json.dumps(inputs, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
+
+
+def write_stamp(path: str | os.PathLike, inputs: dict) -> str:
+    """Write {inputs_hash, inputs} to `path` unless it already holds exactly that; return the hash.
+
+    Unchanged content keeps the file's mtime: Snakemake then sees nothing new.
+    """
+    path = Path(path)
+    digest = inputs_hash(inputs)
+    text = json.dumps({"inputs_hash": digest, "inputs": inputs}, indent=1, sort_keys=True) + "\n"
+    if not path.exists() or path.read_text() != text:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{path.name}.tmp")
+        tmp.write_text(text)
+        os.replace(tmp, path)
+    return digest
+
+
+def table_is_current(out_csv: str | os.PathLike, digest: str) -> bool:
+    """True if out_csv and its JSON exist and the JSON's inputs_hash equals `digest`."""
+    out_csv = Path(out_csv)
+    meta = out_csv.with_suffix(".json")
+    if not (out_csv.exists() and meta.exists()):
+        return False
+    try:
+        return json.loads(meta.read_text()).get("inputs_hash") == digest
+    except (OSError, json.JSONDecodeError):
+        return False
+
+
+def mark_stale(marker: str | os.PathLike, out_csv: str | os.PathLike, digest: str) -> bool:
+    """Make `marker` newer than out_csv if out_csv exists with another inputs_hash; True then.
+
+    Snakemake compares mtimes only: a stale table newer than its stamp (pulled from git, say)
+    would pass for up to date. The marker, an input of the table's rule, forces the rebuild.
+    A marker no longer needed is removed.
+    """
+    marker, out_csv = Path(marker), Path(out_csv)
+    if not out_csv.exists() or table_is_current(out_csv, digest):
+        marker.unlink(missing_ok=True)
+        return False
+    t_table = max(out_csv.stat().st_mtime, out_csv.with_suffix(".json").stat().st_mtime
+                  if out_csv.with_suffix(".json").exists() else 0.0)
+    if not marker.exists() or marker.stat().st_mtime <= t_table:
+        marker.parent.mkdir(parents=True, exist_ok=True)
+        marker.write_text(f"{out_csv} was made with other inputs than {digest}\n")
+        t = max(time.time(), t_table + 1.0)
+        os.utime(marker, (t, t))
+    return True
+
+
+def discard_stale_checkpoints(run_dir: str | os.PathLike, stamp: str | os.PathLike) -> bool:
+    """Before a stage runs: remove run_dir/checkpoints/ if they were made with other inputs.
+
+    run_dir/inputs.json records the stamp the checkpoints belong to; it is replaced by the
+    current one. Returns True if checkpoints were discarded.
+    """
+    run_dir = Path(run_dir)
+    record, current = run_dir / "inputs.json", Path(stamp).read_text()
+    stale = record.exists() and record.read_text() != current
+    if stale:
+        shutil.rmtree(run_dir / "checkpoints", ignore_errors=True)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    record.write_text(current)
+    return stale
+
+
+def log_status(path: str | os.PathLike) -> tuple[str | None, str]:
+    """(state, detail) of one job log: ("FAILED", exit and last error line), ("ran", last
+    progress or output line), or (None, "") if there is no log."""
+    p = Path(path)
+    if not p.exists():
+        return None, ""
+    lines = [line.rstrip() for line in p.read_text(errors="replace").splitlines() if line.strip()]
+    if lines and lines[-1].startswith(FAILED):
+        body = lines[:-1]
+        errors = [line for line in body if re.search(r"error|exception|killed|traceback", line, re.I)]
+        why = (errors or body or [""])[-1].strip()
+        return "FAILED", f"{lines[-1][len(FAILED):].strip()} {why[:200]}".strip()
+    progress = [line for line in lines if line.startswith(PROGRESS)]
+    return "ran", (progress or lines or [""])[-1][:200]
+
+
+def campaign_status(campaign: Campaign, preset: str, work: str | os.PathLike, data: str | os.PathLike,
+                    scripts: str | None = None) -> list[tuple[str, str, str]]:
+    """(name, state, detail) per specimen and test of a preset: done, FAILED (why),
+    incomplete (killed: last progress line), or not run (what it waits for).
+
+    work, data: work/dem/P and data/dem/P; logs in work/logs/ named as in dem/Snakefile.
+    """
+    work, data = Path(work), Path(data)
+    logs = work / "logs"
+    scripts = scripts if scripts is not None else scripts_hash()
+    out = []
+    specimens = sorted({t.specimen.name for t in campaign.tests.values() if isinstance(t, Heating)})
+    for s in specimens:
+        if all((work / "specimens" / f"{s}.{x}").exists() for x in ("yade.gz", "spherepack.txt", "json")):
+            out.append((f"specimen {s}", "done", ""))
+            continue
+        state, detail = log_status(logs / f"specimen_{s}.log")
+        out.append((f"specimen {s}", {"ran": "incomplete (killed or interrupted)"}.get(state, state or "not run"), detail))
+    for name, test in campaign.tests.items():
+        digest = inputs_hash(run_inputs(campaign, preset, test=name, scripts=scripts))
+        if table_is_current(data / f"{name}.csv", digest):
+            out.append((name, "done", ""))
+            continue
+        stage, detail = log_status(logs / f"stage_{name}.log")
+        fin, fin_detail = log_status(logs / f"finalize_{name}.log")
+        if fin == "FAILED":
+            out.append((name, "FAILED (post-processing)", fin_detail))
+        elif stage == "FAILED":
+            out.append((name, "FAILED", detail))
+        elif stage == "ran" and not (work / "runs" / name / "end.yade.gz").exists():
+            out.append((name, "incomplete (killed or interrupted)", detail))
+        else:
+            needs = test.source.name if isinstance(test, Cooling) else f"specimen {test.specimen.name}"
+            out.append((name, "not run", f"waits for {needs}"))
+    return out
+
+
+def summary_text(campaign: Campaign, preset: str, work, data, scripts: str | None = None) -> str:
+    """The campaign_status table as text, headed by a one-line verdict."""
+    rows = campaign_status(campaign, preset, work, data, scripts)
+    bad = [r for r in rows if r[1] != "done"]
+    head = (f"DEM campaign, preset {preset}: "
+            + ("complete" if not bad else f"{len(bad)} of {len(rows)} not done "
+               f"({sum('FAILED' in r[1] for r in rows)} failed)")
+            + f"; logs in {Path(work) / 'logs'}/")
+    return "\n".join([head] + [f"  {n:22s} {s:34s} {d}".rstrip() for n, s, d in rows]) + "\n"

@@ -1,0 +1,349 @@
+"""Raw DEM series -> tidy reference tables; steady-state detection; steady and phase tables.
+
+- `finalize(run_dir, out_csv)`: the raw series of one YADE run (work/dem/P/runs/TEST/raw.csv +
+  meta.json, already in the DESIGN schema, compression positive) -> data/dem/P/TEST.csv + .json,
+  rows of an overlapping restart dropped, decimated for storage (first and last rows and the
+  ramp kept), raw metadata merged with provenance, post-processing settings and the hash of
+  the run's inputs (pipeline.dem_engine: what dem/Snakefile compares to decide whether a
+  committed table is current).
+- `detect_steady(columns)`: a windowed test on J_s, e and T (criterion in SteadyCriterion).
+- `steady_points(...)` / `phase_series(...)`: the steady table of a preset (Fig. 1) and the
+  series E_el/E_kf against Z (the phase diagram, Fig. 2).
+"""
+from __future__ import annotations
+
+import csv
+import dataclasses
+import io
+import json
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from pipeline.campaign import Campaign, Heating, load_campaign
+from pipeline.dem_engine import inputs_hash, run_inputs
+from pipeline.errors import UserError
+from pipeline.tables import COLUMNS, DEM_COLUMNS, _atomic_write, provenance, read_table, write_table
+
+MAX_ROWS = 3000          # rows kept per stored table
+MAX_BYTES = 5_000_000    # hard limit on a stored CSV [bytes]
+PHASE_ROWS = 1000        # rows per test in the phase-diagram series
+
+
+# ---------------------------------------------------------------------------------------------
+# Raw series -> stored table
+
+def last_pass(t: np.ndarray) -> np.ndarray:
+    """Rows to keep after a restart from a checkpoint: those earlier than every later row.
+
+    A resumed run appends rows from its checkpoint on, re-covering times already written by
+    the killed attempt; the later rows supersede. Returns a boolean mask.
+    """
+    t = np.asarray(t, dtype=float)
+    later_min = np.append(np.minimum.accumulate(t[::-1])[::-1][1:], np.inf)  # min(t[i+1:])
+    return t < later_min
+
+
+def decimation_mask(n: int, protected: np.ndarray, max_rows: int) -> tuple[np.ndarray, int]:
+    """Keep every k-th row (k as small as fits in max_rows), all `protected` rows, first and last.
+
+    Decimation, not averaging: each kept row is a real output instant, its columns mutually
+    consistent. Returns (mask, k).
+    """
+    keep = protected.copy()
+    keep[0] = keep[-1] = True
+    free = max_rows - int(keep.sum())
+    rest = np.flatnonzero(~keep)
+    if free <= 0:
+        raise ValueError(f"{int(keep.sum())} protected rows exceed max_rows = {max_rows}")
+    k = max(1, math.ceil(len(rest) / free))
+    keep[rest[::k]] = True
+    return keep, k
+
+
+def _row_bytes(columns: dict, names: list[str]) -> float:
+    """Mean CSV bytes per row as write_table formats it (repr of floats), from a sample."""
+    n = len(columns[names[0]])
+    idx = np.unique(np.linspace(0, n - 1, min(n, 200)).astype(int))
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    for i in idx:
+        w.writerow([repr(float(columns[c][i])) for c in names])
+    return len(buf.getvalue()) / len(idx)
+
+
+def finalize(run_dir: str | os.PathLike, out_csv: str | os.PathLike, *, test: str | None = None,
+             preset: str | None = None, campaign: Campaign | str | os.PathLike | None = None,
+             max_rows: int = MAX_ROWS, max_bytes: int = MAX_BYTES) -> dict:
+    """run_dir/raw.csv + run_dir/meta.json -> out_csv (+ .json beside it). Returns the metadata.
+
+    test and preset default to the raw metadata's "test" and "preset". The stored table keeps
+    every schema and extra column of the raw series; rows are decimated to at most max_rows
+    (and fewer if needed to stay under max_bytes), first and last rows and the ramp (t <= t1)
+    always kept. Nothing is written if the raw series is incomplete.
+    """
+    run_dir, out_csv = Path(run_dir), Path(out_csv)
+    raw_csv, raw_meta_path = run_dir / "raw.csv", run_dir / "meta.json"
+    for p in (raw_csv, raw_meta_path):
+        if not p.exists():
+            raise UserError(f"{p}: no such file (the YADE stage has not finished)")
+    columns, _ = read_table(raw_csv)
+    raw_meta = json.loads(raw_meta_path.read_text())
+    missing = [c for c in COLUMNS + DEM_COLUMNS if c not in columns]
+    if missing:
+        raise UserError(f"{raw_csv}: missing column(s) {', '.join(missing)} of the DEM schema")
+    test = test or raw_meta.get("test")
+    preset = preset or raw_meta.get("preset")
+    if not test or not preset:
+        raise UserError(f"{raw_meta_path}: no 'test'/'preset' recorded; pass test= and preset=")
+    if not isinstance(campaign, Campaign):
+        campaign = load_campaign(campaign)
+    definition = campaign.test(test)
+    n_raw = len(columns["t"])
+    if n_raw < 2:
+        raise UserError(f"{raw_csv}: {n_raw} row(s); a run has at least its first and last output")
+
+    once = last_pass(columns["t"])
+    columns = {k: v[once] for k, v in columns.items()}
+    t1 = definition.t1  # end of the Eq. 37 ramp (heating) or of the Eq. 38 arrest (cooling) [s]
+    names = list(columns)
+    budget = int(0.95 * max_bytes / _row_bytes(columns, names)) - 1
+    keep, stride = decimation_mask(len(columns["t"]), columns["t"] <= t1, min(max_rows, budget))
+    table = {k: v[keep] for k, v in columns.items()}
+
+    inputs = run_inputs(campaign, preset, test=test)
+    meta = dict(raw_meta)
+    meta.update(
+        test=test, preset=preset,
+        inputs=inputs, inputs_hash=inputs_hash(inputs),
+        postprocess={
+            "method": "decimation (every k-th output row; no averaging), first/last rows and t <= t1 kept",
+            "stride": stride, "rows_raw": n_raw, "rows_overlap_dropped": int(n_raw - once.sum()),
+            "rows_kept": int(keep.sum()), "t1": t1, "max_rows": max_rows, "max_bytes": max_bytes,
+            "provenance": provenance(),
+        },
+    )
+    write_table(out_csv, table, meta)
+    size = out_csv.stat().st_size
+    if size >= max_bytes:  # the budget above makes this a bug, not a user error
+        raise RuntimeError(f"{out_csv}: {size} bytes >= {max_bytes}")
+    return meta
+
+
+# ---------------------------------------------------------------------------------------------
+# Steady state
+
+@dataclass(frozen=True)
+class SteadyCriterion:
+    """When a heating test is steady (stated criterion, applied to J_s, e and T).
+
+    Over a trailing window of J_e (at least window_Je [-] wide, min_rows rows), fit each
+    quantity q linearly in J_e: q ~ a + b J_e. The window is steady when, for every q,
+      trend   |b| * (window width)   <= trend_tol[q]   * scale(q)
+      scatter std(q - fit)           <= scatter_tol[q] * scale(q)
+    with scale = |mean q| for J_s and T (relative) and 1 for e (absolute, void ratio).
+    The steady window is the longest trailing window [J_e_start, J_e_end] that passes, its
+    start moved back from J_e_end - window_Je in steps of step_Je. Tolerances are dimensionless.
+    """
+
+    window_Je: float = 0.2
+    step_Je: float = 0.05
+    min_rows: int = 20
+    trend_J_s: float = 0.05
+    trend_e: float = 0.005
+    trend_T: float = 0.15
+    scatter_J_s: float = 0.15
+    scatter_e: float = 0.005
+    scatter_T: float = 0.5
+
+    def __post_init__(self):
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"SteadyCriterion.{f.name} = {v!r} must be a positive number")
+        if self.step_Je > self.window_Je:
+            raise ValueError("SteadyCriterion.step_Je must not exceed window_Je")
+
+    def tolerances(self, q: str) -> tuple[float, float, bool]:
+        """(trend tolerance, scatter tolerance, relative?) for quantity q."""
+        return getattr(self, f"trend_{q}"), getattr(self, f"scatter_{q}"), q != "e"
+
+
+STEADY_QUANTITIES = ("J_s", "e", "T")
+
+
+@dataclass(frozen=True)
+class SteadyResult:
+    """Outcome of detect_steady: steady or not, the window [Je_start, Je_end] (the last
+    window_Je if not steady), rows in it, means over it, and per quantity the measured
+    trend and scatter in units of its tolerance scale (compare with the criterion)."""
+
+    steady: bool
+    Je_start: float
+    Je_end: float
+    rows: int
+    means: dict
+    trend: dict
+    scatter: dict
+
+
+def _window_stats(Je: np.ndarray, cols: dict, crit: SteadyCriterion) -> tuple[bool, dict, dict]:
+    """Trend and scatter of each steady quantity over one window (rows given)."""
+    ok, trend, scatter = True, {}, {}
+    width = Je[-1] - Je[0]
+    for q in STEADY_QUANTITIES:
+        y = cols[q]
+        b, a = np.polyfit(Je, y, 1)
+        tt, st, relative = crit.tolerances(q)
+        scale = abs(float(np.mean(y))) if relative else 1.0
+        scale = scale if scale > 0 else np.inf
+        trend[q] = abs(b) * width / scale
+        scatter[q] = float(np.std(y - (a + b * Je))) / scale
+        ok = ok and trend[q] <= tt and scatter[q] <= st
+    return ok, trend, scatter
+
+
+def detect_steady(columns: dict, criterion: SteadyCriterion = SteadyCriterion()) -> SteadyResult:
+    """Apply `criterion` to a heating series (arrays J_e, J_s, e, T, ...; J_e non-decreasing).
+
+    A series spanning less than one window, or with fewer than min_rows rows in it, is not
+    steady; its means are then taken over the whole series (or the last window).
+    """
+    Je = np.asarray(columns["J_e"], dtype=float)
+    cols = {q: np.asarray(columns[q], dtype=float) for q in STEADY_QUANTITIES}
+    n_starts = int(np.floor((Je[-1] - Je[0] - criterion.window_Je) / criterion.step_Je + 1e-9)) + 1
+    starts = Je[-1] - criterion.window_Je - criterion.step_Je * np.arange(max(n_starts, 0))
+    last = best = None
+    for start in starts:
+        sel = Je >= start - 1e-12
+        if sel.sum() < criterion.min_rows:
+            break
+        ok, trend, scatter = _window_stats(Je[sel], {q: v[sel] for q, v in cols.items()}, criterion)
+        last = last or (sel, trend, scatter)
+        if not ok:
+            break
+        best = (sel, trend, scatter)
+    if last is None:  # shorter than one window (or too few rows in it): whole series, not steady
+        sel = np.ones(len(Je), dtype=bool)
+        _, trend, scatter = _window_stats(Je, cols, criterion) if len(Je) > 2 else (False, {}, {})
+        last = (sel, trend, scatter)
+    sel, trend, scatter = best or last
+    means = {k: float(np.mean(np.asarray(v, dtype=float)[sel])) for k, v in columns.items()}
+    return SteadyResult(steady=best is not None, Je_start=float(Je[sel][0]), Je_end=float(Je[-1]),
+                        rows=int(sel.sum()), means=means, trend=trend, scatter=scatter)
+
+
+# ---------------------------------------------------------------------------------------------
+# Tables of a preset: steady points (Fig. 1) and the phase-diagram series (Fig. 2)
+
+def inertial_number(Je_dot, I1, micro) -> np.ndarray:
+    """I = J_e-dot d sqrt(rho_p / p), p = I1 / 3 (DESIGN conventions; Section 2, after Jop et al.)."""
+    return np.asarray(Je_dot) * micro.d * np.sqrt(micro.rho_p / (np.asarray(I1) / 3.0))
+
+
+STEADY_COLUMNS = (
+    "test", "control", "lode_deg", "I1_target", "Je_dot_target", "steady", "Je_start", "Je_end", "rows",
+    "I", "e", "eta", "T", "Z", "E_el_over_E_kf", "I1", "Je_dot", "alpha_sigma", "J_s", "E_el", "E_kf",
+)
+
+
+def steady_point(test, columns: dict, micro, criterion: SteadyCriterion = SteadyCriterion()) -> tuple[dict, SteadyResult]:
+    """One row of the steady table for a heating test, and the detection behind it.
+
+    I is the window mean of the per-row inertial number; E_el/E_kf the ratio of the window
+    means (robust where E_kf fluctuates).
+    """
+    r = detect_steady(columns, criterion)
+    sel = np.asarray(columns["J_e"]) >= r.Je_start
+    m = r.means
+    row = {
+        "test": test.name, "control": test.control, "lode_deg": test.lode_deg, "I1_target": test.I1,
+        "Je_dot_target": test.Je_dot_f, "steady": int(r.steady), "Je_start": r.Je_start, "Je_end": r.Je_end,
+        "rows": r.rows,
+        "I": float(np.mean(inertial_number(np.asarray(columns["Je_dot"])[sel], np.asarray(columns["I1"])[sel], micro))),
+        "E_el_over_E_kf": m["E_el"] / m["E_kf"] if m["E_kf"] > 0 else math.inf,
+    }
+    row.update({k: m[k] for k in ("e", "eta", "T", "Z", "I1", "Je_dot", "alpha_sigma", "J_s", "E_el", "E_kf")})
+    return row, r
+
+
+PHASE_COLUMNS = ("test", "kind", "control", "t", "J_e", "Z", "E_el_over_E_kf", "e", "T")
+
+
+def phase_rows(test, columns: dict, max_rows: int = PHASE_ROWS) -> list[dict]:
+    """The E_el/E_kf-Z path of one test (Fig. 2), decimated to max_rows (first and last kept)."""
+    n = len(columns["t"])
+    keep, _ = decimation_mask(n, np.zeros(n, dtype=bool), max_rows)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = np.asarray(columns["E_el"]) / np.asarray(columns["E_kf"])
+    return [{"test": test.name, "kind": test.kind, "control": test.control, "t": columns["t"][i],
+             "J_e": columns["J_e"][i], "Z": columns["Z"][i], "E_el_over_E_kf": ratio[i],
+             "e": columns["e"][i], "T": columns["T"][i]} for i in np.flatnonzero(keep)]
+
+
+def write_records(path: str | os.PathLike, names, rows: list[dict], meta: dict) -> None:
+    """A CSV with text and number columns (+ JSON beside it), each written atomically."""
+    path = Path(path)
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(names)
+    for r in rows:
+        w.writerow([v if isinstance(v, str) else repr(float(v)) for v in (r[c] for c in names)])
+    meta = dict(meta, columns=list(names), rows=len(rows))
+    _atomic_write(path.with_suffix(".json"), json.dumps(meta, indent=2, sort_keys=True, default=str) + "\n")
+    _atomic_write(path, buf.getvalue())
+
+
+TEXT_COLUMNS = ("test", "kind", "control")
+
+
+def read_records(path: str | os.PathLike) -> tuple[dict[str, np.ndarray], dict]:
+    """Read a write_records table: text columns as str arrays, the others as float arrays."""
+    path = Path(path)
+    if not path.exists():
+        raise UserError(f"{path}: no such table")
+    with open(path, newline="") as fh:
+        rows = list(csv.reader(fh))
+    names, body = rows[0], rows[1:]
+    cols = {n: np.array([r[i] for r in body], dtype=str if n in TEXT_COLUMNS else float) for i, n in enumerate(names)}
+    meta_path = path.with_suffix(".json")
+    return cols, (json.loads(meta_path.read_text()) if meta_path.exists() else {})
+
+
+def preset_tables(data_dir: str | os.PathLike, preset: str, *, campaign: Campaign | str | os.PathLike | None = None,
+                  criterion: SteadyCriterion = SteadyCriterion()) -> dict:
+    """data/dem/P/TEST.csv of every campaign test -> data/dem/P/steady.csv and phase_diagram.csv.
+
+    Steady points for heating tests (drained and constant volume), phase paths for every
+    test. Tests whose table is missing are listed in the metadata, not guessed. Returns the
+    steady metadata.
+    """
+    data_dir = Path(data_dir)
+    if not isinstance(campaign, Campaign):
+        campaign = load_campaign(campaign)
+    steady, phase, details, missing = [], [], {}, []
+    for test in campaign.tests.values():
+        path = data_dir / f"{test.name}.csv"
+        if not path.exists():
+            missing.append(test.name)
+            continue
+        columns, _ = read_table(path)
+        phase.extend(phase_rows(test, columns))
+        if isinstance(test, Heating):
+            row, r = steady_point(test, columns, campaign.micro, criterion)
+            steady.append(row)
+            details[test.name] = {"steady": r.steady, "trend": r.trend, "scatter": r.scatter}
+    common = {"preset": preset, "campaign": str(campaign.path), "missing_tests": missing,
+              "provenance": provenance()}
+    meta = dict(common, criterion=dataclasses.asdict(criterion), criterion_text=SteadyCriterion.__doc__,
+                detection=details,
+                units={"I1": "Pa", "I1_target": "Pa", "J_s": "Pa", "T": "m^2/s^2", "E_el": "J/m^3",
+                       "E_kf": "J/m^3", "Je_dot": "1/s", "Je_dot_target": "1/s", "lode_deg": "deg",
+                       "alpha_sigma": "deg"})
+    write_records(data_dir / "steady.csv", STEADY_COLUMNS, steady, meta)
+    write_records(data_dir / "phase_diagram.csv", PHASE_COLUMNS, phase,
+                  dict(common, decimation=f"every k-th row of each stored table, at most {PHASE_ROWS} per test"))
+    return meta
