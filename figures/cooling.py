@@ -70,7 +70,8 @@ def fig15(inp) -> Drawn:
     return _cooling_grid(
         inp, FROM_100, ("J_s", "e"), "fig15_cooling_100", "Fig. 15: cooling from 100/s",
         "Cooling from the steady state of H_0-100_2 at two decelerations (1e6 and 1e4 s^-2, Eq. 38), then rest: "
-        "(A, B) J_s and (C, D) e against the deviatoric strain accumulated since cooling began. The paper "
+        "(A, B) J_s and (C, D) e against the deviatoric strain accumulated since cooling began (the vertical "
+        "segment at the end of a curve is the rest phase, where J_e no longer moves). The paper "
         "expects most of the stress drop at the end of cooling and little change of volume.")
 
 

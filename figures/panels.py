@@ -36,7 +36,7 @@ def curves(ax, inp, names, quantity: str, *, sources=("dem", "cal", "paper"), re
     nothing at all gets a visible 'no data' mark.
     """
     label, fn, kpa = QUANTITIES[quantity]
-    missing, drawn = [], 0
+    missing, drawn, lo, hi = [], 0, np.inf, 0.0
     for name in names:
         for src in sources:
             table = inp.dem(name) if src == "dem" else inp.model(name, src)
@@ -53,10 +53,14 @@ def curves(ax, inp, names, quantity: str, *, sources=("dem", "cal", "paper"), re
             x, y = x[keep], y[keep]
             ax.plot(x, y, color=style.colour(name), **style.line(src))
             drawn += 1
+            pos = y[np.isfinite(y) & (y > 0)]
+            if pos.size:
+                lo, hi = min(lo, pos.min()), max(hi, pos.max())
     if drawn == 0:
         style.no_data(ax, ", ".join(missing) or quantity)
     if logx:
         ax.set_xscale("log")
+    logy = logy and hi > 10.0 * lo  # a log axis only where the values span a decade or more
     if logy:
         ax.set_yscale("log")
     ax.set_xlabel((DJE_LABEL if relative else JE_LABEL) + (" (log)" if logx else ""))

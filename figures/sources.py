@@ -18,11 +18,13 @@ from tqdm import tqdm
 from constitutive.params import Params, load_params
 from pipeline.campaign import Campaign, Cooling, Heating
 from pipeline.errors import UserError
+from pipeline.postprocess import read_records
 from pipeline.tables import ROOT, read_table
 
 DEM_ROOT = ROOT / "data" / "dem"
 CAL_ROOT = ROOT / "data" / "calibration"
-STEADY_FILE = "steady.csv"
+STEADY_FILE = "steady.csv"  # pipeline.postprocess.preset_tables writes both
+PHASE_FILE = "phase_diagram.csv"
 
 Runner = Callable[[Heating | Cooling, Params], dict]
 
@@ -31,8 +33,7 @@ def default_runner(test, params: Params) -> dict:
     """One model run of `test` with `params` through the project's model driver."""
     from pipeline import model_run  # the model side is imported only when a run is needed
 
-    columns, _meta = model_run.run_test(test, params)
-    return columns
+    return model_run.run_test(test, params)
 
 
 def file_digest(paths) -> str:
@@ -57,6 +58,7 @@ class Inputs:
     dem_tables: dict[str, dict]
     dem_meta: dict[str, dict]
     steady: dict | None
+    phase: dict | None
     missing: list[str]
     runner: Runner = default_runner
     _runs: dict = field(default_factory=dict, repr=False)
@@ -87,8 +89,7 @@ class Inputs:
         """Digest of the DEM tables, their metadata, the steady table and the calibration."""
         files = [p for n in self.dem_tables for p in (self.dem_dir / f"{n}.csv", self.dem_dir / f"{n}.json")
                  if p.exists()]
-        if (self.dem_dir / STEADY_FILE).exists():
-            files.append(self.dem_dir / STEADY_FILE)
+        files += [self.dem_dir / f for f in (STEADY_FILE, PHASE_FILE) if (self.dem_dir / f).exists()]
         files.append(self.calibration)
         return file_digest(files)
 
@@ -116,14 +117,8 @@ def load_inputs(campaign: Campaign, preset: str, dem_dir=None, calibration=None,
         raise UserError(f"no DEM tables for preset {preset!r} in {dem_dir}: run `make dem PRESET={preset}` first")
     if not calibration.exists():
         raise UserError(f"{calibration}: no calibration for preset {preset!r}: run `make calibrate PRESET={preset}` first")
-    steady_path = dem_dir / STEADY_FILE
-    steady = read_steady(steady_path) if steady_path.exists() else None
+    steady, phase = (read_records(dem_dir / f)[0] if (dem_dir / f).exists() else None
+                     for f in (STEADY_FILE, PHASE_FILE))
     params = {"cal": load_params(calibration), "paper": Params()}
     return Inputs(campaign=campaign, preset=preset, dem_dir=dem_dir, calibration=calibration, params=params,
-                  dem_tables=tables, dem_meta=metas, steady=steady, missing=missing, runner=runner)
-
-
-def read_steady(path: Path) -> dict:
-    """The steady table of the post-processing (one row per DEM test)."""
-    columns, _meta = read_table(path)
-    return columns
+                  dem_tables=tables, dem_meta=metas, steady=steady, phase=phase, missing=missing, runner=runner)

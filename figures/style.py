@@ -121,10 +121,13 @@ def test_handles(names, labels=None) -> list:
     return [Line2D([], [], color=colour(n), lw=3, label=labels.get(n, n)) for n in names]
 
 
+MAX_LEGEND_COLS = 5
+
+
 def figure_legend(fig, *rows) -> None:
     """One legend for the whole figure below the panels, one row per list of handles
-    (e.g. the tests' colours, then the sources' line styles)."""
-    rows = [list(r) for r in rows if r]
+    (e.g. the tests' colours, then the sources' line styles); long rows are wrapped."""
+    rows = [list(r[k:k + MAX_LEGEND_COLS]) for r in rows if r for k in range(0, len(r), MAX_LEGEND_COLS)]
     ncol = max(len(r) for r in rows)
     blank = Line2D([], [], color="none", label=" ")
     # matplotlib fills a legend column by column: interleave the rows

@@ -62,6 +62,10 @@ def build_parser() -> argparse.ArgumentParser:
     fig = sub.add_parser("figures", help="every figure and figures/REPORT.md")
     fig.add_argument("--preset", required=True)
     fig.add_argument("--out", default=None)
+    # -- figures options (helper "figures", issue 6) --
+    fig.add_argument("--data", default=None, help="DEM tables of the preset (default: data/dem/PRESET)")
+    fig.add_argument("--calibration", default=None, help="calibrated parameters (default: data/calibration/PRESET.toml)")
+    # -- end figures options --
     return p
 
 
