@@ -21,7 +21,9 @@ FROM_10 = ("C_10-0_6", "C_10-0_9")
 EXTRA_DECEL = 1.0e5
 #: Fig. 19 sweep: initial strain rates [1/s] and arrest times t1 [s] (Eq. 38: decel = Je_dot_h / t1)
 SWEEP_RATES = (10.0, 30.0, 100.0, 300.0)
-SWEEP_T1 = (1e-4, 3e-4, 1e-3, 3e-3, 1e-2, 3e-2, 1e-1)
+SWEEP_T1 = (1e-5, 1e-4, 3e-4, 1e-3, 3e-3, 1e-2, 1e-1)
+QUICK_RATES = (10.0, 100.0)  # --quick: the sweep reduced to the campaign's own rates
+QUICK_T1 = (1e-4, 1e-2)
 #: Fig. 19: compression and extension, each from the campaign's 10/s heating test at that angle
 SWEEP_BASES = ("H_0-10_1", "H_0-10_5")
 
@@ -170,14 +172,20 @@ def sweep_heating(inp, base: str, rate: float) -> Heating:
     return dataclasses.replace(h, name=f"F_H_{rate:g}_{h.lode_deg:g}deg", groups=("figures",))
 
 
+def sweep_axes(inp) -> tuple[tuple, tuple]:
+    """(initial rates, arrest times) of the Fig. 19 sweep."""
+    return (QUICK_RATES, QUICK_T1) if inp.quick else (SWEEP_RATES, SWEEP_T1)
+
+
 def sweep_tests(inp) -> dict:
     """Fig. 19 grid: {(base, rate, t1): Cooling}."""
     ref = next(t for t in inp.campaign.tests.values() if isinstance(t, Cooling))
+    rates, t1s = sweep_axes(inp)
     out = {}
     for base in SWEEP_BASES:
-        for rate in SWEEP_RATES:
+        for rate in rates:
             h = sweep_heating(inp, base, rate)
-            for t1 in SWEEP_T1:
+            for t1 in t1s:
                 out[(base, rate, t1)] = Cooling(name=f"F_C_{h.name}_{t1:.0e}s", source=h, decel=rate / t1,
                                                 rest_time=ref.rest_time, groups=("figures",))
     return out
@@ -188,16 +196,17 @@ def fig19(inp) -> Drawn:
     fig, axes = style.figure(1, 2, height=3.8)
     gamma = inp.params["cal"].quasi_static.gamma
     grid = sweep_tests(inp)
+    rates, t1s = sweep_axes(inp)
     cmap = style.plt.get_cmap("viridis")
-    rate_col = {r: cmap(k / max(1, len(SWEEP_RATES) - 1) * 0.9) for k, r in enumerate(SWEEP_RATES)}
+    rate_col = {r: cmap(k / max(1, len(rates) - 1) * 0.9) for k, r in enumerate(rates)}
     facts = {}
     for ax, base in zip(axes, SWEEP_BASES):
         lode = inp.test(base).lode_deg
         mcs = M_cs(math.radians(lode), gamma)
-        for rate in SWEEP_RATES:
-            ratio = [at_rest(inp.model(grid[(base, rate, t1)], "cal"))["eta"] / mcs for t1 in SWEEP_T1]
+        for rate in rates:
+            ratio = [at_rest(inp.model(grid[(base, rate, t1)], "cal"))["eta"] / mcs for t1 in t1s]
             facts[(lode, rate)] = ratio
-            ax.plot(SWEEP_T1, ratio, marker="o", ms=4, color=rate_col[rate], **style.line("cal"))
+            ax.plot(t1s, ratio, marker="o", ms=4, color=rate_col[rate], **style.line("cal"))
         for t in inp.campaign.tests.values():  # the DEM's own arrests at this Lode angle
             if isinstance(t, Cooling) and t.lode_deg == lode and inp.dem(t.name) is not None:
                 r = at_rest(inp.dem(t.name))["eta"] / mcs
@@ -209,13 +218,13 @@ def fig19(inp) -> Drawn:
         ax.set_title(f"{'compression' if lode == 0 else 'extension'} ({lode:g} deg)", loc="right")
     style.panel_letters(axes)
     handles = [Line2D([], [], color=rate_col[r], marker="o", ms=4, label=f"model, from {r:g}/s", **style.line("cal"))
-               for r in SWEEP_RATES]
+               for r in rates]
     handles.append(Line2D([], [], color="0.5", marker="s", mec="k", ms=8, ls="none", label="DEM (campaign cooling tests)"))
     style.figure_legend(fig, handles)
     parts = []
     for (lode, rate), ratio in facts.items():
-        parts.append(f"{lode:g} deg from {rate:g}/s: {ratio[0]:.3f} at t1 = {SWEEP_T1[0]:.0e} s to "
-                     f"{ratio[-1]:.3f} at {SWEEP_T1[-1]:.0e} s")
+        parts.append(f"{lode:g} deg from {rate:g}/s: {ratio[0]:.3f} at t1 = {t1s[0]:.0e} s to "
+                     f"{ratio[-1]:.3f} at {t1s[-1]:.0e} s")
     caption = ("Stress ratio at rest over the critical stress ratio M_cs(alpha) (Eq. 36, calibrated gamma) against the "
                "arrest time t1 of Eq. 38, for several initial strain rates: calibrated-model sweep (lines; "
                f"{len(grid)} cooling runs, each from the steady end of its heating test, then {grid[next(iter(grid))].rest_time:g} s "

@@ -80,7 +80,7 @@ def build(inp, out: Path, campaign_path: Path) -> tuple[list, str]:
 def main(args) -> int:
     campaign = load_campaign(args.campaign)
     inp = load_inputs(campaign, args.preset, dem_dir=getattr(args, "data", None),
-                      calibration=getattr(args, "calibration", None))
+                      calibration=getattr(args, "calibration", None), quick=getattr(args, "quick", False))
     out = Path(args.out) if args.out else default_out(args.preset)
     drawn, md = build(inp, out, campaign.path)
     out.mkdir(parents=True, exist_ok=True)

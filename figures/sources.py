@@ -61,6 +61,7 @@ class Inputs:
     phase: dict | None
     missing: list[str]
     runner: Runner = default_runner
+    quick: bool = False  # smaller model sweeps (Figs. 1 and 19), for tests
     _runs: dict = field(default_factory=dict, repr=False)
 
     def dem(self, name: str) -> dict | None:
@@ -100,7 +101,7 @@ class Inputs:
 
 
 def load_inputs(campaign: Campaign, preset: str, dem_dir=None, calibration=None,
-                runner: Runner = default_runner) -> Inputs:
+                runner: Runner = default_runner, quick: bool = False) -> Inputs:
     """Collect the inputs of preset `preset`; UserError (one line) if there are no DEM tables
     for it or no calibration: a report without either would compare nothing."""
     campaign.preset(preset)  # unknown preset -> one line naming the known ones
@@ -121,4 +122,4 @@ def load_inputs(campaign: Campaign, preset: str, dem_dir=None, calibration=None,
                      for f in (STEADY_FILE, PHASE_FILE))
     params = {"cal": load_params(calibration), "paper": Params()}
     return Inputs(campaign=campaign, preset=preset, dem_dir=dem_dir, calibration=calibration, params=params,
-                  dem_tables=tables, dem_meta=metas, steady=steady, phase=phase, missing=missing, runner=runner)
+                  dem_tables=tables, dem_meta=metas, steady=steady, phase=phase, missing=missing, runner=runner, quick=quick)

@@ -52,10 +52,10 @@ def model_curve_tests(inp) -> dict[str, list[Heating]]:
             fam["pressure"].append(t)
         elif f:
             fam[f].append(t)
-    for r in EXTRA_RATES:
+    for r in () if inp.quick else EXTRA_RATES:
         fam["rate"].append(dataclasses.replace(b, name=f"F_S_{r:g}_{b.I1 / 1e3:g}kPa", Je_dot_f=r,
                                                stop_when_steady=False, groups=("figures",)))
-    for i1 in EXTRA_I1:
+    for i1 in () if inp.quick else EXTRA_I1:
         spec = Specimen(name=f"{b.specimen.name}_{i1 / 1e3:g}kPa", prep_friction=b.specimen.prep_friction,
                         I1=i1, e0=b.specimen.e0)
         fam["pressure"].append(dataclasses.replace(b, name=f"F_S_{b.Je_dot_f:g}_{i1 / 1e3:g}kPa", specimen=spec,
@@ -143,8 +143,9 @@ def fig01(inp) -> Drawn:
                "(B) void ratio. DEM points from the post-processing's steady table (filled circles: "
                f"{b.I1 / 1e3:g} kPa at several rates; open squares: {b.Je_dot_f:g}/s at several pressures; faded: "
                "the steady criterion was not met by the end of the test); lines: the model's steady states for the "
-               "same two families, extended beyond the DEM range (model-only runs at "
-               f"{', '.join(f'{r:g}/s' for r in EXTRA_RATES)} and {', '.join(f'{p / 1e3:g} kPa' for p in EXTRA_I1)}). "
+               "same two families" + ("" if inp.quick else ", extended beyond the DEM range (model-only runs at "
+               f"{', '.join(f'{r:g}/s' for r in EXTRA_RATES)} and {', '.join(f'{p / 1e3:g} kPa' for p in EXTRA_I1)})")
+               + ". "
                "The paper sees e and eta flat in I only in a transitional range. " + agree
                + (f" DEM not steady: {', '.join(not_steady)}." if not_steady else "")
                + (f" Model runs not steady by their end: {', '.join(model_unsteady)}." if model_unsteady else ""))

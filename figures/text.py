@@ -175,6 +175,8 @@ def report(inp, drawn, metrics, *, code: str, git: str, n_runs: int) -> str:
     fixture = inp.fixture_note()
     if fixture:
         lines += [f"> **FIXTURE, NOT DEM DATA.** The 'DEM' tables of this report say: {fixture}.", ""]
+    if inp.quick:
+        lines += ["> **QUICK RUN.** The model sweeps of Figs. 1 and 19 are reduced (`--quick`).", ""]
     if inp.missing:
         lines += [f"> **PARTIAL REPORT.** No DEM table for: {', '.join(inp.missing)}. Their DEM curves are missing "
                   "from the figures and their rows from the tables.", ""]

@@ -65,6 +65,7 @@ def build_parser() -> argparse.ArgumentParser:
     # -- figures options (helper "figures", issue 6) --
     fig.add_argument("--data", default=None, help="DEM tables of the preset (default: data/dem/PRESET)")
     fig.add_argument("--calibration", default=None, help="calibrated parameters (default: data/calibration/PRESET.toml)")
+    fig.add_argument("--quick", action="store_true", help="smaller model sweeps for Figs. 1 and 19 (tests)")
     # -- end figures options --
     return p
 

@@ -1,0 +1,157 @@
+"""`phasebench figures`: every figure and table of the report, deterministic, clear errors.
+
+The report is run for real (the CLI, the model) on a FIXTURE generated in a temporary folder:
+model tables with perturbed parameters stand in for the DEM (labelled so in their metadata and
+hence in the report), with a stand-in coordination number; heating tests shortened to
+J_e = 0.3 to keep the test fast. Never DEM data, never committed.
+"""
+from __future__ import annotations
+
+import dataclasses
+import subprocess
+import sys
+import tomllib
+
+import numpy as np
+import pytest
+import tomli_w
+
+from constitutive.params import Params, QuasiStatic, save_params
+from figures.derived import energetic_transition_Je, first_crossing, strain_lode_deg, transition_Z
+from pipeline.campaign import load_campaign
+from pipeline.postprocess import preset_tables
+from pipeline.tables import ROOT, write_table
+
+STEMS = (
+    "fig01_steady_states", "fig02_phase_diagram", "fig05_calibration", "fig07_lode_angle", "fig08_void_ratio",
+    "fig09_strain_rate", "fig10_fabric_rate", "fig11_stress_parts", "fig12_energies", "fig13_low_pressure",
+    "fig14_constant_volume", "fig15_cooling_100", "fig16_cooling_fabric", "fig17_arrest_time", "fig18_cooling_10",
+    "fig19_rest_ratio",
+)
+TABLES = ("Heating tests, calibrated model", "Cooling tests, calibrated model",
+          "Heating tests, model with the paper's parameters", "Cooling tests, model with the paper's parameters")
+FIXTURE_NOTE = "model tables (E x 1.3, gamma + 0.05) standing in for DEM; Z = 2 + 3 I1_qs/I1 is a stand-in"
+
+
+def _cli(*args):
+    return subprocess.run([sys.executable, "-m", "pipeline.cli", *map(str, args)], cwd=ROOT,
+                          capture_output=True, text=True, timeout=600)
+
+
+@pytest.fixture(scope="module")
+def fixture(tmp_path_factory):
+    """A campaign with short heating tests, stand-in 'DEM' tables, steady/phase tables and a calibration."""
+    from pipeline.model_run import run_test
+
+    root = tmp_path_factory.mktemp("figures_fixture")
+    data = tomllib.loads((ROOT / "campaign.toml").read_text())
+    for t in data["tests"].values():
+        if t["kind"] == "heating":
+            t["Je_end"] = 0.3
+    campaign_path = root / "campaign.toml"
+    campaign_path.write_text(tomli_w.dumps(data))
+    campaign = load_campaign(campaign_path)
+    stand_in = Params(quasi_static=dataclasses.replace(QuasiStatic(), E=1.3 * QuasiStatic().E,
+                                                       gamma=QuasiStatic().gamma + 0.05))
+    dem = root / "dem"
+    for name, test in campaign.tests.items():
+        cols = dict(run_test(test, stand_in))
+        share = sum(np.asarray(cols[f"sigqs_{a}"]) for a in "xyz") / np.asarray(cols["I1"])
+        cols["Z"] = 2.0 + 3.0 * np.clip(share, 0.0, 1.0)
+        for a in "xyz":
+            cols[f"sigc_{a}"], cols[f"sigk_{a}"] = cols[f"sigqs_{a}"], cols[f"sigcol_{a}"]
+        write_table(dem / f"{name}.csv", cols, {"test": name, "preset": "tiny", "fixture": FIXTURE_NOTE})
+    preset_tables(dem, "tiny", campaign=campaign_path)
+    calibration = root / "calibration.toml"
+    save_params(Params(), calibration, header="fixture: the paper's parameters as the 'calibrated' set")
+    return {"root": root, "campaign": campaign_path, "dem": dem, "calibration": calibration, "names": list(campaign.tests),
+            "campaign_obj": campaign}
+
+
+def _figures(fx, out, **over):
+    args = dict(data=fx["dem"], calibration=fx["calibration"], out=out) | over
+    return _cli("--campaign", fx["campaign"], "figures", "--preset", "tiny", "--quick",
+                *[x for k, v in args.items() for x in (f"--{k}", v)])
+
+
+@pytest.fixture(scope="module")
+def two_runs(fixture):
+    outs = [fixture["root"] / f"out{k}" for k in (1, 2)]
+    for out in outs:
+        r = _figures(fixture, out)
+        assert r.returncode == 0, r.stderr
+    return outs
+
+
+def test_every_figure_and_table_is_produced(fixture, two_runs):
+    out = two_runs[0]
+    for stem in STEMS:
+        png = out / f"{stem}.png"
+        assert png.exists() and png.stat().st_size > 20_000, stem  # a drawn figure, not an empty canvas
+    md = (out / "REPORT.md").read_text()
+    assert "FIXTURE, NOT DEM DATA" in md and FIXTURE_NOTE in md
+    for stem in STEMS:
+        assert f"]({stem}.png)" in md
+    campaign = fixture["campaign_obj"]
+    for title in TABLES:
+        block = md.split(f"### {title}\n", 1)[1].split("\n### ", 1)[0].split("\n## ", 1)[0]
+        kind = "heating" if title.startswith("Heating") else "cooling"
+        names = [n for n, t in campaign.tests.items() if t.kind == kind]
+        for n in names:  # one row per test, with a number in every metric column
+            row = next(line for line in block.splitlines() if line.startswith(f"| {n} |"))
+            cells = [c.strip() for c in row.strip("|").split("|")][1:]
+            assert len(cells) == 8 and all(cells[:3]), row
+            assert any(c.endswith("%") for c in cells[:3]), row
+    assert "n/a" not in md.split("## Section 4")[1].split("### Fig. 5")[0]  # calibration numbers all present
+
+
+def test_two_runs_give_the_same_report_and_figures(two_runs):
+    a, b = two_runs
+    assert (a / "REPORT.md").read_bytes() == (b / "REPORT.md").read_bytes()
+    for stem in STEMS:
+        assert (a / f"{stem}.png").read_bytes() == (b / f"{stem}.png").read_bytes(), stem
+
+
+@pytest.mark.parametrize("what", ["data", "calibration"])
+def test_missing_input_is_one_line_and_writes_nothing(fixture, tmp_path, what):
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    out = tmp_path / "out"
+    over = {"data": empty} if what == "data" else {"calibration": tmp_path / "none.toml"}
+    r = _figures(fixture, out, **over)
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("phasebench: error:") and ("make dem" in lines[0] or "make calibrate" in lines[0])
+    assert not out.exists()
+
+
+# ---- read-outs the figures and tables rest on ----------------------------------------------
+
+def test_first_crossing_interpolates_and_reports_none():
+    x = np.array([0.0, 1.0, 2.0, 3.0])
+    assert first_crossing(x, np.array([-2.0, -1.0, 1.0, 2.0])) == pytest.approx(1.5)
+    assert first_crossing(x, np.array([1.0, 2.0, 3.0, 4.0])) is None  # starts above: no upward crossing
+    assert first_crossing(x, np.array([-1.0, np.nan, 1.0, 2.0])) == pytest.approx(1.0)  # NaN rows skipped
+
+
+def test_energetic_transition_of_a_known_table():
+    je = np.linspace(0.0, 0.1, 101)
+    table = {"J_e": je, "E_el": np.exp(-50 * je), "E_kf": np.full_like(je, np.exp(-2.0))}  # equal at J_e = 0.04
+    assert energetic_transition_Je(table) == pytest.approx(0.04, abs=1e-9)
+    model = {"J_e": je, "E_qs_el": 0.5 * table["E_el"], "E_f_el": 0.5 * table["E_el"], "E_f_k": table["E_kf"],
+             "E_el": np.zeros_like(je), "E_kf": np.ones_like(je)}  # model: E_el = E_qs,el + E_f,el, E_kf = E_f,k
+    assert energetic_transition_Je(model) == pytest.approx(0.04, abs=1e-9)
+
+
+def test_transition_Z_on_the_steady_locus():
+    Z = np.array([4.5, 3.0, 4.0, 3.5])  # unsorted on purpose
+    ratio = np.array([100.0, 0.1, 10.0, 1.0])  # log-linear in Z, 1 at Z = 3.5
+    assert transition_Z(Z, ratio) == pytest.approx(3.5)
+    assert transition_Z(Z, ratio * 1e3) is None  # all steady points solid-like: no Z_T
+
+
+def test_strain_lode_angle_of_compression_and_extension():
+    comp = {"eps_x": np.array([2.0]), "eps_y": np.array([-1.0]), "eps_z": np.array([-1.0])}
+    ext = {"eps_x": np.array([1.0]), "eps_y": np.array([1.0]), "eps_z": np.array([-2.0])}
+    assert strain_lode_deg(comp)[0] == pytest.approx(0.0)
+    assert strain_lode_deg(ext)[0] == pytest.approx(60.0)
