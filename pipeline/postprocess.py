@@ -140,13 +140,14 @@ def finalize(run_dir: str | os.PathLike, out_csv: str | os.PathLike, *, test: st
 class SteadyCriterion:
     """When a heating test is steady (stated criterion, applied to J_s, e and T).
 
-    Over a trailing window of J_e (at least window_Je [-] wide, min_rows rows), fit each
-    quantity q linearly in J_e: q ~ a + b J_e. The window is steady when, for every q,
-      trend   |b| * (window width)   <= trend_tol[q]   * scale(q)
-      scatter std(q - fit)           <= scatter_tol[q] * scale(q)
-    with scale = |mean q| for J_s and T (relative) and 1 for e (absolute, void ratio).
-    The steady window is the longest trailing window [J_e_start, J_e_end] that passes, its
-    start moved back from J_e_end - window_Je in steps of step_Je. Tolerances are dimensionless.
+    Take the last window_Je [-] of J_e (at least min_rows rows) and fit each quantity q
+    linearly in J_e, q ~ a + b J_e. The test is steady when, for every q,
+      trend    |b| * window_Je      <= trend_tol(q)   * scale(q)
+      scatter  std(q - a - b J_e)   <= scatter_tol(q) * scale(q)
+    with scale = |mean q| for J_s and T (relative) and 1 for e (absolute void ratio).
+    The steady values are the means over that window. The onset is the start of the
+    earliest window (same width, moved back from the end in steps of step_Je) from which
+    every later window passes as well. Tolerances are dimensionless.
     """
 
     window_Je: float = 0.2
@@ -164,8 +165,6 @@ class SteadyCriterion:
             v = getattr(self, f.name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"SteadyCriterion.{f.name} = {v!r} must be a positive number")
-        if self.step_Je > self.window_Je:
-            raise ValueError("SteadyCriterion.step_Je must not exceed window_Je")
 
     def tolerances(self, q: str) -> tuple[float, float, bool]:
         """(trend tolerance, scatter tolerance, relative?) for quantity q."""
@@ -177,9 +176,10 @@ STEADY_QUANTITIES = ("J_s", "e", "T")
 
 @dataclass(frozen=True)
 class SteadyResult:
-    """Outcome of detect_steady: steady or not, the window [Je_start, Je_end] (the last
-    window_Je if not steady), rows in it, means over it, and per quantity the measured
-    trend and scatter in units of its tolerance scale (compare with the criterion)."""
+    """Outcome of detect_steady: steady or not; the window [Je_start, Je_end] (the last
+    window_Je, or the whole series if shorter) and its row count; means of every column over
+    it; per quantity the measured trend and scatter in units of their scale (compare with the
+    criterion's tolerances); onset_Je, where steady flow began (None if not steady)."""
 
     steady: bool
     Je_start: float
@@ -188,20 +188,19 @@ class SteadyResult:
     means: dict
     trend: dict
     scatter: dict
+    onset_Je: float | None
 
 
-def _window_stats(Je: np.ndarray, cols: dict, crit: SteadyCriterion) -> tuple[bool, dict, dict]:
-    """Trend and scatter of each steady quantity over one window (rows given)."""
+def _window_stats(Je: np.ndarray, cols: dict, width: float, crit: SteadyCriterion) -> tuple[bool, dict, dict]:
+    """(passes, trend, scatter) of each steady quantity over one window of J_e width `width`."""
     ok, trend, scatter = True, {}, {}
-    width = Je[-1] - Je[0]
     for q in STEADY_QUANTITIES:
         y = cols[q]
         b, a = np.polyfit(Je, y, 1)
         tt, st, relative = crit.tolerances(q)
         scale = abs(float(np.mean(y))) if relative else 1.0
-        scale = scale if scale > 0 else np.inf
-        trend[q] = abs(b) * width / scale
-        scatter[q] = float(np.std(y - (a + b * Je))) / scale
+        trend[q] = abs(b) * width / scale if scale > 0 else (0.0 if b == 0 else math.inf)
+        scatter[q] = float(np.std(y - (a + b * Je))) / scale if scale > 0 else 0.0
         ok = ok and trend[q] <= tt and scatter[q] <= st
     return ok, trend, scatter
 
@@ -209,31 +208,33 @@ def _window_stats(Je: np.ndarray, cols: dict, crit: SteadyCriterion) -> tuple[bo
 def detect_steady(columns: dict, criterion: SteadyCriterion = SteadyCriterion()) -> SteadyResult:
     """Apply `criterion` to a heating series (arrays J_e, J_s, e, T, ...; J_e non-decreasing).
 
-    A series spanning less than one window, or with fewer than min_rows rows in it, is not
-    steady; its means are then taken over the whole series (or the last window).
+    A series spanning less than window_Je, or with fewer than min_rows rows in its last
+    window, is not steady (its means are then over the whole series or that window).
     """
     Je = np.asarray(columns["J_e"], dtype=float)
     cols = {q: np.asarray(columns[q], dtype=float) for q in STEADY_QUANTITIES}
-    n_starts = int(np.floor((Je[-1] - Je[0] - criterion.window_Je) / criterion.step_Je + 1e-9)) + 1
-    starts = Je[-1] - criterion.window_Je - criterion.step_Je * np.arange(max(n_starts, 0))
-    last = best = None
-    for start in starts:
-        sel = Je >= start - 1e-12
-        if sel.sum() < criterion.min_rows:
-            break
-        ok, trend, scatter = _window_stats(Je[sel], {q: v[sel] for q, v in cols.items()}, criterion)
-        last = last or (sel, trend, scatter)
-        if not ok:
-            break
-        best = (sel, trend, scatter)
-    if last is None:  # shorter than one window (or too few rows in it): whole series, not steady
-        sel = np.ones(len(Je), dtype=bool)
-        _, trend, scatter = _window_stats(Je, cols, criterion) if len(Je) > 2 else (False, {}, {})
-        last = (sel, trend, scatter)
-    sel, trend, scatter = best or last
+    W = criterion.window_Je
+
+    def window(end):
+        sel = (Je >= end - W - 1e-12) & (Je <= end + 1e-12)
+        if sel.sum() < max(criterion.min_rows, 3):
+            return sel, False, {}, {}
+        return (sel, *_window_stats(Je[sel], {q: v[sel] for q, v in cols.items()}, W, criterion))
+
+    long_enough = Je[-1] - Je[0] >= W - 1e-12
+    sel, steady, trend, scatter = window(Je[-1]) if long_enough else (np.ones(len(Je), bool), False, {}, {})
+    steady = steady and long_enough
+    if not long_enough and len(Je) >= 3:
+        _, trend, scatter = _window_stats(Je, cols, Je[-1] - Je[0], criterion)
+    onset = None
+    if steady:
+        end = Je[-1]
+        while end - W - criterion.step_Je >= Je[0] - 1e-12 and window(end - criterion.step_Je)[1]:
+            end -= criterion.step_Je
+        onset = float(end - W)
     means = {k: float(np.mean(np.asarray(v, dtype=float)[sel])) for k, v in columns.items()}
-    return SteadyResult(steady=best is not None, Je_start=float(Je[sel][0]), Je_end=float(Je[-1]),
-                        rows=int(sel.sum()), means=means, trend=trend, scatter=scatter)
+    return SteadyResult(steady=bool(steady), Je_start=float(Je[sel][0]), Je_end=float(Je[-1]), rows=int(sel.sum()),
+                        means=means, trend=trend, scatter=scatter, onset_Je=onset)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -245,7 +246,7 @@ def inertial_number(Je_dot, I1, micro) -> np.ndarray:
 
 
 STEADY_COLUMNS = (
-    "test", "control", "lode_deg", "I1_target", "Je_dot_target", "steady", "Je_start", "Je_end", "rows",
+    "test", "control", "lode_deg", "I1_target", "Je_dot_target", "steady", "onset_Je", "Je_start", "Je_end", "rows",
     "I", "e", "eta", "T", "Z", "E_el_over_E_kf", "I1", "Je_dot", "alpha_sigma", "J_s", "E_el", "E_kf",
 )
 
@@ -261,7 +262,8 @@ def steady_point(test, columns: dict, micro, criterion: SteadyCriterion = Steady
     m = r.means
     row = {
         "test": test.name, "control": test.control, "lode_deg": test.lode_deg, "I1_target": test.I1,
-        "Je_dot_target": test.Je_dot_f, "steady": int(r.steady), "Je_start": r.Je_start, "Je_end": r.Je_end,
+        "Je_dot_target": test.Je_dot_f, "steady": int(r.steady), "onset_Je": math.nan if r.onset_Je is None else r.onset_Je,
+        "Je_start": r.Je_start, "Je_end": r.Je_end,
         "rows": r.rows,
         "I": float(np.mean(inertial_number(np.asarray(columns["Je_dot"])[sel], np.asarray(columns["I1"])[sel], micro))),
         "E_el_over_E_kf": m["E_el"] / m["E_kf"] if m["E_kf"] > 0 else math.inf,

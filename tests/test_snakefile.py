@@ -194,3 +194,70 @@ def test_slurm_profile():
     assert cfg["executor"] == "slurm" and cfg["default-resources"]["cpus_per_task"] == 1
     default = yaml.safe_load((ROOT / "dem" / "profiles" / "default" / "config.yaml").read_text())
     assert default["rerun-triggers"] == ["mtime"] and default["rerun-incomplete"] is True
+
+
+# ----- pipeline.dem_engine: the pieces the Snakefile's decisions rest on
+
+def test_inputs_cover_code_definition_and_source_but_not_tags(tmp_path):
+    scripts = tmp_path / "yade_scripts"
+    scripts.mkdir()
+    (scripts / "triaxial.py").write_text("GAIN = 1\n")
+    h0 = eng.scripts_hash(scripts)
+    (scripts / "triaxial.py").write_text("GAIN = 2\n")
+    assert eng.scripts_hash(scripts) != h0                           # a code change is an input change
+    c = load_campaign()
+    cool = eng.run_inputs(c, PRESET, test="C_100-0_7", scripts=h0)
+    assert cool["test"]["source"]["Je_dot_f"] == 100.0              # the heating it starts from
+    assert "groups" not in cool["test"] and "groups" not in cool["test"]["source"]
+    assert cool["preset"]["n_particles"] == 300 and cool["scripts_sha256"] == h0
+    assert eng.inputs_hash(cool) != eng.inputs_hash(eng.run_inputs(c, PRESET, test="C_100-0_8", scripts=h0))
+
+
+def test_stamp_keeps_its_mtime_unless_its_content_changes(tmp_path):
+    c = load_campaign()
+    stamp = tmp_path / "test_H.json"
+    inputs = eng.run_inputs(c, PRESET, test="H_0-10_1", scripts="x")
+    eng.write_stamp(stamp, inputs)
+    os.utime(stamp, (1e9, 1e9))
+    assert eng.write_stamp(stamp, inputs) == eng.inputs_hash(inputs) and stamp.stat().st_mtime == 1e9
+    eng.write_stamp(stamp, eng.run_inputs(c, PRESET, test="H_0-10_1", scripts="y"))
+    assert stamp.stat().st_mtime > 1e9
+
+
+def test_checkpoints_survive_only_with_the_inputs_they_were_made_with(tmp_path):
+    run, stamp = tmp_path / "runs" / "H", tmp_path / "stamp.json"
+    (run / "checkpoints").mkdir(parents=True)
+    (run / "checkpoints" / "step_20000.yade.gz").write_text("state")
+    stamp.write_text('{"inputs_hash": "a"}')
+    assert not eng.discard_stale_checkpoints(run, stamp)              # first run: kept, recorded
+    assert not eng.discard_stale_checkpoints(run, stamp)              # resume with the same inputs: kept
+    assert (run / "checkpoints" / "step_20000.yade.gz").exists()
+    stamp.write_text('{"inputs_hash": "b"}')
+    assert eng.discard_stale_checkpoints(run, stamp) and not (run / "checkpoints").exists()
+
+
+def test_campaign_status_says_what_failed_and_why(tmp_path):
+    c = load_campaign()
+    work, data = tmp_path / "work", tmp_path / "data"
+    logs = work / "logs"
+    logs.mkdir(parents=True)
+    for s in ("loose", "dense"):
+        for x in ("yade.gz", "spherepack.txt", "json"):
+            (work / "specimens").mkdir(exist_ok=True)
+            (work / "specimens" / f"{s}.{x}").touch()
+    data.mkdir()
+    digest = eng.inputs_hash(eng.run_inputs(c, PRESET, test="H_0-10_1", scripts="s"))
+    (data / "H_0-10_1.csv").touch()
+    (data / "H_0-10_1.json").write_text(json.dumps({"inputs_hash": digest}))
+    (logs / "stage_H_0-10_3.log").write_text('PHASEBENCH {"J_e": 0.31}\nTraceback (most recent call last):\n'
+                                            "RuntimeError: servo lost I1 (2.4e5 Pa)\n" + eng.FAILED + " (exit 1)\n")
+    (logs / "stage_H_0-100_2.log").write_text('PHASEBENCH {"J_e": 0.52, "step": 11000}\n')   # killed mid-run
+    status = {n: (s, d) for n, s, d in eng.campaign_status(c, PRESET, work, data, scripts="s")}
+    assert status["H_0-10_1"] == ("done", "")
+    assert status["H_0-10_3"][0] == "FAILED" and "exit 1" in status["H_0-10_3"][1] \
+        and "servo lost I1" in status["H_0-10_3"][1]
+    assert status["H_0-100_2"] == ("incomplete (killed or interrupted)", 'PHASEBENCH {"J_e": 0.52, "step": 11000}')
+    assert status["C_100-0_7"] == ("not run", "waits for H_0-100_2")
+    assert status["specimen loose"] == ("done", "") and status["specimen loose_15kPa"][0] == "not run"
+    text = eng.summary_text(c, PRESET, work, data, scripts="s")
+    assert text.splitlines()[0].startswith(f"DEM campaign, preset {PRESET}: {len(c.tests) + 3 - 1} of")
