@@ -1,0 +1,131 @@
+"""The committed reference data data/dem/paper/ against what the paper says of its DEM.
+
+Each test skips, naming the missing table, while the paper campaign has not produced it yet.
+PHASEBENCH_DEM_DATA=data/dem/quick (say) checks another preset's tables the same way.
+Steady values are those of pipeline.postprocess.detect_steady (means over the last 0.2 of
+J_e), the same as data/dem/paper/steady.csv.
+"""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pipeline import postprocess as pp
+from pipeline.campaign import Cooling, load_campaign
+from pipeline.tables import read_table
+
+ROOT = Path(__file__).resolve().parent.parent
+DATA = Path(os.environ.get("PHASEBENCH_DEM_DATA", ROOT / "data" / "dem" / "paper")).resolve()
+CAMPAIGN = load_campaign()
+
+
+def table(name: str) -> dict:
+    path = DATA / f"{name}.csv"
+    if not path.exists():
+        pytest.skip(f"{path} not there yet: the campaign (make dem) has not produced it")
+    return read_table(path)[0]
+
+
+def steady(name: str) -> pp.SteadyResult:
+    return pp.detect_steady(table(name))
+
+
+def after_ramp(name: str) -> dict:
+    """Rows after the Eq. 37 ramp (heating) or from the start (cooling keeps the servo on)."""
+    c = table(name)
+    test = CAMPAIGN.test(name)
+    sel = c["t"] > test.t1 if not isinstance(test, Cooling) else np.ones(len(c["t"]), bool)
+    return {k: v[sel] for k, v in c.items()}
+
+
+@pytest.mark.parametrize("name, specimen", [("H_0-10_1", "loose"), ("H_0-10_3", "dense")])
+def test_initial_void_ratio(name, specimen):
+    """Appendix A.1: e0 = 0.727 (loose) and 0.657 (dense), within 0.01."""
+    e0 = table(name)["e"][0]
+    assert e0 == pytest.approx(CAMPAIGN.specimens[specimen].e0, abs=0.01), f"{specimen}: e0 = {e0:.4f}"
+
+
+DRAINED = [n for n, t in CAMPAIGN.tests.items() if t.control == "drained"]
+
+
+@pytest.mark.parametrize("name", DRAINED)
+def test_I1_held(name):
+    """Appendix A.2 servo: I1 within 2% of its target in 95% of the rows after the ramp."""
+    c = after_ramp(name)
+    target = CAMPAIGN.test(name).I1
+    share = np.mean(np.abs(c["I1"] / target - 1) <= 0.02)
+    assert share >= 0.95, f"I1 within 2% in {share:.1%} of the rows"
+
+
+@pytest.mark.parametrize("name", list(CAMPAIGN.tests))
+def test_lode_angle_held(name):
+    """Appendix A.2 servo: alpha_sigma within 2 deg of its target in 95% of the rows after the ramp."""
+    c = after_ramp(name)
+    share = np.mean(np.abs(c["alpha_sigma"] - CAMPAIGN.test(name).lode_deg) <= 2.0)
+    assert share >= 0.95, f"Lode angle within 2 deg in {share:.1%} of the rows"
+
+
+@pytest.mark.parametrize("name", [n for n, t in CAMPAIGN.tests.items() if t.control == "constant_volume"])
+def test_constant_volume_held(name):
+    c = table(name)
+    tr = c["eps_x"] + c["eps_y"] + c["eps_z"]
+    assert np.max(np.abs(tr)) < 1e-4
+
+
+def test_loose_compacts_dense_dilates_to_the_same_void_ratio():
+    """Section 5.1.2 (Fig. 8B): the loose specimen compacts, the dense one dilates, both toward
+    the same steady void ratio (within 0.01, against an initial gap of 0.07)."""
+    loose, dense = table("H_0-10_1"), table("H_0-10_3")
+    el, ed = steady("H_0-10_1").means["e"], steady("H_0-10_3").means["e"]
+    assert el < loose["e"][0] and ed > dense["e"][0], f"loose {loose['e'][0]:.3f}->{el:.3f}, dense {dense['e'][0]:.3f}->{ed:.3f}"
+    assert abs(el - ed) < 0.01, f"steady e: loose {el:.4f}, dense {ed:.4f}"
+
+
+def test_faster_shearing_is_hotter_and_less_connected():
+    """Sections 2 and 5.1.3: at steady state T is higher and Z lower at 100/s than at 10/s."""
+    slow, fast = steady("H_0-10_1"), steady("H_0-100_2")
+    assert fast.means["T"] > slow.means["T"], (slow.means["T"], fast.means["T"])
+    assert fast.means["Z"] < slow.means["Z"], (slow.means["Z"], fast.means["Z"])
+
+
+def test_energy_ratio_either_side_of_one():
+    """Fig. 2 and Fig. 12: at steady state E_el/E_kf < 1 at 100/s (collisional), > 1 at 10/s."""
+    for name, above in (("H_0-10_1", True), ("H_0-100_2", False)):
+        m = steady(name).means
+        ratio = m["E_el"] / m["E_kf"]
+        assert (ratio > 1) == above, f"{name}: E_el/E_kf = {ratio:.3g}"
+
+
+@pytest.mark.parametrize("name", [n for n, t in CAMPAIGN.tests.items() if isinstance(t, Cooling)])
+def test_cooling_ends_at_rest(name):
+    """Section 5.2: after the arrest (Eq. 38) the specimen comes to rest: J_e-dot = 0 and the
+    agitation decayed to below 1% of the granular temperature the test started from."""
+    c = table(name)
+    assert c["Je_dot"][-1] == 0.0
+    assert c["T"][-1] < 1e-2 * c["T"][0], f"T: {c['T'][0]:.3g} -> {c['T'][-1]:.3g} m^2/s^2"
+
+
+def test_stored_tables_are_compact():
+    paths = sorted(DATA.glob("*.csv"))
+    if not paths:
+        pytest.skip(f"{DATA} has no table yet")
+    for p in paths:
+        assert p.stat().st_size < 5e6, p.name
+
+
+def test_sweep_reaches_steady_states():
+    """Fig. 1 sweep (issue 4): every constant-pressure compression test of the sweep is steady
+    by the stated criterion, and its point is in steady.csv."""
+    path = DATA / "steady.csv"
+    if not path.exists():
+        pytest.skip(f"{path} not there yet")
+    rows, _ = pp.read_records(path)
+    sweep = [t.name for t in CAMPAIGN.in_group("sweep")]
+    found = dict(zip(rows["test"], rows["steady"]))
+    missing = [n for n in sweep if n not in found]
+    if missing:
+        pytest.skip(f"steady.csv lacks {', '.join(missing)} (campaign not complete)")
+    assert all(found[n] == 1 for n in sweep), {n: found[n] for n in sweep}
