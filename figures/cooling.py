@@ -121,6 +121,9 @@ def fig17(inp) -> Drawn:
     facts = {}
     for t, c, lab in zip(tests, cols, "CDE"):
         m = inp.model(t, "cal")
+        if m is None:  # a failed model-only run: named in the caption
+            facts[lab] = {"t1": t.t1, "failed": True}
+            continue
         a, b = invariants(m, "sigqs")
         ax.plot(a, b, color=c, **style.line("cal"))
         ax.plot(a[-1], b[-1], "o", color=c, ms=5)
@@ -148,7 +151,8 @@ def fig17(inp) -> Drawn:
                 for t, c, lab in zip(tests, cols, "CDE")]
     handles.append(Line2D([], [], color="k", ls=(0, (6, 3)), lw=1.0, label="critical state line"))
     style.figure_legend(fig, handles[:2] + handles[4:], handles[2:4])
-    txt = ", ".join(f"{lab} (t1 = {f['t1']:.0e} s) {f['ratio']:.3f}" for lab, f in facts.items())
+    txt = ", ".join(f"{lab} (t1 = {f['t1']:.0e} s) " + ("model run failed" if f.get("failed") else f"{f['ratio']:.3f}")
+                    for lab, f in facts.items())
     caption = ("Calibrated model: the quasi-static stress path of the 100/s heating test (A-B, the dry liquefaction) "
                "and of its arrest at three decelerations (B-C, B-D, B-E; the middle one is model-only), with the "
                "critical state line J_s = M_cs(0) I1 / (3 sqrt(3/2)); (B) r_c during the arrest. The paper expects "
@@ -204,7 +208,8 @@ def fig19(inp) -> Drawn:
         lode = inp.test(base).lode_deg
         mcs = M_cs(math.radians(lode), gamma)
         for rate in rates:
-            ratio = [at_rest(inp.model(grid[(base, rate, t1)], "cal"))["eta"] / mcs for t1 in t1s]
+            tables = [inp.model(grid[(base, rate, t1)], "cal") for t1 in t1s]
+            ratio = [math.nan if t is None else at_rest(t)["eta"] / mcs for t in tables]
             facts[(lode, rate)] = ratio
             ax.plot(t1s, ratio, marker="o", ms=4, color=rate_col[rate], **style.line("cal"))
         for t in inp.campaign.tests.values():  # the DEM's own arrests at this Lode angle
@@ -223,14 +228,15 @@ def fig19(inp) -> Drawn:
     style.figure_legend(fig, handles)
     parts = []
     for (lode, rate), ratio in facts.items():
-        parts.append(f"{lode:g} deg from {rate:g}/s: {ratio[0]:.3f} at t1 = {t1s[0]:.0e} s to "
-                     f"{ratio[-1]:.3f} at {t1s[-1]:.0e} s")
+        parts.append(f"{lode:g} deg from {rate:g}/s: {num(ratio[0])} at t1 = {t1s[0]:.0e} s to "
+                     f"{num(ratio[-1])} at {t1s[-1]:.0e} s")
+    failed = sum(1 for t in grid.values() if (t, "cal") in inp.failed)
     caption = ("Stress ratio at rest over the critical stress ratio M_cs(alpha) (Eq. 36, calibrated gamma) against the "
                "arrest time t1 of Eq. 38, for several initial strain rates: calibrated-model sweep (lines; "
                f"{len(grid)} cooling runs, each from the steady end of its heating test, then {grid[next(iter(grid))].rest_time:g} s "
                "at rest) and the DEM's cooling tests (squares). The paper expects fast arrests from high rates to "
                "leave an almost isotropic stress (small ratio) and the effect to fade at low rates. "
-               + "; ".join(parts) + ".")
+               + "; ".join(parts) + "." + (f" {failed} model runs failed and are left out." if failed else ""))
     return Drawn("fig19_rest_ratio", "Fig. 19: stress ratio at rest", fig, caption,
                  {"ratio": {f"{k[0]:g}deg_{k[1]:g}": v for k, v in facts.items()}})
 

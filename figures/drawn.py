@@ -29,7 +29,8 @@ def kpa(v: float | None) -> str:
 
 
 def num(v: float | None, fmt: str = ".3f") -> str:
-    return "n/a" if v is None else format(v, fmt)
+    """v formatted, or 'n/a' for None and NaN."""
+    return "n/a" if v is None or v != v else format(v, fmt)
 
 
 def order_word(values: list[float | None], decreasing: bool = True) -> str:

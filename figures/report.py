@@ -43,11 +43,12 @@ def code_digest(campaign_path: Path) -> str:
     return h.hexdigest()[:12]
 
 
-def model_plan(inp) -> list:
-    """Every model run of the report: each campaign test with both parameter sets, then
-    what the figures add (Fig. 1 curve, Fig. 17 third arrest, Fig. 19 sweep)."""
+def model_plan(inp) -> tuple[list, list]:
+    """Every model run of the report: each campaign test with both parameter sets (must run),
+    then what the figures add (Fig. 1 curve, Fig. 17 third arrest, Fig. 19 sweep; a failed
+    one is left out of its figure and named in the report)."""
     plan = [(t, w) for t in inp.campaign.tests.values() for w in ("cal", "paper")]
-    return plan + steady.model_plan(inp) + cooling.model_plan(inp)
+    return plan, steady.model_plan(inp) + cooling.model_plan(inp)
 
 
 def atomic_bytes(path: Path, write) -> None:
@@ -69,7 +70,7 @@ def save_png(fig, path: Path) -> None:
 
 def build(inp, out: Path, campaign_path: Path) -> tuple[list, str]:
     """Draw every figure and compose REPORT.md (nothing written yet)."""
-    inp.run_all(model_plan(inp))
+    inp.run_all(*model_plan(inp))
     drawn = [f(inp) for m in MODULES for f in m.FIGURES]
     metrics = {w: all_metrics(inp, w) for w in ("cal", "paper")}
     md = text.report(inp, drawn, metrics, code=code_digest(campaign_path), git=code_version(),

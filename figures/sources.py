@@ -63,6 +63,7 @@ class Inputs:
     runner: Runner = default_runner
     quick: bool = False  # smaller model sweeps (Figs. 1 and 19), for tests
     _runs: dict = field(default_factory=dict, repr=False)
+    failed: dict = field(default_factory=dict)  # model-only runs that failed: name -> error text
 
     def dem(self, name: str) -> dict | None:
         """The DEM table of test `name`, or None if the preset has none."""
@@ -71,20 +72,33 @@ class Inputs:
     def test(self, name: str):
         return self.campaign.test(name)
 
-    def model(self, test, which: str = "cal") -> dict:
-        """The model table of `test` (a campaign test or its name) with parameter set `which`."""
+    def model(self, test, which: str = "cal") -> dict | None:
+        """The model table of `test` (a campaign test or its name) with parameter set `which`;
+        None for a model-only run (see run_all) that failed."""
         if isinstance(test, str):
             test = self.campaign.test(test)
         key = (test, which)
+        if key in self.failed:
+            return None
         if key not in self._runs:
             self._runs[key] = self.runner(test, self.params[which])
         return self._runs[key]
 
-    def run_all(self, plan) -> None:
-        """Run every (test, which) of `plan` not yet run, with a progress bar on stderr."""
-        todo = [(t, w) for t, w in dict.fromkeys(plan) if (t, w) not in self._runs]
-        for test, which in tqdm(todo, desc="model runs", unit="run", leave=False):
-            self.model(test, which)
+    def run_all(self, plan, optional=()) -> None:
+        """Run every (test, which) of `plan` and `optional` not yet run, with a progress bar on
+        stderr. A failure of an `optional` run (the figures' own model-only sweeps) is recorded
+        in `failed` and its point left out; a failure of a `plan` run propagates."""
+        optional = [k for k in dict.fromkeys(optional) if k not in set(plan)]
+        todo = [(k, False) for k in dict.fromkeys(plan)] + [(k, True) for k in optional]
+        todo = [(k, opt) for k, opt in todo if k not in self._runs and k not in self.failed]
+        for (test, which), opt in tqdm(todo, desc="model runs", unit="run", leave=False):
+            if not opt:
+                self.model(test, which)
+                continue
+            try:
+                self.model(test, which)
+            except (ArithmeticError, ValueError, RuntimeError) as exc:  # non-convergence, invalid state
+                self.failed[(test, which)] = f"{type(exc).__name__}: {exc}"
 
     def data_version(self) -> str:
         """Digest of the DEM tables, their metadata, the steady table and the calibration."""

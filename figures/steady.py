@@ -65,9 +65,12 @@ def model_curve_tests(inp) -> dict[str, list[Heating]]:
     return fam
 
 
-def model_steady(inp, test, which="cal") -> dict:
-    """Steady I, eta, e, T of a model run (window means of detect_steady) and whether steady."""
+def model_steady(inp, test, which="cal") -> dict | None:
+    """Steady I, eta, e, T of a model run (window means of detect_steady) and whether steady;
+    None if that model-only run failed."""
     table = inp.model(test, which)
+    if table is None:
+        return None
     r = detect_steady(table)
     m = r.means
     return {"I": float(inertial_number(m["Je_dot"], m["I1"], inp.campaign.micro)), "eta": m["eta"], "e": m["e"],
@@ -97,7 +100,7 @@ def fig01(inp) -> Drawn:
     model_pts = {}
     for fam, tests in curves.items():
         for which in ("cal", "paper"):
-            pts = [model_steady(inp, t, which) for t in tests]
+            pts = [p for p in (model_steady(inp, t, which) for t in tests) if p is not None]
             model_pts[(fam, which)] = pts
             for ax, q in zip(axes, ("eta", "e")):
                 ax.plot([p["I"] for p in pts], [p[q] for p in pts], color=fam_colour[fam], **style.line(which))
@@ -131,8 +134,9 @@ def fig01(inp) -> Drawn:
             diffs["e"].append(m["e"] - r["e"])
     n_steady = sum(1 for r in rows if r["steady"])
     not_steady = [r["test"] for r in rows if not r["steady"]]
-    model_unsteady = sorted({t.name for fam, ts in curves.items() for t, p in zip(ts, model_pts[(fam, "cal")])
-                             if not p["steady"]})
+    model_unsteady = sorted({t.name for ts in curves.values() for t in ts
+                             if (p := model_steady(inp, t, "cal")) is not None and not p["steady"]})
+    failed = sorted({t.name for t, _w in inp.failed} & {t.name for ts in curves.values() for t in ts})
     if diffs["eta"]:
         agree = (f"At the {n_steady} steady DEM points the calibrated model's eta differs by "
                  f"{np.mean(np.abs(diffs['eta'])):.3f} on average (largest {np.max(np.abs(diffs['eta'])):.3f}) and its e by "
@@ -148,7 +152,8 @@ def fig01(inp) -> Drawn:
                + ". "
                "The paper sees e and eta flat in I only in a transitional range. " + agree
                + (f" DEM not steady: {', '.join(not_steady)}." if not_steady else "")
-               + (f" Model runs not steady by their end: {', '.join(model_unsteady)}." if model_unsteady else ""))
+               + (f" Model runs not steady by their end: {', '.join(model_unsteady)}." if model_unsteady else "")
+               + (f" Model runs that failed (left out): {', '.join(failed)}." if failed else ""))
     return Drawn("fig01_steady_states", "Fig. 1: steady states against I", fig, caption,
                  {"d_eta": diffs["eta"], "d_e": diffs["e"], "n_steady": n_steady})
 
