@@ -35,7 +35,7 @@ data/calibration/$(PRESET).toml: $(wildcard data/dem/$(PRESET)/*.csv) $(wildcard
 	$(VENV)/bin/phasebench calibrate --preset $(PRESET)
 
 dem: setup ## regenerate the DEM reference data of PRESET (default paper) on JOBS cores
-	$(VENV)/bin/snakemake -s dem/Snakefile --cores $(JOBS) --config preset=$(PRESET) --keep-going
+	$(VENV)/bin/snakemake -s dem/Snakefile --cores $(JOBS) --config preset=$(PRESET) --keep-going $(DEM_ARGS)
 
 calibrate: setup ## fit the model to the DEM of PRESET (Section 4)
 	$(VENV)/bin/phasebench calibrate --preset $(PRESET)

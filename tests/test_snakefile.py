@@ -7,6 +7,7 @@ the YADE runs themselves are tested elsewhere; here only Snakemake's decisions a
 """
 from __future__ import annotations
 
+import importlib.util
 import json
 import os
 import re
@@ -189,11 +190,18 @@ def test_bad_preset_is_one_clear_error(campaign_copy):
     assert "unknown preset 'huge'" in out and "known: paper, quick, tiny" in out
 
 
-def test_slurm_profile():
-    cfg = yaml.safe_load((ROOT / "dem" / "profiles" / "slurm" / "config.yaml").read_text())
-    assert cfg["executor"] == "slurm" and cfg["default-resources"]["cpus_per_task"] == 1
+def test_profiles(campaign_copy):
     default = yaml.safe_load((ROOT / "dem" / "profiles" / "default" / "config.yaml").read_text())
     assert default["rerun-triggers"] == ["mtime"] and default["rerun-incomplete"] is True
+    cfg = yaml.safe_load((ROOT / "dem" / "profiles" / "slurm" / "config.yaml").read_text())
+    assert cfg["executor"] == "slurm" and cfg["default-resources"]["cpus_per_task"] == 1
+    if importlib.util.find_spec("snakemake_executor_plugin_slurm") is None:
+        pytest.skip("snakemake-executor-plugin-slurm not installed (pip install -e '.[slurm]'): profile not dry-run")
+    work, path, _ = campaign_copy
+    res = snakemake(work, path, "-n", "--profile", str(ROOT / "dem" / "profiles" / "slurm"))
+    assert res.returncode == 0, res.stdout + res.stderr
+    stage = res.stdout[res.stdout.index("rule stage:"):]
+    assert "cpus_per_task=1" in stage.split("\n[")[0] and "runtime=360" in stage.split("\n[")[0]
 
 
 # ----- pipeline.dem_engine: the pieces the Snakefile's decisions rest on
