@@ -1,0 +1,532 @@
+"""Quasi-static elastoplasticity (Section 3.2, Eqs. 13-33): yield function, flow rule,
+mixed isotropic-kinematic hardening, elastoplastic tangent, and the stress update.
+
+Variables: sigma = sigma_qs [Pa] (3x3, compression positive), chi the back-stress (unit 3x3
+tensor, chi = I/sqrt(3) for an isotropic material), r_c [Pa] the cap size, e the void ratio.
+Rates per unit plastic multiplier Lambda (eps_pl-dot = Lambda-dot n).
+
+The hot functions are numba kernels (`@njit`) taking a `QSConsts` tuple built once from the
+parameters (`qs_consts`); the functions without a leading underscore take `Params` and are
+the documented API. Critical-state functions are those of `constitutive.critical_state`:
+M_cs and Psi compiled as they are; e_c (Eq. 12), theta_hat (Eq. 30) and xi_hat (Eq. 33) are
+linear in cos 3 alpha, so the kernels interpolate in cos 3 alpha between their values at
+alpha = 0 and pi/3 (computed by critical_state; tests check the equality at any alpha).
+
+Stress update (`update`): elastic trial, intersection with f = 0 (Illinois method), then
+explicit modified-Euler substepping of the rate equations (Eqs. 13, 25, 31) with local
+error control, and after every substep a consistent return to f = 0 (Sloan et al. 2001).
+ln r_c is integrated (Eq. 31 is linear in r_c), chi is renormalised to unit norm.
+"""
+from __future__ import annotations
+
+import functools
+import hashlib
+import math
+from pathlib import Path
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit
+
+from constitutive import critical_state as cs
+from constitutive.params import Params
+
+
+
+def _drop_stale_numba_cache() -> None:
+    """numba's on-disk cache of a kernel is keyed to its own file only: a kernel calling a
+    kernel of another file keeps the old machine code when only the callee's file changes.
+    Drop every cached kernel of this package when any of its sources changed."""
+    here = Path(__file__).resolve().parent
+    digest = hashlib.sha256(b"".join(p.read_bytes() for p in sorted(here.glob("*.py")))).hexdigest()
+    cache = here / "__pycache__"
+    stamp = cache / "numba_sources.sha256"
+    try:
+        if stamp.read_text() == digest:
+            return
+    except OSError:
+        pass
+    try:
+        cache.mkdir(exist_ok=True)
+        for f in list(cache.glob("*.nbi")) + list(cache.glob("*.nbc")):
+            f.unlink(missing_ok=True)
+        stamp.write_text(digest)
+    except OSError:
+        pass  # read-only checkout: numba then compiles in memory
+
+
+_drop_stale_numba_cache()
+
+SQRT3 = math.sqrt(3.0)
+SQRT3_2 = math.sqrt(1.5)
+ETA_FACTOR = 3.0 * SQRT3_2  # eta = 3 sqrt(3/2) J_s / I1 (Eq. 24, ERRATA B10)
+
+#: ERRATA B8: sign of delta_2 Phi in F_d (Eq. 21). As printed (+1) loading below the critical
+#: stress ratio dilates; -1 is standard stress-dilatancy, F_d = delta_1 Psi + delta_2 (M - eta),
+#: and is the reading that reproduces the paper's figures (loose compacts from the start,
+#: dense dilates, Fig. 8B); see tests/test_paper_model_claims.py.
+B8_SIGN = -1.0
+
+_M_cs = njit(cache=True)(cs.M_cs)  # Eq. 36, critical_state's code compiled
+_Psi = njit(cache=True)(cs.Psi)  # Eq. 22, critical_state's code compiled
+
+
+class QSConsts(NamedTuple):
+    """Floats derived once from Params for the kernels (SI units)."""
+
+    lam: float  # Lame lambda [Pa] of E, nu (3.2.1)
+    mu: float  # shear modulus [Pa]
+    A: float  # 3 beta (gamma - 3), Eq. 15
+    B: float  # (9/4)(gamma - 1), Eq. 15
+    gamma: float
+    delta_1: float
+    delta_2: float
+    theta_psi: float
+    c_pc: float
+    c_ppsi: float
+    B_p: float
+    xi_psi: float
+    ec_0: float  # e_c at alpha = 0 and pi/3 (Eq. 12)
+    ec_60: float
+    th_0: float  # theta_hat at Psi = 0, alpha = 0 and pi/3 (Eq. 30)
+    th_60: float
+    xi_0: float  # xi_hat at alpha = 0 and pi/3 (Eq. 33)
+    xi_60: float
+    a: float  # Eq. 23
+    E_p: float  # [Pa]
+    ftol: float  # |f| accepted on the yield surface [-]
+    stol: float  # local relative error per substep [-]
+    b8_sign: float  # sign of delta_2 Phi in Eq. 21 (ERRATA B8)
+
+
+@functools.lru_cache(maxsize=64)
+def qs_consts(params: Params, ftol: float = 1e-9, stol: float = 1e-5, b8_sign: float = B8_SIGN) -> QSConsts:
+    """Kernel constants of `params` (cached). ftol: yield-surface tolerance on f (f is
+    dimensionless, O(1)); stol: relative local error per substep of the stress update;
+    b8_sign: the reading of ERRATA B8 (the other one only to show it fails)."""
+    qs, col, mic = params.quasi_static, params.collisional, params.micro
+    lam = qs.E * qs.nu / ((1.0 + qs.nu) * (1.0 - 2.0 * qs.nu))
+    mu = qs.E / (2.0 * (1.0 + qs.nu))
+    a60 = math.pi / 3.0
+    return QSConsts(
+        lam=lam, mu=mu,
+        A=3.0 * qs.beta * (qs.gamma - 3.0), B=2.25 * (qs.gamma - 1.0), gamma=qs.gamma,
+        delta_1=qs.delta_1, delta_2=qs.delta_2, theta_psi=qs.theta_psi,
+        c_pc=qs.c_pc, c_ppsi=qs.c_ppsi, B_p=qs.B_p, xi_psi=qs.xi_psi,
+        ec_0=cs.e_c(0.0, col.e_cc, col.e_ce), ec_60=cs.e_c(a60, col.e_cc, col.e_ce),
+        th_0=cs.theta_hat(0.0, 0.0, qs.theta_cc, qs.theta_ce, qs.theta_psi),
+        th_60=cs.theta_hat(0.0, a60, qs.theta_cc, qs.theta_ce, qs.theta_psi),
+        xi_0=cs.xi_hat(0.0, qs.theta_cc, qs.theta_ce), xi_60=cs.xi_hat(a60, qs.theta_cc, qs.theta_ce),
+        a=cs.a(mic.mu_p), E_p=mic.E_p, ftol=ftol, stol=stol, b8_sign=b8_sign,
+    )
+
+
+# --- small tensor kernels (explicit loops: numba compiles them much faster than array
+# expressions) ---------------------------------------------------------------------------
+
+
+@njit(cache=True)
+def _lin(a, x, b, y):
+    """a x + b y of 3x3 tensors x, y (new array)."""
+    o = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            o[i, j] = a * x[i, j] + b * y[i, j]
+    return o
+
+
+@njit(cache=True)
+def _iso(x, c):
+    """x + c I (new array)."""
+    o = x.copy()
+    for i in range(3):
+        o[i, i] += c
+    return o
+
+
+@njit(cache=True)
+def _ddot(a, b):
+    """a:b of 3x3 tensors."""
+    s = 0.0
+    for i in range(3):
+        for j in range(3):
+            s += a[i, j] * b[i, j]
+    return s
+
+
+@njit(cache=True)
+def _norm(a):
+    return math.sqrt(_ddot(a, a))
+
+
+@njit(cache=True)
+def _tr(a):
+    return a[0, 0] + a[1, 1] + a[2, 2]
+
+
+@njit(cache=True)
+def _dev(a):
+    """Deviator of a 3x3 tensor (new array)."""
+    return _iso(a, -_tr(a) / 3.0)
+
+
+@njit(cache=True)
+def _det(a):
+    return (a[0, 0] * (a[1, 1] * a[2, 2] - a[1, 2] * a[2, 1])
+            - a[0, 1] * (a[1, 0] * a[2, 2] - a[1, 2] * a[2, 0])
+            + a[0, 2] * (a[1, 0] * a[2, 1] - a[1, 1] * a[2, 0]))
+
+
+@njit(cache=True)
+def _cof(a):
+    """d det(a) / d a for symmetric a: a.a - tr(a) a + (1/2)(tr^2 a - tr a.a) I (Cayley-Hamilton)."""
+    aa = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            aa[i, j] = a[i, 0] * a[0, j] + a[i, 1] * a[1, j] + a[i, 2] * a[2, j]
+    tr = _tr(a)
+    return _iso(_lin(1.0, aa, -tr, a), 0.5 * (tr * tr - _tr(aa)))
+
+
+@njit(cache=True)
+def _el(k, a):
+    """D_el : a = lambda tr(a) I + 2 mu a (linear isotropic elasticity, 3.2.1)."""
+    o = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            o[i, j] = 2.0 * k.mu * a[i, j]
+    return _iso(o, k.lam * _tr(a))
+
+
+@njit(cache=True)
+def _cos3(s):
+    """cos 3 alpha of a deviator s: (3 sqrt 3 / 2) det s / J2^(3/2), J2 = s:s/2; 1 if s = 0."""
+    j2 = 0.5 * _ddot(s, s)
+    if j2 <= 0.0:
+        return 1.0
+    c = 1.5 * SQRT3 * _det(s) / j2 ** 1.5
+    return min(1.0, max(-1.0, c))
+
+
+@njit(cache=True)
+def _lode_lin(x0, x60, c3):
+    """Value at cos 3 alpha = c3 of a quantity linear in cos 3 alpha (Eqs. 12, 30, 33)."""
+    return 0.5 * ((x0 + x60) + (x0 - x60) * c3)
+
+
+# --- yield function (Eqs. 15-19) --------------------------------------------------------------
+
+
+@njit(cache=True)
+def _yield(k, sig, chi, rc):
+    """f (Eq. 15) with r = sigma:chi (16), J2* (17), J3* (18), s* = sigma - r chi (19).
+    +inf where r <= 0 (outside the closed surface)."""
+    r = _ddot(sig, chi)
+    if r <= 0.0:
+        return np.inf
+    t = _lin(1.0 / r, sig, -1.0, chi)  # s*/r
+    return k.A * math.log(r / rc) + k.B * 3.0 * _ddot(t, t) - k.gamma * 9.0 * SQRT3 * _det(t)
+
+
+@njit(cache=True)
+def _gradients(k, sig, chi, rc):
+    """(f, df/dsigma, df/dchi, df/d ln r_c) of Eq. 15. With t = s*/r and
+    G = df/dt = 6 B t - 9 sqrt(3) gamma cof(t):
+    df/dsigma = [A chi + G - (G:sigma) chi / r] / r,  df/dchi = A sigma/r - (G:sigma) sigma/r^2 - G,
+    df/d ln r_c = -A."""
+    r = _ddot(sig, chi)
+    t = _lin(1.0 / r, sig, -1.0, chi)
+    f = k.A * math.log(r / rc) + k.B * 3.0 * _ddot(t, t) - k.gamma * 9.0 * SQRT3 * _det(t)
+    G = _lin(6.0 * k.B, t, -9.0 * SQRT3 * k.gamma, _cof(t))
+    Gs = _ddot(G, sig)
+    m = _lin(1.0 / r, G, (k.A - Gs / r) / r, chi)
+    dchi = _lin((k.A - Gs / r) / r, sig, -1.0, G)
+    return f, m, dchi, -k.A
+
+
+# --- state functions of the flow and hardening rules ---------------------------------------
+
+
+@njit(cache=True)
+def _state_fns(k, sig, e):
+    """(cos 3 alpha, Psi, Phi) of sigma_qs and e: Psi Eq. 22 with e_c(alpha) Eq. 12,
+    Phi = eta - M_cs(alpha) Eq. 24, M_cs Eq. 36; alpha the Lode angle of sigma_qs."""
+    s = _dev(sig)
+    I1 = _tr(sig)
+    c3 = _cos3(s)
+    psi = _Psi(e, _lode_lin(k.ec_0, k.ec_60, c3), I1, k.a, k.E_p)
+    phi = ETA_FACTOR * _norm(s) / I1 - _M_cs(math.acos(c3) / 3.0, k.gamma)
+    return c3, psi, phi
+
+
+@njit(cache=True)
+def _flow(k, sig, chi, rc, e):
+    """Everything the rate equations need at one state.
+
+    Returns (f, m = df/dsigma, n (Eq. 20), h_chi = d chi/d Lambda (Eqs. 25-30),
+    h_lnrc = d ln r_c/d Lambda (Eqs. 31-33), H (Eq. 14)).
+    """
+    f, m, dchi, dlnrc = _gradients(k, sig, chi, rc)
+    c3, psi, phi = _state_fns(k, sig, e)
+    # Eq. 20: associated in the deviatoric plane; Eq. 21 (ERRATA B8 sign of delta_2 Phi)
+    Fd = k.delta_1 * psi + k.b8_sign * k.delta_2 * phi
+    md = _dev(m)
+    nm = _norm(md)
+    sc = SQRT3_2 / nm if nm > 1e-12 * _norm(m) else 0.0  # isotropic gradient: no deviatoric direction yet
+    n = _iso(_lin(sc, md, 0.0, md), Fd / 3.0)
+    n_norm = _norm(n)  # Eq. 26 per unit Lambda: sqrt(eps_p-dot : eps_p-dot) (ERRATA B9)
+    # Eqs. 27-30: kinematic hardening towards chi_hat
+    cp = k.c_pc - k.c_ppsi * psi
+    r = _ddot(sig, chi)
+    d = _dev(_lin(SQRT3 / r, sig, -SQRT3, chi))  # Eq. 29: sqrt(3) dev(s*)/r
+    nd = _norm(d)
+    th = _lode_lin(k.th_0, k.th_60, c3) - k.theta_psi * psi  # Eq. 30
+    chi_hat = _iso(_lin(math.sin(th) / nd if nd > 0.0 else 0.0, d, 0.0, d), math.cos(th) / SQRT3)  # Eq. 28
+    h_chi = _lin(cp * n_norm, chi_hat, -cp * n_norm * _ddot(chi, chi_hat), chi)  # Eqs. 25-26
+    # Eqs. 31-33 (ERRATA B7: sqrt(3) on the pseudo-volumetric term; B9: ':' contractions)
+    nc = _ddot(n, chi)
+    xi = _lode_lin(k.xi_0, k.xi_60, c3) - k.xi_psi * psi  # Eq. 32 with Eq. 33
+    h_lnrc = (SQRT3 * nc + xi * _norm(_lin(1.0, n, -nc, chi))) / k.B_p
+    H = -(dlnrc * h_lnrc + _ddot(dchi, h_chi))  # Eq. 14
+    return f, m, n, h_chi, h_lnrc, H
+
+
+@njit(cache=True)
+def _plastic_rates(k, sig, chi, lnrc, e, deps):
+    """Forward-Euler increments over a strain increment deps on the yield surface:
+    dLambda = m:D:deps / (m:D:n + H) (consistency, Eqs. 13-14), >= 0; returns
+    (dsig, dchi, dlnrc, deps_pl, dLambda)."""
+    f, m, n, h_chi, h_lnrc, H = _flow(k, sig, chi, math.exp(lnrc), e)
+    Dm = _el(k, m)
+    num = _ddot(Dm, deps)
+    den = _ddot(Dm, n) + H
+    dl = num / den if num > 0.0 and den > 0.0 else 0.0
+    return _el(k, _lin(1.0, deps, -dl, n)), _lin(dl, h_chi, 0.0, h_chi), dl * h_lnrc, _lin(dl, n, 0.0, n), dl
+
+
+@njit(cache=True)
+def _normalise(chi):
+    return _lin(1.0 / _norm(chi), chi, 0.0, chi)
+
+
+@njit(cache=True)
+def _return_to_surface(k, sig, chi, lnrc, epl, e):
+    """Consistent correction of the drift off f = 0 (Sloan et al. 2001): move along D:n
+    and the hardening rates by dLambda = f/(m:D:n + H); normal correction if that fails."""
+    for _ in range(20):
+        f, m, n, h_chi, h_lnrc, H = _flow(k, sig, chi, math.exp(lnrc), e)
+        if abs(f) <= k.ftol:
+            return sig, chi, lnrc, epl, True
+        Dn = _el(k, n)
+        dl = f / (_ddot(m, Dn) + H)
+        s1 = _lin(1.0, sig, -dl, Dn)
+        c1 = _normalise(_lin(1.0, chi, dl, h_chi))
+        l1 = lnrc + dl * h_lnrc
+        if abs(_yield(k, s1, c1, math.exp(l1))) < abs(f):
+            sig, chi, lnrc, epl = s1, c1, l1, _lin(1.0, epl, dl, n)
+        else:
+            sig = _lin(1.0, sig, -f / _ddot(m, m), m)
+    return sig, chi, lnrc, epl, abs(_yield(k, sig, chi, math.exp(lnrc))) <= 10.0 * k.ftol
+
+
+@njit(cache=True)
+def _crossing(k, sig, chi, rc, dsig_el, a0, a1):
+    """alpha in [a0, a1] with f(sig + alpha dsig_el) = 0, given f(a0) < 0 < f(a1)
+    (Illinois method; bisection where f is infinite)."""
+    f0 = _yield(k, _lin(1.0, sig, a0, dsig_el), chi, rc)
+    f1 = _yield(k, _lin(1.0, sig, a1, dsig_el), chi, rc)
+    side = 0
+    for _ in range(200):
+        am = 0.5 * (a0 + a1) if math.isinf(f1) else a1 - f1 * (a1 - a0) / (f1 - f0)
+        fm = _yield(k, _lin(1.0, sig, am, dsig_el), chi, rc)
+        if abs(fm) <= 0.1 * k.ftol or (a1 - a0) < 1e-15:
+            return am
+        if fm > 0.0:
+            a1, f1 = am, fm
+            if side == 1 and not math.isinf(f0):
+                f0 *= 0.5
+            side = 1
+        else:
+            a0, f0 = am, fm
+            if side == -1 and not math.isinf(f1):
+                f1 *= 0.5
+            side = -1
+    return a1
+
+
+@njit(cache=True)
+def _elastic_fraction(k, sig, chi, rc, deps):
+    """Fraction alpha of deps that is elastic: 1 if the trial state stays inside f <= 0,
+    else the crossing of f = 0 (from inside, or after an elastic unloading)."""
+    dsig = _el(k, deps)
+    if _yield(k, _lin(1.0, sig, 1.0, dsig), chi, rc) <= k.ftol:
+        return 1.0
+    if _yield(k, sig, chi, rc) < -k.ftol:
+        return _crossing(k, sig, chi, rc, dsig, 0.0, 1.0)
+    m = _gradients(k, sig, chi, rc)[1]
+    if _ddot(m, dsig) >= -1e-6 * _norm(m) * _norm(dsig):
+        return 0.0  # plastic from the start
+    # elastic unloading first: the last point inside before the first point outside
+    a_in, a_out = 0.0, 1.0
+    for j in range(1, 64):
+        fj = _yield(k, _lin(1.0, sig, j / 64.0, dsig), chi, rc)
+        if fj > k.ftol:
+            a_out = j / 64.0
+            break
+        if fj < -k.ftol:
+            a_in = j / 64.0
+    if a_in == 0.0:
+        return 0.0
+    return _crossing(k, sig, chi, rc, dsig, a_in, a_out)
+
+
+@njit(cache=True)
+def _update(k, sig, chi, rc, epl, e, deps):
+    """Quasi-static update for a straight strain path deps from (sig, chi, rc, epl, e).
+
+    Returns (sig, chi, rc, epl, e, n_substeps, plastic, ok). e follows Eq. 3 exactly:
+    1 + e = (1 + e_n) exp(-tr deps_partial) along the path.
+    """
+    one_e = 1.0 + e
+    tr = _tr(deps)
+    a_el = _elastic_fraction(k, sig, chi, rc, deps)
+    sig = _lin(1.0, sig, a_el, _el(k, deps))
+    if a_el >= 1.0:
+        return sig, chi, rc, epl, one_e * math.exp(-tr) - 1.0, 0, False, True
+    lnrc = math.log(rc)
+    T, dT, nsub, ok, rejected = a_el, 1.0 - a_el, 0, True, False
+    while T < 1.0 - 1e-14 and nsub < 200000:
+        dT = min(dT, 1.0 - T)
+        de = _lin(dT, deps, 0.0, deps)
+        e0 = one_e * math.exp(-T * tr) - 1.0
+        e1 = one_e * math.exp(-(T + dT) * tr) - 1.0
+        ds1, dc1, dl1, dp1, _ = _plastic_rates(k, sig, chi, lnrc, e0, de)
+        ds2, dc2, dl2, dp2, _ = _plastic_rates(k, _lin(1.0, sig, 1.0, ds1), _normalise(_lin(1.0, chi, 1.0, dc1)),
+                                               lnrc + dl1, e1, de)
+        s_new = _lin(1.0, sig, 0.5, _lin(1.0, ds1, 1.0, ds2))
+        err = max(0.5 * _norm(_lin(1.0, ds2, -1.0, ds1)) / _norm(s_new), 0.5 * abs(dl2 - dl1),
+                  0.5 * _norm(_lin(1.0, dc2, -1.0, dc1)))
+        nsub += 1
+        if err > k.stol and dT > 1e-12:
+            dT *= max(0.9 * math.sqrt(k.stol / err), 0.1)
+            rejected = True
+            continue
+        sig = s_new
+        chi = _normalise(_lin(1.0, chi, 0.5, _lin(1.0, dc1, 1.0, dc2)))
+        lnrc += 0.5 * (dl1 + dl2)
+        epl = _lin(1.0, epl, 0.5, _lin(1.0, dp1, 1.0, dp2))
+        T += dT
+        sig, chi, lnrc, epl, good = _return_to_surface(k, sig, chi, lnrc, epl, e1)
+        ok = ok and good
+        dT *= min(0.9 * math.sqrt(k.stol / max(err, 1e-300)), 1.0 if rejected else 2.0)
+        rejected = False
+    ok = ok and T >= 1.0 - 1e-14
+    return sig, chi, math.exp(lnrc), epl, one_e * math.exp(-tr) - 1.0, nsub, True, ok
+
+
+@njit(cache=True)
+def _tangent(k, sig, chi, rc, e):
+    """D_qs (Eq. 13) at a state on the yield surface as a 3x3x3x3 array."""
+    f, m, n, h_chi, h_lnrc, H = _flow(k, sig, chi, rc, e)
+    Dn = _el(k, n)
+    Dm = _el(k, m)
+    den = _ddot(m, Dn) + H
+    D = np.zeros((3, 3, 3, 3))
+    for i in range(3):
+        for j in range(3):
+            D[i, j, i, j] += k.mu
+            D[i, j, j, i] += k.mu
+            for p in range(3):
+                if i == j:
+                    D[i, i, p, p] += k.lam
+                for q in range(3):
+                    D[i, j, p, q] -= Dn[i, j] * Dm[p, q] / den
+    return D
+
+
+# --- public API (Params in, numpy out) -----------------------------------------------------
+
+
+def _arr(a) -> np.ndarray:
+    return np.ascontiguousarray(a, dtype=float)
+
+
+def yield_function(sig, chi, r_c: float, params: Params) -> float:
+    """f(sigma_qs, chi, r_c) of Eq. 15 (dimensionless; +inf where sigma:chi <= 0)."""
+    return float(_yield(qs_consts(params), _arr(sig), _arr(chi), float(r_c)))
+
+
+def yield_gradients(sig, chi, r_c: float, params: Params):
+    """(f, df/dsigma [1/Pa], df/dchi, df/dr_c [1/Pa]) of Eq. 15."""
+    f, m, dchi, dlnrc = _gradients(qs_consts(params), _arr(sig), _arr(chi), float(r_c))
+    return float(f), m, dchi, float(dlnrc) / float(r_c)
+
+
+def r_c_through(sig, chi, params: Params) -> float:
+    """The cap size r_c [Pa] that puts sigma on the yield surface (f = 0 in Eq. 15):
+    r_c = r exp[(B J2* - gamma J3*)/A]; r_c = I1/sqrt(3) for isotropic sigma, chi = I/sqrt(3)."""
+    k = qs_consts(params)
+    sig, chi = _arr(sig), _arr(chi)
+    r = float(np.vdot(sig, chi))
+    return r * math.exp((_yield(k, sig, chi, r)) / k.A)
+
+
+def state_functions(sig, e: float, params: Params):
+    """(alpha [rad], Psi Eq. 22, Phi Eq. 24) of sigma_qs and e."""
+    c3, psi, phi = _state_fns(qs_consts(params), _arr(sig), float(e))
+    return math.acos(c3) / 3.0, float(psi), float(phi)
+
+
+def dilatancy(sig, e: float, params: Params) -> float:
+    """F_d = delta_1 Psi + B8_SIGN delta_2 Phi (Eq. 21, ERRATA B8); > 0 compacts."""
+    k = qs_consts(params)
+    _, psi, phi = state_functions(sig, e, params)
+    return k.delta_1 * psi + k.b8_sign * k.delta_2 * phi
+
+
+def flow(sig, chi, r_c: float, e: float, params: Params) -> dict:
+    """At a state: f, m = df/dsigma, n (Eq. 20), h_chi = dchi/dLambda (Eq. 25),
+    h_rc = dr_c/dLambda [Pa] (Eq. 31) and H (Eq. 14), per unit plastic multiplier."""
+    f, m, n, h_chi, h_lnrc, H = _flow(qs_consts(params), _arr(sig), _arr(chi), float(r_c), float(e))
+    return {"f": float(f), "m": m, "n": n, "h_chi": h_chi, "h_rc": float(h_lnrc) * float(r_c), "H": float(H)}
+
+
+def elastic_energy(sig, params: Params) -> float:
+    """E_qs,el = (1/2) D_el : eps_el : eps_el = (1/2) sigma_qs : D_el^-1 : sigma_qs [J/m^3]
+    (Section 5.1.4; linear elasticity, so eps_el = D_el^-1 : sigma_qs)."""
+    qs = params.quasi_static
+    sig = _arr(sig)
+    tr = float(np.trace(sig))
+    return 0.5 * ((1.0 + qs.nu) * float(np.vdot(sig, sig)) - qs.nu * tr * tr) / qs.E
+
+
+def D_el(params: Params) -> np.ndarray:
+    """Linear isotropic elastic stiffness (3.2.1), 3x3x3x3 [Pa]."""
+    k = qs_consts(params)
+    from constitutive.tensors import I4_SYM, IXI
+    return k.lam * IXI + 2.0 * k.mu * I4_SYM
+
+
+def D_qs(sig, chi, r_c: float, e: float, params: Params) -> np.ndarray:
+    """Elastoplastic tangent D_qs (Eq. 13) at a state on the yield surface, 3x3x3x3 [Pa]."""
+    return _tangent(qs_consts(params), _arr(sig), _arr(chi), float(r_c), float(e))
+
+
+class QSUpdate(NamedTuple):
+    """Result of `update`: the new quasi-static state and how it was reached."""
+
+    sig: np.ndarray  # sigma_qs [Pa]
+    chi: np.ndarray
+    r_c: float  # [Pa]
+    eps_pl: np.ndarray
+    e: float
+    n_substeps: int
+    plastic: bool
+    ok: bool  # every substep returned to |f| <= ftol
+
+
+def update(sig, chi, r_c: float, eps_pl, e: float, deps, params: Params, consts: QSConsts | None = None) -> QSUpdate:
+    """Quasi-static state after the strain increment deps (straight path; Eqs. 3, 13-33)."""
+    k = consts if consts is not None else qs_consts(params)
+    out = _update(k, _arr(sig), _arr(chi), float(r_c), _arr(eps_pl), float(e), _arr(deps))
+    return QSUpdate(*out)
