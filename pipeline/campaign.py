@@ -42,6 +42,17 @@ class DemNumerics:
     output_dJe: float
     output_dt: float
     checkpoint_every: int
+    # -- specimen preparation (dem/yade_scripts/prepare.py, issue 3) --
+    # prep_nu0 [-] solid fraction of the initial cloud; prep_fast_rate [1/s] damped compression
+    # of the gas up to solid fraction prep_nu_switch [-]; prep_rate [1/s] constant-rate
+    # compression to I1 = prep_I1 [Pa] (A.1 stage II, 15 kPa); prep_damping [-] Cundall damping
+    # during preparation only (0 while shearing).
+    prep_nu0: float
+    prep_fast_rate: float
+    prep_nu_switch: float
+    prep_rate: float
+    prep_I1: float
+    prep_damping: float
 
     def __post_init__(self):
         _range("dem.kt_kn", self.kt_kn, 0.0, 1.0, lo_open=True)
@@ -52,19 +63,31 @@ class DemNumerics:
         _range("dem.output_dJe", self.output_dJe, 0.0, 0.1, lo_open=True)
         _range("dem.output_dt", self.output_dt, 0.0, 1.0, lo_open=True)
         _range("dem.checkpoint_every", self.checkpoint_every, 1, 10**9)
+        _range("dem.prep_nu0", self.prep_nu0, 0.0, 0.4, lo_open=True)
+        _range("dem.prep_fast_rate", self.prep_fast_rate, 0.0, 1e3, lo_open=True)
+        _range("dem.prep_nu_switch", self.prep_nu_switch, self.prep_nu0, 0.6)
+        _range("dem.prep_rate", self.prep_rate, 0.0, 1e3, lo_open=True)
+        _range("dem.prep_I1", self.prep_I1, 0.0, 1e8, lo_open=True)
+        _range("dem.prep_damping", self.prep_damping, 0.0, 1.0, hi_open=True)
 
 
 @dataclass(frozen=True)
 class Preset:
-    """A specimen size: n_particles spheres, generated with `seed`."""
+    """A specimen size: n_particles spheres, generated with `seed`.
+
+    Je_end_scale [-] shortens the heating tests of a preset (Je_end times it; 1 for real runs,
+    < 1 only to keep the tiny preset's tests short).
+    """
 
     name: str
     n_particles: int
     seed: int
+    Je_end_scale: float
 
     def __post_init__(self):
         _range(f"presets.{self.name}.n_particles", self.n_particles, 10, 10**6)
         _range(f"presets.{self.name}.seed", self.seed, 0, 2**31 - 1)
+        _range(f"presets.{self.name}.Je_end_scale", self.Je_end_scale, 0.0, 1.0, lo_open=True)
 
 
 @dataclass(frozen=True)

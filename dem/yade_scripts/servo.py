@@ -1,0 +1,77 @@
+"""Appendix A.2 servo and the Eq. 37/38 programs as pure functions (stdlib only).
+
+Used by triaxial.py inside YADE and importable by the tests without YADE. Everything here is
+compression positive: principal stresses (sx, sy, sz) [Pa], principal strain rates
+(ex, ey, ez) [1/s]; x major, y intermediate, z minor; g the gain [1/(Pa s)] per step.
+"""
+import math
+
+
+def b_from_lode(lode_deg):
+    """Intermediate stress ratio b from the Lode angle: tan(alpha) = sqrt(3) b / (2 - b)."""
+    t = math.tan(math.radians(lode_deg))
+    return 2.0 * t / (math.sqrt(3.0) + t)
+
+
+def heating_rate(t, je_dot_f, accel):
+    """Eq. 37: J_e-dot [1/s] ramped from 0 to je_dot_f at accel [1/s^2], then constant."""
+    t1 = je_dot_f / accel
+    return je_dot_f * t / t1 if t < t1 else je_dot_f
+
+
+def cooling_rate(t, je_dot_0, decel):
+    """Eq. 38: J_e-dot [1/s] ramped from je_dot_0 down to 0 at decel [1/s^2], then 0."""
+    t1 = je_dot_0 / decel
+    return je_dot_0 * (1.0 - t / t1) if t < t1 else 0.0
+
+
+def required_stresses(sx, b, i1):
+    """Appendix A.2: (sig_y_req, sig_z_req) for the current sig_x, target b and I1."""
+    a = (i1 - sx * (1.0 + b)) / (2.0 - b)
+    return b * sx + (1.0 - b) * a, a
+
+
+def major_rate(ey, ez, jdot):
+    """Appendix A.2: ex = (ey + ez)/2 + sqrt(3)/2 sqrt(2 jdot^2 - (ey - ez)^2).
+
+    Exact for jdot = sqrt(e_dot:e_dot) of the deviatoric rate (ERRATA B10), since
+    e_dot:e_dot = [(ex-ey)^2 + (ex-ez)^2 + (ey-ez)^2]/3; the + root compresses x (the paper's
+    minus sign is YADE's tension-positive convention).
+    """
+    return 0.5 * (ey + ez) + 0.5 * math.sqrt(3.0) * math.sqrt(max(2.0 * jdot ** 2 - (ey - ez) ** 2, 0.0))
+
+
+def clip_difference(ey, ez, jdot):
+    """Keep |ey - ez| <= sqrt(2) jdot about their mean, so that major_rate's root is real.
+
+    At rest (jdot = 0) this makes the rate isotropic: only I1 is then controlled.
+    """
+    half = 0.5 * (ey - ez)
+    lim = jdot / math.sqrt(2.0)
+    if abs(half) > lim:
+        m = 0.5 * (ey + ez)
+        half = math.copysign(lim, half)
+        ey, ez = m + half, m - half
+    return ey, ez
+
+
+def drained_rates(sig, ey, ez, jdot, b, i1, g):
+    """One servo step at constant I1 and b (Appendix A.2): new (ex, ey, ez)."""
+    sx, sy, sz = sig
+    sy_req, sz_req = required_stresses(sx, b, i1)
+    ey, ez = clip_difference(ey + g * (sy_req - sy), ez + g * (sz_req - sz), jdot)
+    return major_rate(ey, ez, jdot), ey, ez
+
+
+def constant_volume_rates(sig, ey, ez, jdot, b, g):
+    """One servo step at constant volume: ex + ey + ez = 0, J_e-dot = jdot, b servoed on ey - ez.
+
+    With ey = m + d/2, ez = m - d/2, ex = -2m: jdot^2 = 6 m^2 + d^2/2, m <= 0 (x compressed);
+    d integrates g [b (sx - sz) - (sy - sz)] and is kept within |d| <= sqrt(2) jdot.
+    """
+    sx, sy, sz = sig
+    d = (ey - ez) + g * (b * (sx - sz) - (sy - sz))
+    lim = math.sqrt(2.0) * jdot
+    d = max(-lim, min(lim, d))
+    m = -math.sqrt(max(jdot ** 2 - 0.5 * d ** 2, 0.0) / 6.0)
+    return -2.0 * m, m + 0.5 * d, m - 0.5 * d
