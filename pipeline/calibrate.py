@@ -85,14 +85,15 @@ class Stage:
 class Spec:
     """The whole calibration: stages in order, the optional joint refinement, start values and
     bounds of the 13 (SI), and the numerics: n_points J_e values per curve, driver time step
-    dt [s], diff_step (relative finite-difference step), profile_rmse and identify_tol [-]."""
+    refine [-] (the driver's step-size factor: its adaptive step limits times this), diff_step
+    (relative finite-difference step), profile_rmse and identify_tol [-]."""
 
     stages: tuple[Stage, ...]
     joint: Stage | None
     start: dict
     bounds: dict
     n_points: int
-    dt: float
+    refine: float
     diff_step: float
     profile_rmse: float
     identify_tol: float
@@ -161,7 +162,7 @@ def spec_from_dict(data: dict, where: str = "calibration spec") -> Spec:
     """Spec from the TOML layout of data/calibration/stages.toml; UserError names the key."""
     _keys(where, data, {"settings", "start", "bounds", "stages", "joint"})
     s = _keys(f"{where} [settings]", data["settings"],
-              {"n_points", "dt", "diff_step", "max_nfev", "profile_rmse", "identify_tol"})
+              {"n_points", "refine", "diff_step", "max_nfev", "profile_rmse", "identify_tol"})
     max_nfev = int(_number(f"{where} settings.max_nfev", s["max_nfev"], 1, 10_000))
     start = {n: _number(f"{where} start.{n}", v) for n, v in _keys(f"{where} [start]", data["start"], set(QS_NAMES)).items()}
     bounds = {}
@@ -189,7 +190,7 @@ def spec_from_dict(data: dict, where: str = "calibration spec") -> Spec:
                       int(_number(f"{where} joint.max_nfev", j.get("max_nfev", max_nfev), 1, 10_000)))
     return Spec(tuple(stages), joint, start, bounds,
                 n_points=int(_number(f"{where} settings.n_points", s["n_points"], 4, 10_000)),
-                dt=_number(f"{where} settings.dt", s["dt"], 1e-9, 1.0),
+                refine=_number(f"{where} settings.refine", s["refine"], 0.05, 20.0),
                 diff_step=_number(f"{where} settings.diff_step", s["diff_step"], 1e-8, 0.5),
                 profile_rmse=_number(f"{where} settings.profile_rmse", s["profile_rmse"], 1e-6, 1.0),
                 identify_tol=_number(f"{where} settings.identify_tol", s["identify_tol"], 1e-6, 10.0))
@@ -226,15 +227,12 @@ class Reference:
 
 
 def steady_point(table: dict) -> tuple[float, float, bool]:
-    """(e [-], I1 [Pa], steady?) at the end of a test. steady? is the post-processing's
-    criterion (pipeline.postprocess.detect_steady, the one behind steady.csv); e and I1 are
-    means over its shortest trailing window (window_Je), not over the whole steady window,
-    so that a slow residual compaction the criterion tolerates does not bias e_c."""
-    from pipeline.postprocess import SteadyCriterion, detect_steady
+    """(e [-], I1 [Pa], steady?) at the end of a test: the post-processing's steady point
+    (pipeline.postprocess.detect_steady, the criterion behind steady.csv: means over the last
+    J_e window, steady if no trend or scatter beyond its tolerances)."""
+    from pipeline.postprocess import detect_steady
     res = detect_steady(table)
-    Je = np.asarray(table["J_e"], float)
-    sel = Je >= res.Je_end - SteadyCriterion().window_Je
-    return float(np.nanmean(table["e"][sel])), float(np.nanmean(table["I1"][sel])), bool(res.steady)
+    return res.means["e"], res.means["I1"], bool(res.steady)
 
 
 def load_reference(dem_dir: str | os.PathLike, tests) -> Reference:
@@ -258,6 +256,18 @@ def load_reference(dem_dir: str | os.PathLike, tests) -> Reference:
     return Reference(str(dem_dir), tables, steady, version)
 
 
+def synthetic_reference(params: Params, tests, campaign_path=None, simulate=None, refine: float = 1.0) -> Reference:
+    """Model tables with `params` standing in for the DEM (identifiability tests), run with
+    the driver's step factor `refine`, steady points as for the DEM."""
+    simulate = simulate or model_table
+    campaign = load_campaign(campaign_path)
+    tables = {t: simulate(params, campaign.test(t), refine) for t in tests}
+    qs = ", ".join(f"{k} = {v:g}" for k, v in dataclasses.asdict(params.quasi_static).items())
+    return Reference(f"synthetic: the model itself ({qs}; e_cc = {params.collisional.e_cc:g}, "
+                     f"e_ce = {params.collisional.e_ce:g}), driver refine {refine:g}",
+                     tables, {t: steady_point(tb) for t, tb in tables.items()}, {t: "model table" for t in tables})
+
+
 def critical_void_ratio(e_steady: float, I1: float, micro: Micro) -> float:
     """e_c from a steady (critical) state: Psi = 0 (Eq. 22) => e_c = e + 2 I1/(3 a E_p), a of Eq. 23."""
     return critical_state.Psi(e_steady, 0.0, I1, critical_state.a(micro.mu_p), micro.E_p)
@@ -266,10 +276,12 @@ def critical_void_ratio(e_steady: float, I1: float, micro: Micro) -> float:
 # ---------------------------------------------------------------------------------------------
 # Model runs: one job = one parameter set on one test, curves read at the grid points
 
-def model_table(params: Params, test: Heating, dt: float | None) -> dict:
-    """The model's table of `test` (driver of helper "plasticity"): the same test definition as the DEM."""
-    from pipeline.model_run import run_test
-    return run_test(test, params, dt=dt)
+def model_table(params: Params, test: Heating, refine: float) -> dict:
+    """The model's table of heating `test` (constitutive.driver), from the same test definition
+    as the DEM; refine scales the driver's adaptive step limits (1: its default)."""
+    from constitutive.driver import run_heating
+    return run_heating(params, test.specimen.e0, test.I1, test.lode_deg, test.control, test.Je_dot_f, test.accel,
+                       test.Je_end, refine=refine).table
 
 
 _CAMPAIGN = {}
@@ -277,15 +289,18 @@ _CAMPAIGN = {}
 
 def _run_job(job) -> dict | str:
     """Worker: run one model test, return {column: values at its grid} or the error text."""
-    simulate, campaign_path, params, test_name, Je_end, dt, wanted = job
+    simulate, campaign_path, params, test_name, Je_end, refine, wanted = job
     if campaign_path not in _CAMPAIGN:
         _CAMPAIGN[campaign_path] = load_campaign(campaign_path)
     test = dataclasses.replace(_CAMPAIGN[campaign_path].test(test_name), Je_end=Je_end)
-    try:
-        table = simulate(params, test, dt)
-    except (ArithmeticError, ValueError, RuntimeError) as exc:  # non-convergence, overflow, invalid state
-        return f"{type(exc).__name__}: {exc}"
-    return {key: curve_on_grid(table, column, grid) for key, (column, grid) in wanted.items()}
+    for attempt in (refine, refine / 2):  # a run that fails is retried once with halved steps
+        try:
+            table = simulate(params, test, attempt)
+        except (ArithmeticError, ValueError, RuntimeError) as exc:  # non-convergence, overflow, invalid state
+            error = f"{type(exc).__name__}: {exc}"
+            continue
+        return {key: curve_on_grid(table, column, grid) for key, (column, grid) in wanted.items()}
+    return error
 
 
 class Pool:
@@ -324,7 +339,7 @@ class Problem:
     def __init__(self, curves, names, base: Params, reference: Reference, spec: Spec, pool: Pool,
                  simulate, campaign_path):
         self.curves, self.names, self.base = tuple(curves), tuple(names), base
-        self.pool, self.simulate, self.campaign_path, self.dt = pool, simulate, str(campaign_path), spec.dt
+        self.pool, self.simulate, self.campaign_path, self.refine = pool, simulate, str(campaign_path), spec.refine
         self.grids, self.dem, self.weights = [], [], []
         for c in self.curves:
             table = reference.tables[c.test]
@@ -353,7 +368,7 @@ class Problem:
             p = self.params(x)
             for t in self.tests:
                 wanted = {i: (c.column, g) for i, (c, g) in enumerate(zip(self.curves, self.grids)) if c.test == t}
-                jobs.append((self.simulate, self.campaign_path, p, t, self.Je_end[t], self.dt, wanted))
+                jobs.append((self.simulate, self.campaign_path, p, t, self.Je_end[t], self.refine, wanted))
         results = iter(self.pool.map(jobs))
         out = []
         for _ in xs:
@@ -533,11 +548,11 @@ class Result:
 
 
 def calibrate(reference: Reference, spec: Spec, micro: Micro, campaign_path=None, jobs: int = 1,
-              simulate=model_table, progress: bool = True, final_dt: float | None = None) -> Result:
+              simulate=model_table, progress: bool = True, final_refine: float = 1.0) -> Result:
     """Run every stage of `spec` on `reference`, then the joint refinement, then the final fit.
 
-    The final fit runs both calibration tests whole at the driver time step `final_dt` (None:
-    the driver's default) and gives compare.nrmse of every curve of CURVES.
+    The final fit runs both calibration tests whole with the driver's step factor final_refine
+    (1: its default steps) and gives compare.nrmse of every curve of CURVES.
     """
     t0 = time.perf_counter()
     campaign = load_campaign(campaign_path)
@@ -576,7 +591,7 @@ def calibrate(reference: Reference, spec: Spec, micro: Micro, campaign_path=None
     params = dataclasses.replace(base, quasi_static=QuasiStatic(**x))
     fit = {}
     for t in (COMPRESSION, EXTENSION):
-        table = simulate(params, campaign.test(t), final_dt)
+        table = simulate(params, campaign.test(t), final_refine)
         fit.update({(t, c): nrmse(table, reference.tables[t], c) for c in CURVES})
     return Result(params, staged, tuple(results), joint, kept, critical, fit, time.perf_counter() - t0,
                   runs + 2, jobs, reference, spec)
@@ -601,7 +616,7 @@ def report(result: Result, header: dict) -> str:
          f"Produced by `{header['command']}` (pipeline/calibrate.py, Section 4 of the paper), code version "
          f"{header['code_version']}, {header['created_utc']} on {header['host']}; spec {header['spec']}. "
          f"Wall time {result.seconds:.0f} s on {result.jobs} process(es), {result.runs} model runs "
-         f"(driver time step {spec.dt:g} s in the stages, {header['final_dt']} in the fit report), "
+         f"(driver step factor refine = {spec.refine:g} in the stages, {header['final_refine']} in the fit report), "
          f"{spec.n_points} J_e points per curve.", "",
          f"Reference data: {ref.source}", ""]
     L += [f"- {t}: {v}" for t, v in ref.version.items()]
@@ -614,8 +629,8 @@ def report(result: Result, header: dict) -> str:
           f"e_rcp = {col.e_rcp:g}, e_f = {col.e_f:g} (Appendix B).", "",
           "## Critical void ratios from the DEM steady states", "",
           f"At critical state Psi = 0 (Eqs. 22, 34): e_c = e + 2 I1/(3 a E_p), a = 0.75 mu_p + 1.23 = {a:.4g} "
-          "(Eq. 23). Steady e and I1: means over the last window (J_e width of the post-processing's "
-          "criterion, pipeline.postprocess.detect_steady, which also says whether the test is steady). The DEM gives only the total I1, not its quasi-static part: "
+          "(Eq. 23). Steady e and I1: the post-processing's steady point (pipeline.postprocess.detect_steady: "
+          "means over the last J_e window, steady if trend and scatter are within its tolerances). The DEM gives only the total I1, not its quasi-static part: "
           "the pressure term is below 1e-4 at 150 kPa, so this choice moves e_c by less than 1e-4.", "",
           "| parameter | test | steady e | I1 [kPa] | steady by the criterion | e_c | ERRATA estimate |",
           "|---|---|---|---|---|---|---|"]
@@ -667,7 +682,7 @@ def report(result: Result, header: dict) -> str:
     else:
         L.append(f"None: moving any parameter by {_pct(spec.identify_tol)} worsens the fit by at least "
                  f"{spec.profile_rmse:g}.")
-    L += ["", f"## Fit quality (whole tests, driver time step {header['final_dt']})", "",
+    L += ["", f"## Fit quality (whole tests, driver step factor {header['final_refine']})", "",
           "Normalised RMSE (pipeline.compare.nrmse: RMS difference at common J_e over the DEM curve's range).", "",
           "| test | " + " | ".join(f"{c}-J_e" for c in CURVES) + " |", "|---|" + "---|" * len(CURVES)]
     for t in (COMPRESSION, EXTENSION):
@@ -690,7 +705,7 @@ def main(args) -> int:
     header = dict(prov, title=f"preset {args.preset}", command=f"phasebench calibrate --preset {args.preset}",
                   spec=f"{spec_path.relative_to(ROOT) if spec_path.is_relative_to(ROOT) else spec_path} "
                        f"(sha256 {hashlib.sha256(spec_path.read_bytes()).hexdigest()[:12]})",
-                  final_dt="the driver's default")
+                  final_refine="1 (the driver's default steps)")
     report_path = out.with_name(out.stem + "_report.md")
     _atomic_write(report_path, report(result, header))
     save_params(result.params, out, header=(
