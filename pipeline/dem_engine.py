@@ -150,10 +150,23 @@ def log_status(path: str | os.PathLike) -> tuple[str | None, str]:
     return "ran", (progress or lines or [""])[-1][:200]
 
 
+def wall_time(benchmark: str | os.PathLike, meta: str | os.PathLike | None = None) -> float | None:
+    """Wall time [s] of a job: Snakemake's benchmark.tsv (first column, s), else the
+    'wall_time' of a run's JSON metadata, else None."""
+    try:
+        return float(Path(benchmark).read_text().splitlines()[1].split("\t")[0])
+    except (OSError, IndexError, ValueError):
+        pass
+    try:
+        return float(json.loads(Path(meta).read_text())["wall_time"]) if meta else None
+    except (OSError, KeyError, TypeError, ValueError, json.JSONDecodeError):
+        return None
+
+
 def campaign_status(campaign: Campaign, preset: str, work: str | os.PathLike, data: str | os.PathLike,
                     scripts: str | None = None) -> list[tuple[str, str, str]]:
-    """(name, state, detail) per specimen and test of a preset: done, FAILED (why),
-    incomplete (killed: last progress line), or not run (what it waits for).
+    """(name, state, detail) per specimen and test of a preset: done (wall time, if known),
+    FAILED (why), incomplete (killed: last progress line), or not run (what it waits for).
 
     work, data: work/dem/P and data/dem/P; logs in work/logs/ named as in dem/Snakefile.
     """
@@ -164,14 +177,14 @@ def campaign_status(campaign: Campaign, preset: str, work: str | os.PathLike, da
     specimens = sorted({t.specimen.name for t in campaign.tests.values() if isinstance(t, Heating)})
     for s in specimens:
         if all((work / "specimens" / f"{s}.{x}").exists() for x in ("yade.gz", "spherepack.txt", "json")):
-            out.append((f"specimen {s}", "done", ""))
+            out.append((f"specimen {s}", "done", _wall(logs / f"specimen_{s}.benchmark.tsv", work / "specimens" / f"{s}.json")))
             continue
         state, detail = log_status(logs / f"specimen_{s}.log")
         out.append((f"specimen {s}", {"ran": "incomplete (killed or interrupted)"}.get(state, state or "not run"), detail))
     for name, test in campaign.tests.items():
         digest = inputs_hash(run_inputs(campaign, preset, test=name, scripts=scripts))
         if table_is_current(data / f"{name}.csv", digest):
-            out.append((name, "done", ""))
+            out.append((name, "done", _wall(logs / f"stage_{name}.benchmark.tsv", data / f"{name}.json")))
             continue
         stage, detail = log_status(logs / f"stage_{name}.log")
         fin, fin_detail = log_status(logs / f"finalize_{name}.log")
@@ -187,12 +200,18 @@ def campaign_status(campaign: Campaign, preset: str, work: str | os.PathLike, da
     return out
 
 
+def _wall(benchmark, meta) -> str:
+    w = wall_time(benchmark, meta)
+    return "" if w is None else f"wall {w:.0f} s"
+
+
 def summary_text(campaign: Campaign, preset: str, work, data, scripts: str | None = None) -> str:
     """The campaign_status table as text, headed by a one-line verdict."""
     rows = campaign_status(campaign, preset, work, data, scripts)
     bad = [r for r in rows if r[1] != "done"]
+    walls = [float(d.split()[1]) for _, s, d in rows if s == "done" and d.startswith("wall ")]
     head = (f"DEM campaign, preset {preset}: "
             + ("complete" if not bad else f"{len(bad)} of {len(rows)} not done "
                f"({sum('FAILED' in r[1] for r in rows)} failed)")
-            + f"; logs in {Path(work) / 'logs'}/")
+            + f"; wall time of the runs done {sum(walls) / 3600:.2f} h; logs in {Path(work) / 'logs'}/")
     return "\n".join([head] + [f"  {n:22s} {s:34s} {d}".rstrip() for n, s, d in rows]) + "\n"

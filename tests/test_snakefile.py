@@ -256,12 +256,13 @@ def test_campaign_status_says_what_failed_and_why(tmp_path):
     data.mkdir()
     digest = eng.inputs_hash(eng.run_inputs(c, PRESET, test="H_0-10_1", scripts="s"))
     (data / "H_0-10_1.csv").touch()
-    (data / "H_0-10_1.json").write_text(json.dumps({"inputs_hash": digest}))
+    (data / "H_0-10_1.json").write_text(json.dumps({"inputs_hash": digest, "wall_time": 99.0}))
+    (logs / "stage_H_0-10_1.benchmark.tsv").write_text("s\th:m:s\tmax_rss\n412.5\t0:06:52\t80.1\n")
     (logs / "stage_H_0-10_3.log").write_text('PHASEBENCH {"J_e": 0.31}\nTraceback (most recent call last):\n'
                                             "RuntimeError: servo lost I1 (2.4e5 Pa)\n" + eng.FAILED + " (exit 1)\n")
     (logs / "stage_H_0-100_2.log").write_text('PHASEBENCH {"J_e": 0.52, "step": 11000}\n')   # killed mid-run
     status = {n: (s, d) for n, s, d in eng.campaign_status(c, PRESET, work, data, scripts="s")}
-    assert status["H_0-10_1"] == ("done", "")
+    assert status["H_0-10_1"] == ("done", "wall 412 s")             # Snakemake's benchmark first
     assert status["H_0-10_3"][0] == "FAILED" and "exit 1" in status["H_0-10_3"][1] \
         and "servo lost I1" in status["H_0-10_3"][1]
     assert status["H_0-100_2"] == ("incomplete (killed or interrupted)", 'PHASEBENCH {"J_e": 0.52, "step": 11000}')
@@ -269,3 +270,4 @@ def test_campaign_status_says_what_failed_and_why(tmp_path):
     assert status["specimen loose"] == ("done", "") and status["specimen loose_15kPa"][0] == "not run"
     text = eng.summary_text(c, PRESET, work, data, scripts="s")
     assert text.splitlines()[0].startswith(f"DEM campaign, preset {PRESET}: {len(c.tests) + 3 - 1} of")
+    assert "wall time of the runs done 0.11 h" in text.splitlines()[0]
