@@ -7,8 +7,8 @@
   the run's inputs (pipeline.dem_engine: what dem/Snakefile compares to decide whether a
   committed table is current).
 - `detect_steady(columns)`: a windowed test on J_s, e and T (criterion in SteadyCriterion).
-- `steady_points(...)` / `phase_series(...)`: the steady table of a preset (Fig. 1) and the
-  series E_el/E_kf against Z (the phase diagram, Fig. 2).
+- `preset_tables(data_dir, preset)`: the steady points of a preset (Fig. 1; `steady_point`)
+  and the paths E_el/E_kf against Z (the phase diagram, Fig. 2; `phase_rows`).
 """
 from __future__ import annotations
 
@@ -80,7 +80,9 @@ def finalize(run_dir: str | os.PathLike, out_csv: str | os.PathLike, *, test: st
              max_rows: int = MAX_ROWS, max_bytes: int = MAX_BYTES) -> dict:
     """run_dir/raw.csv + run_dir/meta.json -> out_csv (+ .json beside it). Returns the metadata.
 
-    test and preset default to the raw metadata's "test" and "preset". The stored table keeps
+    test and preset default to the raw metadata's "test" and "preset". The inputs recorded
+    (and their hash) are those the run was made with (run_dir/inputs.json) if known, else the
+    current ones. The stored table keeps
     every schema and extra column of the raw series; rows are decimated to at most max_rows
     (and fewer if needed to stay under max_bytes), first and last rows and the ramp (t <= t1)
     always kept. Nothing is written if the raw series is incomplete.
@@ -114,11 +116,17 @@ def finalize(run_dir: str | os.PathLike, out_csv: str | os.PathLike, *, test: st
     keep, stride = decimation_mask(len(columns["t"]), columns["t"] <= t1, min(max_rows, budget))
     table = {k: v[keep] for k, v in columns.items()}
 
-    inputs = run_inputs(campaign, preset, test=test)
+    record = run_dir / "inputs.json"  # written by dem/Snakefile when the stage started
+    if record.exists():
+        made_with = json.loads(record.read_text())
+        inputs, digest, source = made_with["inputs"], made_with["inputs_hash"], f"{record} (at the stage's start)"
+    else:
+        inputs = run_inputs(campaign, preset, test=test)
+        digest, source = inputs_hash(inputs), "campaign and scripts at post-processing"
     meta = dict(raw_meta)
     meta.update(
         test=test, preset=preset,
-        inputs=inputs, inputs_hash=inputs_hash(inputs),
+        inputs=inputs, inputs_hash=digest, inputs_source=source,
         postprocess={
             "method": "decimation (every k-th output row; no averaging), first/last rows and t <= t1 kept",
             "stride": stride, "rows_raw": n_raw, "rows_overlap_dropped": int(n_raw - once.sum()),

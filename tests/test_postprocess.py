@@ -63,6 +63,14 @@ def test_small_series_is_stored_whole_with_merged_metadata(tmp_path):
     assert meta["inputs_hash"] == stored["inputs_hash"]
 
 
+def test_recorded_inputs_are_those_the_run_was_made_with(tmp_path):
+    d = run_dir(tmp_path, series(n=50))
+    made_with = eng.run_inputs(CAMPAIGN, "tiny", test="H_0-10_1", scripts="older scripts")
+    eng.write_stamp(d / "inputs.json", made_with)       # what the Snakefile records at the stage's start
+    meta = pp.finalize(d, tmp_path / "out.csv")
+    assert meta["inputs_hash"] == eng.inputs_hash(made_with) and meta["inputs"]["scripts_sha256"] == "older scripts"
+
+
 def test_long_series_is_decimated_keeping_first_last_and_ramp(tmp_path):
     raw = series(n=10000, ramp_rows=40, noise=(0.05, 0.001, 0.2))
     pp.finalize(run_dir(tmp_path, raw), tmp_path / "out.csv", max_rows=3000)
