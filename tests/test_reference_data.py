@@ -101,10 +101,11 @@ def test_energy_ratio_either_side_of_one():
 
 @pytest.mark.parametrize("name", [n for n, t in CAMPAIGN.tests.items() if isinstance(t, Cooling)])
 def test_cooling_ends_at_rest(name):
-    """Section 5.2: after the arrest (Eq. 38) the specimen comes to rest: J_e-dot = 0 and the
-    agitation decayed to below 1% of the granular temperature the test started from."""
+    """Section 5.2: after the arrest (Eq. 38) the specimen comes to rest: J_e-dot = 0 (to
+    round-off: it is measured from strain increments) and the agitation decayed to below 1% of
+    the granular temperature the test started from."""
     c = table(name)
-    assert c["Je_dot"][-1] == 0.0
+    assert abs(c["Je_dot"][-1]) <= 1e-9 * CAMPAIGN.test(name).Je_dot_0
     assert c["T"][-1] < 1e-2 * c["T"][0], f"T: {c['T'][0]:.3g} -> {c['T'][-1]:.3g} m^2/s^2"
 
 
