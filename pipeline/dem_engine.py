@@ -27,10 +27,20 @@ FAILED = "phasebench-dem: FAILED"  # the line a failed job's log ends with (dem/
 PROGRESS = "PHASEBENCH "           # progress lines of the YADE scripts
 
 
-def scripts_hash(directory: str | os.PathLike = SCRIPTS_DIR) -> str:
-    """Content hash (sha256, hex) of every *.py in `directory`: names and bytes, sorted by name."""
+# A specimen depends on prepare.py and what it imports, and on the [dem] keys it reads, only:
+# editing the servo or an output interval must not redo hours of specimen preparation.
+SPECIMEN_SCRIPTS = ("prepare.py", "common.py", "measure.py")
+SPECIMEN_DEM_KEYS = ("kt_kn", "rotations", "dt_fraction", "unbalanced_tol", "prep_strain_rate")
+SPECIMEN_DEM_PREFIX = "prep_"
+
+
+def scripts_hash(directory: str | os.PathLike = SCRIPTS_DIR, names: tuple[str, ...] | None = None) -> str:
+    """Content hash (sha256, hex) of the *.py in `directory` (all, or those in `names`):
+    names and bytes, sorted by name."""
     h = hashlib.sha256()
     for path in sorted(Path(directory).glob("*.py")):
+        if names is not None and path.name not in names:
+            continue
         h.update(path.name.encode() + b"\0" + path.read_bytes() + b"\0")
     return h.hexdigest()
 
@@ -50,18 +60,24 @@ def run_inputs(campaign: Campaign, preset: str, *, test: str | None = None, spec
                scripts: str | None = None) -> dict:
     """Everything that determines one DEM run (give test= or specimen=), as plain data.
 
-    scripts: the scripts_hash() to record (computed if None).
+    scripts: the scripts_hash() to record for a test (computed if None). A specimen records
+    the hash of SPECIMEN_SCRIPTS and only the [dem] keys preparation reads.
     """
     if (test is None) == (specimen is None):
         raise ValueError("give exactly one of test= and specimen=")
+    preset_d = dataclasses.asdict(campaign.preset(preset))
+    micro = dataclasses.asdict(campaign.micro)
     if test is not None:
-        what = {"test": _definition(campaign.test(test))}
-    else:
-        if specimen not in campaign.specimens:
-            raise UserError(f"unknown specimen {specimen!r} in {campaign.path}; known: {', '.join(campaign.specimens)}")
-        what = {"specimen": _definition(campaign.specimens[specimen])}
-    return dict(what, preset=dataclasses.asdict(campaign.preset(preset)), micro=dataclasses.asdict(campaign.micro),
-                dem=dataclasses.asdict(campaign.dem), scripts_sha256=scripts if scripts is not None else scripts_hash())
+        return dict(test=_definition(campaign.test(test)), preset=preset_d, micro=micro,
+                    dem=dataclasses.asdict(campaign.dem),
+                    scripts_sha256=scripts if scripts is not None else scripts_hash())
+    if specimen not in campaign.specimens:
+        raise UserError(f"unknown specimen {specimen!r} in {campaign.path}; known: {', '.join(campaign.specimens)}")
+    dem = {k: v for k, v in dataclasses.asdict(campaign.dem).items()
+           if k in SPECIMEN_DEM_KEYS or k.startswith(SPECIMEN_DEM_PREFIX)}
+    return dict(specimen=_definition(campaign.specimens[specimen]),
+                preset={k: preset_d[k] for k in ("name", "n_particles", "seed")}, micro=micro, dem=dem,
+                scripts_sha256=scripts_hash(names=SPECIMEN_SCRIPTS))
 
 
 def inputs_hash(inputs: dict) -> str:

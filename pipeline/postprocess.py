@@ -26,7 +26,7 @@ import numpy as np
 from pipeline.campaign import Campaign, Heating, load_campaign
 from pipeline.dem_engine import inputs_hash, run_inputs
 from pipeline.errors import UserError
-from pipeline.tables import COLUMNS, DEM_COLUMNS, _atomic_write, provenance, read_table, write_table
+from pipeline.tables import COLUMNS, DEM_COLUMNS, atomic_write, provenance, read_table, write_table
 
 MAX_ROWS = 3000          # rows kept per stored table
 MAX_BYTES = 5_000_000    # hard limit on a stored CSV [bytes]
@@ -303,8 +303,8 @@ def write_records(path: str | os.PathLike, names, rows: list[dict], meta: dict) 
     for r in rows:
         w.writerow([v if isinstance(v, str) else repr(float(v)) for v in (r[c] for c in names)])
     meta = dict(meta, columns=list(names), rows=len(rows))
-    _atomic_write(path.with_suffix(".json"), json.dumps(meta, indent=2, sort_keys=True, default=str) + "\n")
-    _atomic_write(path, buf.getvalue())
+    atomic_write(path.with_suffix(".json"), json.dumps(meta, indent=2, sort_keys=True, default=str) + "\n")
+    atomic_write(path, buf.getvalue())
 
 
 TEXT_COLUMNS = ("test", "kind", "control")

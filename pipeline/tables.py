@@ -34,17 +34,27 @@ MODEL_COLUMNS = (
 )
 
 
-def _atomic_write(path: Path, text: str) -> None:
-    """Write `text` to `path` through a temporary file in the same folder, then rename."""
+def atomic_write(path: str | os.PathLike, text: str) -> None:
+    """Write `text` to `path` through a temporary file in the same folder, then rename.
+
+    The file gets the usual permissions (0644 less the umask), not mkstemp's 0600.
+    """
+    path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         with os.fdopen(fd, "w", newline="") as fh:
             fh.write(text)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)
         os.replace(tmp, path)
     except BaseException:
         os.unlink(tmp)
         raise
+
+
+_atomic_write = atomic_write  # old private name, still imported by calibrate.py (to be renamed there)
 
 
 def ordered_columns(names) -> list[str]:
@@ -71,8 +81,8 @@ def write_table(path: str | os.PathLike, columns: dict, meta: dict) -> None:
     for row in zip(*arrays):
         w.writerow([repr(float(x)) if np.isfinite(x) else "nan" for x in row])
     meta = dict(meta, columns=names, rows=n.pop())
-    _atomic_write(path.with_suffix(".json"), json.dumps(meta, indent=2, sort_keys=True, default=str) + "\n")
-    _atomic_write(path, buf.getvalue())
+    atomic_write(path.with_suffix(".json"), json.dumps(meta, indent=2, sort_keys=True, default=str) + "\n")
+    atomic_write(path, buf.getvalue())
 
 
 def read_table(path: str | os.PathLike) -> tuple[dict[str, np.ndarray], dict]:

@@ -271,3 +271,18 @@ def test_campaign_status_says_what_failed_and_why(tmp_path):
     text = eng.summary_text(c, PRESET, work, data, scripts="s")
     assert text.splitlines()[0].startswith(f"DEM campaign, preset {PRESET}: {len(c.tests) + 3 - 1} of")
     assert "wall time of the runs done 0.11 h" in text.splitlines()[0]
+
+
+def test_specimen_stamp_ignores_the_servo_and_output_settings(tmp_path):
+    """Editing triaxial.py/servo.py or the servo gain redoes the tests, never the specimens."""
+    import dataclasses
+
+    c = load_campaign()
+    spec = eng.run_inputs(c, PRESET, specimen="loose")
+    test = eng.run_inputs(c, PRESET, test="H_0-10_1", scripts="a")
+    c2 = dataclasses.replace(c, dem=dataclasses.replace(c.dem, gain=2 * c.dem.gain, output_dJe=2 * c.dem.output_dJe))
+    assert eng.inputs_hash(eng.run_inputs(c2, PRESET, specimen="loose")) == eng.inputs_hash(spec)
+    assert eng.inputs_hash(eng.run_inputs(c2, PRESET, test="H_0-10_1", scripts="a")) != eng.inputs_hash(test)
+    c3 = dataclasses.replace(c, dem=dataclasses.replace(c.dem, prep_rate=2 * c.dem.prep_rate))
+    assert eng.inputs_hash(eng.run_inputs(c3, PRESET, specimen="loose")) != eng.inputs_hash(spec)
+    assert set(eng.SPECIMEN_SCRIPTS) <= {p.name for p in eng.SCRIPTS_DIR.glob("*.py")}

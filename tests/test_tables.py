@@ -30,3 +30,9 @@ def test_unequal_columns_write_nothing(tmp_path):
 def test_missing_table_is_a_user_error(tmp_path):
     with pytest.raises(UserError, match="no such table"):
         read_table(tmp_path / "none.csv")
+
+
+def test_written_files_are_readable_by_others(tmp_path):
+    path = tmp_path / "T.csv"
+    write_table(path, {"t": np.zeros(1)}, {})
+    assert path.stat().st_mode & 0o044 == 0o044 and path.with_suffix(".json").stat().st_mode & 0o044 == 0o044
