@@ -53,11 +53,13 @@ class DemNumerics:
     prep_rate: float
     prep_I1: float
     prep_damping: float
+    # gain_p [1/(Pa s)]: proportional part of the servo (ERRATA A8; 0 is Appendix A.2's law)
+    gain_p: float
 
     def __post_init__(self):
         _range("dem.kt_kn", self.kt_kn, 0.0, 1.0, lo_open=True)
         _range("dem.dt_fraction", self.dt_fraction, 0.0, 1.0, lo_open=True)
-        _range("dem.gain", self.gain, 0.0, 1e3, lo_open=True)
+        _range("dem.gain", self.gain, 0.0, 1e3)
         _range("dem.unbalanced_tol", self.unbalanced_tol, 0.0, 1.0, lo_open=True)
         _range("dem.prep_strain_rate", self.prep_strain_rate, 0.0, 1e3, lo_open=True)
         _range("dem.output_dJe", self.output_dJe, 0.0, 0.1, lo_open=True)
@@ -69,6 +71,7 @@ class DemNumerics:
         _range("dem.prep_rate", self.prep_rate, 0.0, 1e3, lo_open=True)
         _range("dem.prep_I1", self.prep_I1, 0.0, 1e8, lo_open=True)
         _range("dem.prep_damping", self.prep_damping, 0.0, 1.0, hi_open=True)
+        _range("dem.gain_p", self.gain_p, 0.0, 1e3)
 
 
 @dataclass(frozen=True)

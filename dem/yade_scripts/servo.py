@@ -2,7 +2,8 @@
 
 Used by triaxial.py inside YADE and importable by the tests without YADE. Everything here is
 compression positive: principal stresses (sx, sy, sz) [Pa], principal strain rates
-(ex, ey, ez) [1/s]; x major, y intermediate, z minor; g the gain [1/(Pa s)] per step.
+(ex, ey, ez) [1/s]; x major, y intermediate, z minor; g the integral gain [1/(Pa s)] per
+step (Appendix A.2), kp the proportional gain [1/(Pa s)] (ERRATA A8).
 """
 import math
 
@@ -55,23 +56,31 @@ def clip_difference(ey, ez, jdot):
     return ey, ez
 
 
-def drained_rates(sig, ey, ez, jdot, b, i1, g):
-    """One servo step at constant I1 and b (Appendix A.2): new (ex, ey, ez)."""
-    sx, sy, sz = sig
-    sy_req, sz_req = required_stresses(sx, b, i1)
-    ey, ez = clip_difference(ey + g * (sy_req - sy), ez + g * (sz_req - sz), jdot)
-    return major_rate(ey, ez, jdot), ey, ez
+def drained_rates(sig, ey, ez, jdot, b, i1, g, kp):
+    """One servo step at constant I1 and b: new applied (ex, ey, ez) and integral state (ey, ez).
 
-
-def constant_volume_rates(sig, ey, ez, jdot, b, g):
-    """One servo step at constant volume: ex + ey + ez = 0, J_e-dot = jdot, b servoed on ey - ez.
-
-    With ey = m + d/2, ez = m - d/2, ex = -2m: jdot^2 = 6 m^2 + d^2/2, m <= 0 (x compressed);
-    d integrates g [b (sx - sz) - (sy - sz)] and is kept within |d| <= sqrt(2) jdot.
+    Appendix A.2's law is the integral part, eps_dot_i <- eps_dot_i + g (sig_i_req - sig_i);
+    ERRATA A8: the applied rate adds a proportional part kp (sig_i_req - sig_i) [kp in
+    1/(Pa s)], without which the stiff, nearly undamped packing oscillates (kp = 0 is A.2).
     """
     sx, sy, sz = sig
-    d = (ey - ez) + g * (b * (sx - sz) - (sy - sz))
+    sy_req, sz_req = required_stresses(sx, b, i1)
+    ey_i, ez_i = clip_difference(ey + g * (sy_req - sy), ez + g * (sz_req - sz), jdot)
+    ay, az = clip_difference(ey_i + kp * (sy_req - sy), ez_i + kp * (sz_req - sz), jdot)
+    return (major_rate(ay, az, jdot), ay, az), (ey_i, ez_i)
+
+
+def constant_volume_rates(sig, ey, ez, jdot, b, g, kp):
+    """One servo step at constant volume: new applied (ex, ey, ez) and integral state (ey, ez).
+
+    ex + ey + ez = 0, J_e-dot = jdot, b servoed on the difference d = ey - ez (integral g plus
+    proportional kp, as in drained_rates). With ey = m + d/2, ez = m - d/2, ex = -2m:
+    jdot^2 = 6 m^2 + d^2/2, m <= 0 (x compressed); |d| <= sqrt(2) jdot.
+    """
+    sx, sy, sz = sig
+    err = b * (sx - sz) - (sy - sz)
     lim = math.sqrt(2.0) * jdot
-    d = max(-lim, min(lim, d))
+    d_i = max(-lim, min(lim, (ey - ez) + g * err))
+    d = max(-lim, min(lim, d_i + kp * err))
     m = -math.sqrt(max(jdot ** 2 - 0.5 * d ** 2, 0.0) / 6.0)
-    return -2.0 * m, m + 0.5 * d, m - 0.5 * d
+    return (-2.0 * m, m + 0.5 * d, m - 0.5 * d), (0.5 * d_i, -0.5 * d_i)

@@ -74,11 +74,12 @@ def servo_step():
     jdot = je_dot_program(t)
     sig = measure.principal_total_stress()
     if PROG["control"] == "drained":
-        ex, ey, ez = servo.drained_rates(sig, S["ey"], S["ez"], jdot, S["b"], PROG["I1"], DEM["gain"])
+        rates, (S["ey"], S["ez"]) = servo.drained_rates(sig, S["ey"], S["ez"], jdot, S["b"],
+                                                         PROG["I1"], DEM["gain"], DEM["gain_p"])
     else:
-        ex, ey, ez = servo.constant_volume_rates(sig, S["ey"], S["ez"], jdot, S["b"], DEM["gain"])
-    S["ey"], S["ez"] = ey, ez
-    O.cell.velGrad = measure.velgrad_from_rates((ex, ey, ez))
+        rates, (S["ey"], S["ez"]) = servo.constant_volume_rates(sig, S["ey"], S["ez"], jdot, S["b"],
+                                                                 DEM["gain"], DEM["gain_p"])
+    O.cell.velGrad = measure.velgrad_from_rates(rates)
     S["Je_int"] += jdot * O.dt
     if S["Je_int"] - S["last_Je"] >= DEM["output_dJe"] or t - S["last_t"] >= DEM["output_dt"]:
         write_row(t)

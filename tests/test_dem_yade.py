@@ -1,0 +1,207 @@
+"""YADE element tests on the tiny preset, for real (seeded, -j1): specimen, servo, definitions,
+physics, checkpoint/resume and bad input. Run in a temporary working directory with a copy of
+the repository's campaign.toml, through the `phasebench dem` command."""
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pipeline.tables import read_table
+
+ROOT = Path(__file__).resolve().parent.parent
+SCRIPTS = ROOT / "dem" / "yade_scripts"
+PRESET = "tiny"
+pytestmark = [pytest.mark.dem,
+              pytest.mark.skipif(shutil.which("yade") is None, reason="YADE not installed (make setup)")]
+
+sys.path.insert(0, str(SCRIPTS))
+import servo  # noqa: E402  (pure module, no YADE)
+
+
+def phasebench(cwd, *args, check=True):
+    cmd = [sys.executable, "-m", "pipeline.cli", "--campaign", str(cwd / "campaign.toml"), *args]
+    p = subprocess.run(cmd, cwd=cwd, capture_output=True, text=True,
+                       env=dict(os.environ, PYTHONPATH=str(ROOT)))
+    if check and p.returncode != 0:
+        raise AssertionError(f"{' '.join(args)} failed ({p.returncode}):\n{p.stderr[-3000:]}")
+    return p
+
+
+@pytest.fixture(scope="module")
+def work(tmp_path_factory):
+    d = tmp_path_factory.mktemp("dem")
+    shutil.copy(ROOT / "campaign.toml", d / "campaign.toml")
+    return d
+
+
+def table(work, test):
+    """Run `dem run TEST` once (module cache) and return (columns, meta) of data/dem/tiny/TEST."""
+    out = work / "data" / "dem" / PRESET / f"{test}.csv"
+    if not out.exists():
+        phasebench(work, "dem", "run", test, "--preset", PRESET)
+    return read_table(out)
+
+
+def raw(work, test):
+    return read_table(work / "work" / "dem" / PRESET / "runs" / test / "raw.csv")[0]
+
+
+def campaign(work):
+    from pipeline.campaign import load_campaign
+    return load_campaign(work / "campaign.toml")
+
+
+def after_ramp(cols, test):
+    return cols["t"] > 2 * test.t1 + 1e-3
+
+
+# ---------------------------------------------------------------- specimen
+def test_specimen_is_static_at_its_pressure(work):
+    table(work, "H_0-10_1")
+    meta = json.loads((work / "work" / "dem" / PRESET / "specimens" / "loose.json").read_text())
+    assert meta["n_particles"] == 300
+    assert meta["I1"] == pytest.approx(150e3, rel=2e-3)
+    assert meta["unbalanced"] < 1e-5
+    assert 0.6 < meta["e0"] < 0.8
+    assert meta["contact"]["kn"] == pytest.approx(750e6 * 0.5e-3, rel=1e-9)      # ERRATA A5
+    assert meta["contact"]["ks"] == pytest.approx(0.3 * meta["contact"]["kn"], rel=1e-9)  # ERRATA A4
+
+
+# ---------------------------------------------------------------- servo
+@pytest.mark.parametrize("name", ["H_0-10_1", "H_0-10_5"])
+def test_servo_holds_I1_and_lode(work, name):
+    cols, meta = table(work, name)
+    test = campaign(work).test(name)
+    sel = after_ramp(cols, test)
+    assert sel.sum() > 100
+    i1_ok = np.abs(cols["I1"][sel] / test.I1 - 1.0) < 0.02
+    lode_ok = np.abs(cols["alpha_sigma"][sel] - test.lode_deg) < 2.0
+    assert i1_ok.mean() >= 0.95, f"I1 within 2% in {i1_ok.mean():.1%} of rows"
+    assert lode_ok.mean() >= 0.95, f"Lode within 2 deg in {lode_ok.mean():.1%} of rows"
+    assert meta["stop_reason"] == "Je_end"
+    assert cols["J_e"][-1] >= test.Je_end * 0.3
+
+
+def test_je_dot_follows_eq37_and_strains_follow_it(work):
+    cols, _ = table(work, "H_0-10_1")
+    test = campaign(work).test("H_0-10_1")
+    prescribed = np.array([servo.heating_rate(t, test.Je_dot_f, test.accel) for t in cols["t"]])
+    # the row's velGrad was set for the step after t: compare where the program is constant
+    sel = cols["t"] > test.t1
+    assert np.allclose(cols["Je_dot"][sel], prescribed[sel], rtol=1e-9)
+    # J_e from the log strains (ERRATA B10 norm) equals the integral of the prescribed rate
+    integral = np.concatenate([[0.0], np.cumsum(np.diff(cols["t"]) * cols["Je_dot"][1:])])
+    assert cols["J_e"][-1] == pytest.approx(integral[-1], rel=0.02)
+
+
+def test_constant_volume_keeps_the_volume(work):
+    cols, _ = table(work, "H_0-10_1_CV")
+    assert np.abs(cols["eps_v"]).max() < 1e-6
+    assert np.abs(np.diff(cols["e"])).max() < 1e-5
+    assert cols["J_e"][-1] >= 0.3 * 0.99
+    sel = after_ramp(cols, campaign(work).test("H_0-10_1_CV"))
+    assert (np.abs(cols["alpha_sigma"][sel]) < 2.0).mean() >= 0.95
+
+
+# ---------------------------------------------------------------- definitions
+def test_measurements_equal_direct_sums(work):
+    table(work, "H_0-100_2")
+    state = work / "work" / "dem" / PRESET / "runs" / "H_0-100_2" / "end.yade.gz"
+    out = work / "selfcheck.json"
+    p = subprocess.run(["yade", "-n", "-j1", "-x", str(SCRIPTS / "selfcheck.py"), str(state), str(out),
+                        "2600", "0.001"], capture_output=True, text=True)
+    assert p.returncode == 0, p.stdout[-2000:]
+    res = json.loads(out.read_text())
+    row, direct = res["row"], res["direct"]
+    assert direct["velGrad_norm"] > 10.0          # a sheared state: the affine field matters
+    for k, ax in enumerate("xyz"):
+        assert row[f"sigc_{ax}"] == pytest.approx(direct["sigc"][k], rel=1e-6)
+        assert row[f"sigk_{ax}"] == pytest.approx(direct["sigk"][k], rel=1e-6)
+        assert row[f"sig_{ax}"] == pytest.approx(row[f"sigc_{ax}"] + row[f"sigk_{ax}"], rel=1e-12)
+    assert row["T"] == pytest.approx(direct["T"], rel=1e-6)
+    assert row["E_kf"] == pytest.approx(1.5 * 2600 * direct["T"] / (1 + direct["e"]), rel=1e-6)
+    assert row["E_el"] == pytest.approx(direct["E_el"], rel=1e-6)
+    assert direct["fabric_trace_yade"] == pytest.approx(1.0, abs=1e-12)
+    for k, ax in enumerate("xy"):
+        assert row[f"chi_{ax}{ax}"] == pytest.approx(direct["chi"][k], rel=1e-9)
+    assert row["Z"] == pytest.approx(direct["Z"], rel=1e-12)
+    assert row["sigk_x"] > 0                      # kinetic stress is compressive
+
+
+# ---------------------------------------------------------------- physics
+def test_faster_shearing_is_more_agitated(work):
+    slow, _ = table(work, "H_0-10_1")
+    fast, _ = table(work, "H_0-100_2")
+
+    def tail(c, q):
+        sel = c["J_e"] >= 0.8 * c["J_e"][-1]
+        return float(np.mean(c[q][sel]))
+
+    assert tail(fast, "T") > 3 * tail(slow, "T")
+    assert tail(fast, "Z") < tail(slow, "Z")
+    ratio = lambda c: tail(c, "E_el") / tail(c, "E_kf")  # noqa: E731
+    assert ratio(fast) < ratio(slow)
+
+
+def test_cooling_ends_at_rest(work):
+    cols, meta = table(work, "C_100-0_7")
+    assert meta["source_test"] == "H_0-100_2"
+    assert cols["Je_dot"][-1] == 0.0
+    assert cols["T"][0] > 0 and cols["T"][-1] < 1e-3 * cols["T"].max()
+    assert cols["E_kf"][-1] < 1e-2 * cols["E_el"][-1]
+    assert cols["I1"][-1] == pytest.approx(150e3, rel=0.05)
+
+
+# ---------------------------------------------------------------- checkpoint / resume
+def test_killed_run_resumes_to_the_same_table(work):
+    name = "H_0-10_1"
+    table(work, name)
+    run_dir = work / "work" / "dem" / PRESET / "runs" / name
+    reference = (run_dir / "raw.csv").read_bytes()
+    cmd = [sys.executable, "-m", "pipeline.cli", "--campaign", str(work / "campaign.toml"),
+           "dem", "stage", name, "--preset", PRESET, "--force"]
+    proc = subprocess.Popen(cmd, cwd=work, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            start_new_session=True, env=dict(os.environ, PYTHONPATH=str(ROOT)))
+    ckpt = run_dir / "checkpoints" / "state.yade.gz"
+    deadline = time.time() + 240
+    while not ckpt.exists() and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.2)
+    time.sleep(1.0)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert ckpt.exists() and not (run_dir / "raw.csv").exists()
+    phasebench(work, "dem", "stage", name, "--preset", PRESET)
+    meta = json.loads((run_dir / "meta.json").read_text())
+    assert meta["resumed"] is True
+    assert (run_dir / "raw.csv").read_bytes() == reference
+
+
+# ---------------------------------------------------------------- bad input
+@pytest.mark.parametrize("args,needle", [
+    (("dem", "run", "H_nope", "--preset", PRESET), "unknown test"),
+    (("dem", "run", "H_0-10_1", "--preset", "huge"), "unknown preset"),
+    (("dem", "stage", "H_0-10_3", "--preset", PRESET), "missing specimen"),
+    (("dem", "stage", "C_10-0_9", "--preset", PRESET), "missing end state"),
+])
+def test_bad_input_one_line_no_output(tmp_path, args, needle):
+    shutil.copy(ROOT / "campaign.toml", tmp_path / "campaign.toml")
+    p = phasebench(tmp_path, *args, check=False)
+    assert p.returncode == 2
+    lines = [line for line in p.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith("phasebench: error:") and needle in lines[0]
+    assert not (tmp_path / "data").exists() and not (tmp_path / "work" / "dem" / PRESET / "runs").exists()
+
+
+def test_out_of_range_value_is_refused(tmp_path):
+    text = (ROOT / "campaign.toml").read_text().replace("Je_end_scale = 0.3", "Je_end_scale = 2.0")
+    (tmp_path / "campaign.toml").write_text(text)
+    p = phasebench(tmp_path, "dem", "run", "H_0-10_1", "--preset", PRESET, check=False)
+    assert p.returncode == 2 and "Je_end_scale" in p.stderr and "out of range" in p.stderr
+    assert not (tmp_path / "work").exists() and not (tmp_path / "data").exists()
