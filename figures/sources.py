@@ -2,7 +2,7 @@
 calibrated and the paper's parameters, and model runs of any campaign-style test.
 
 The DEM side is read from files (data/dem/<preset>/<test>.csv + .json, steady.csv); the
-model side is run on demand through pipeline.model_run and kept in memory for the rest of
+model side is run on demand through constitutive.driver and kept in memory for the rest of
 the report (nothing is cached on disk). Model runs are labelled by parameter set:
 "cal" (data/calibration/<preset>.toml) and "paper" (constitutive.params defaults, Table 3).
 """
@@ -29,11 +29,43 @@ PHASE_FILE = "phase_diagram.csv"
 Runner = Callable[[Heating | Cooling, Params], dict]
 
 
-def default_runner(test, params: Params) -> dict:
-    """One model run of `test` with `params` through the project's model driver."""
-    from pipeline import model_run  # the model side is imported only when a run is needed
+class DriverRunner:
+    """Model runs through constitutive.driver (run_heating, run_cooling), from the same test
+    definition as the DEM. Each heating Result is kept, so every cooling test from it starts
+    from its end state without rerunning it (the Fig. 19 sweep has dozens per heating test).
+    A run that fails is retried once with halved steps (the driver's `refine`), as the
+    calibration does; `retried` counts those."""
 
-    return model_run.run_test(test, params)
+    def __init__(self):
+        self._heating = {}
+        self.retried = 0
+
+    def __call__(self, test, params: Params) -> dict:
+        from constitutive.driver import run_cooling  # the model is imported only when a run is needed
+
+        if isinstance(test, Cooling):
+            start = self.heating(test.source, params)
+            return self._retry(lambda refine: run_cooling(params, start, test.decel, test.rest_time, refine=refine))
+        return self.heating(test, params).table
+
+    def heating(self, test: Heating, params: Params):
+        """The driver's Result of heating `test` (kept for the cooling tests that start from it)."""
+        from constitutive.driver import run_heating
+
+        key = (test, params)
+        if key not in self._heating:
+            self._heating[key] = self._retry(lambda refine: run_heating(
+                params, test.specimen.e0, test.I1, test.lode_deg, test.control, test.Je_dot_f, test.accel,
+                test.Je_end, refine=refine), table=False)
+        return self._heating[key]
+
+    def _retry(self, run, table=True):
+        try:
+            result = run(1.0)
+        except (ArithmeticError, ValueError, RuntimeError):
+            self.retried += 1
+            result = run(0.5)
+        return result.table if table else result
 
 
 def file_digest(paths) -> str:
@@ -60,7 +92,7 @@ class Inputs:
     steady: dict | None
     phase: dict | None
     missing: list[str]
-    runner: Runner = default_runner
+    runner: Runner = field(default_factory=lambda: DriverRunner())
     quick: bool = False  # smaller model sweeps (Figs. 1 and 19), for tests
     _runs: dict = field(default_factory=dict, repr=False)
     failed: dict = field(default_factory=dict)  # model-only runs that failed: name -> error text
@@ -115,7 +147,7 @@ class Inputs:
 
 
 def load_inputs(campaign: Campaign, preset: str, dem_dir=None, calibration=None,
-                runner: Runner = default_runner, quick: bool = False) -> Inputs:
+                runner: Runner | None = None, quick: bool = False) -> Inputs:
     """Collect the inputs of preset `preset`; UserError (one line) if there are no DEM tables
     for it or no calibration: a report without either would compare nothing."""
     campaign.preset(preset)  # unknown preset -> one line naming the known ones
@@ -136,4 +168,4 @@ def load_inputs(campaign: Campaign, preset: str, dem_dir=None, calibration=None,
                      for f in (STEADY_FILE, PHASE_FILE))
     params = {"cal": load_params(calibration), "paper": Params()}
     return Inputs(campaign=campaign, preset=preset, dem_dir=dem_dir, calibration=calibration, params=params,
-                  dem_tables=tables, dem_meta=metas, steady=steady, phase=phase, missing=missing, runner=runner, quick=quick)
+                  dem_tables=tables, dem_meta=metas, steady=steady, phase=phase, missing=missing, runner=runner or DriverRunner(), quick=quick)

@@ -17,6 +17,7 @@ import pytest
 import tomli_w
 
 from constitutive.params import Params, QuasiStatic, save_params
+from figures.sources import DriverRunner
 from figures.derived import energetic_transition_Je, first_crossing, strain_lode_deg, transition_Z
 from pipeline.campaign import load_campaign
 from pipeline.postprocess import preset_tables
@@ -41,7 +42,7 @@ def _cli(*args):
 @pytest.fixture(scope="module")
 def fixture(tmp_path_factory):
     """A campaign with short heating tests, stand-in 'DEM' tables, steady/phase tables and a calibration."""
-    from pipeline.model_run import run_test
+    run_test = DriverRunner()  # the same model runs as the report's
 
     root = tmp_path_factory.mktemp("figures_fixture")
     data = tomllib.loads((ROOT / "campaign.toml").read_text())
