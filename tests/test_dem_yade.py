@@ -96,18 +96,27 @@ def test_je_dot_follows_eq37_and_strains_follow_it(work):
     # the row's velGrad was set for the step after t: compare where the program is constant
     sel = cols["t"] > test.t1
     assert np.allclose(cols["Je_dot"][sel], prescribed[sel], rtol=1e-9)
-    # J_e from the log strains (ERRATA B10 norm) equals the integral of the prescribed rate
-    integral = np.concatenate([[0.0], np.cumsum(np.diff(cols["t"]) * cols["Je_dot"][1:])])
-    assert cols["J_e"][-1] == pytest.approx(integral[-1], rel=0.02)
+    # ERRATA B10: the deviatoric log-strain increment between rows has the norm Je_dot dt (the
+    # other reading of J would make it sqrt(3/2) or sqrt(2/3) times that); slightly below 1
+    # only because the servo turns the rate direction within a row interval
+    eps = np.stack([cols["eps_x"], cols["eps_y"], cols["eps_z"]], axis=1)
+    dev = eps - eps.mean(axis=1, keepdims=True)
+    step = np.linalg.norm(np.diff(dev, axis=0), axis=1)
+    integral = np.diff(cols["t"]) * cols["Je_dot"][1:]
+    ratio = step[sel[1:]] / integral[sel[1:]]
+    assert 0.97 < np.median(ratio) <= 1.0 + 1e-9
+    assert cols["J_e"][-1] <= integral.sum() * (1 + 1e-9)     # |sum| <= sum of |increments|
 
 
 def test_constant_volume_keeps_the_volume(work):
+    """Volume and J_e-dot only: the loose specimen liquefies at constant volume (I1 falls to
+    about 1% of its start on tiny), so its Lode angle is noise, not a servo target."""
     cols, _ = table(work, "H_0-10_1_CV")
     assert np.abs(cols["eps_v"]).max() < 1e-6
     assert np.abs(np.diff(cols["e"])).max() < 1e-5
     assert cols["J_e"][-1] >= 0.3 * 0.99
-    sel = after_ramp(cols, campaign(work).test("H_0-10_1_CV"))
-    assert (np.abs(cols["alpha_sigma"][sel]) < 2.0).mean() >= 0.95
+    sel = cols["t"] > campaign(work).test("H_0-10_1_CV").t1
+    assert np.allclose(cols["Je_dot"][sel], 10.0, rtol=1e-9)
 
 
 # ---------------------------------------------------------------- definitions

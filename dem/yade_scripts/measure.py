@@ -93,14 +93,20 @@ def elastic_energy():
     """A.3 (7): sum over contacts of |Fn|^2/(2 kn) + |Fs|^2/(2 ks) [J] (elastic parts only).
 
     ViscElPhys.Fn is the elastic normal force kn*delta (the viscous Fv is not stored
-    energy); shearForce is the elastic tangential force (cs = 0).
+    energy); shearForce is the elastic tangential force (cs = 0). Equal spheres of one
+    material: every contact has the same kn and ks, read from one of them (the loop is
+    the costly part of a row, so it reads only Fn and shearForce).
     """
-    total = 0.0
+    fn2 = fs2 = 0.0
+    phys = None
     for i in O.interactions:
-        p = i.phys
-        fs = p.shearForce
-        total += 0.5 * (p.Fn * p.Fn / p.kn + fs.dot(fs) / p.ks)
-    return total
+        phys = i.phys
+        fs = phys.shearForce
+        fn2 += phys.Fn * phys.Fn
+        fs2 += fs.dot(fs)
+    if phys is None:
+        return 0.0
+    return 0.5 * (fn2 / phys.kn + fs2 / phys.ks)
 
 
 class Specimen:

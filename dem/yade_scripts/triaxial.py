@@ -43,6 +43,7 @@ import numpy as np  # noqa: E402
 
 from yade import *  # noqa: F401,F403,E402
 from yade.minieigenHP import Matrix3  # noqa: E402
+from yade import utils  # noqa: E402
 
 import common  # noqa: E402
 import measure  # noqa: E402
@@ -206,63 +207,98 @@ def specimen_constants():
 
 
 # ---------------------------------------------------------------- main
-for key in ("raw", "meta", "end"):
-    os.makedirs(os.path.dirname(os.path.abspath(OUT[key])), exist_ok=True)
-os.makedirs(OUT["checkpoints"], exist_ok=True)
-CHECKPOINT = os.path.join(OUT["checkpoints"], "state.yade.gz")
-ROWS = os.path.join(OUT["checkpoints"], "rows.csv")   # raw.csv appears only when the test is done
-resumed = os.path.exists(CHECKPOINT) and os.path.exists(ROWS)
-if resumed:
-    load_state(CHECKPOINT)
-    truncate_rows(S["rows"])
-else:
-    fresh_start()
-SPECIMEN = specimen_constants()
-if S["rows"] == 0:
-    write_row(0.0)
-every = DEM["checkpoint_every"]
-while not S["done"]:
-    done_steps = O.iter - S["step0"]
-    O.run(every - done_steps % every, True)
-    if S["done"]:
-        break
-    S["wall_before"] += CLOCK.elapsed()
-    CLOCK = common.Clock()
-    S["checkpoints"] += 1
-    save_state(CHECKPOINT)
-    load_state(CHECKPOINT)
+def main():
+    """Run (or resume) the test; write raw.csv, meta.json and the end state."""
+    global CHECKPOINT, ROWS, SPECIMEN, CLOCK
+    for key in ("raw", "meta", "end"):
+        os.makedirs(os.path.dirname(os.path.abspath(OUT[key])), exist_ok=True)
+    os.makedirs(OUT["checkpoints"], exist_ok=True)
+    CHECKPOINT = os.path.join(OUT["checkpoints"], "state.yade.gz")
+    ROWS = os.path.join(OUT["checkpoints"], "rows.csv")   # raw.csv appears only when the test is done
+    resumed = os.path.exists(CHECKPOINT) and os.path.exists(ROWS)
+    if resumed:
+        load_state(CHECKPOINT)
+        truncate_rows(S["rows"])
+    else:
+        fresh_start()
     SPECIMEN = specimen_constants()
+    if S["rows"] == 0:
+        write_row(0.0)
+    every = DEM["checkpoint_every"]
+    while not S["done"]:
+        done_steps = O.iter - S["step0"]
+        O.run(every - done_steps % every, True)
+        if S["done"]:
+            break
+        S["wall_before"] += CLOCK.elapsed()
+        CLOCK = common.Clock()
+        S["checkpoints"] += 1
+        save_state(CHECKPOINT)
+        load_state(CHECKPOINT)
+        SPECIMEN = specimen_constants()
 
-S["wall_before"] += CLOCK.elapsed()
-save_state(OUT["end"])
-kn, ks, _ = common.contact_constants(MICRO, DEM)
-phys = next(iter(O.interactions)).phys if len(O.interactions) else None
-meta = {
-    "test": SPEC["test"], "preset": SPEC["preset"], "kind": SPEC["kind"],
-    "n_particles": len(O.bodies), "seed": SPEC.get("seed"), "specimen": SPEC.get("specimen"),
-    "source_test": S["source"], "program": PROG, "b": S["b"],
-    "dt": O.dt, "gain": DEM["gain"], "steps": O.iter - S["step0"], "rows": S["rows"],
-    "wall_time": S["wall_before"], "checkpoints": S["checkpoints"], "resumed": resumed,
-    "stop_reason": S["stop_reason"], "steady": S.get("steady"),
-    "steady_criterion": SPEC["steady"] if PROG.get("stop_when_steady") else None,
-    "contact": {"law": "ViscElMat/Law2_ScGeom_ViscElPhys_Basic", "kn": kn, "ks": ks,
-                "cn": phys.cn if phys else None, "eps_n": MICRO["eps_n"], "mu_p": MICRO["mu_p"],
-                "note": "ERRATA A5: kn = E_p*R per contact (YADE's 2 E R per sphere in series); "
-                        "the kinetic theory's E = kn/d; ERRATA A4: ks = kt_kn*kn"},
-    "dem": DEM, "rotations_free": DEM["rotations"],
-    "conventions": {"stress": "total = contact + kinetic, compression positive",
-                    "Z": "2 Nc/Np with rattlers (A.3 (4)); Z_nr without rattlers",
-                    "strain": "log strain from the specimen's state (cooling continues its "
-                              "heating test's strains); t from this test's start",
-                    "fabric": "chi = F/|F|, F = fabricTensor (trace 1)",
-                    "E_el": "sum |Fn|^2/(2kn) + |Fs|^2/(2ks) over contacts / V, elastic forces",
-                    "T": "sum m|u'|^2/(3 sum m), u' = vel - velGrad pos"},
-    "yade_version": common.yade_version(), "script_version": common.SCRIPT_VERSION,
-}
-common.write_json(OUT["meta"], meta)
-os.replace(ROWS, OUT["raw"] + ".tmp")
-os.replace(OUT["raw"] + ".tmp", OUT["raw"])
-if os.path.exists(CHECKPOINT):
-    os.remove(CHECKPOINT)
-common.progress(kind="test", test=SPEC["test"], stage="done", frac=1.0, wall=meta["wall_time"],
-                steps=meta["steps"])
+    S["wall_before"] += CLOCK.elapsed()
+    save_state(OUT["end"])
+    kn, ks, _ = common.contact_constants(MICRO, DEM)
+    phys = next(iter(O.interactions)).phys if len(O.interactions) else None
+    meta = {
+        "test": SPEC["test"], "preset": SPEC["preset"], "kind": SPEC["kind"],
+        "n_particles": len(O.bodies), "seed": SPEC.get("seed"), "specimen": SPEC.get("specimen"),
+        "source_test": S["source"], "program": PROG, "b": S["b"],
+        "dt": O.dt, "gain": DEM["gain"], "steps": O.iter - S["step0"], "rows": S["rows"],
+        "wall_time": S["wall_before"], "checkpoints": S["checkpoints"], "resumed": resumed,
+        "stop_reason": S["stop_reason"], "steady": S.get("steady"),
+        "steady_criterion": SPEC["steady"] if PROG.get("stop_when_steady") else None,
+        "contact": {"law": "ViscElMat/Law2_ScGeom_ViscElPhys_Basic", "kn": kn, "ks": ks,
+                    "cn": phys.cn if phys else None, "eps_n": MICRO["eps_n"], "mu_p": MICRO["mu_p"],
+                    "note": "ERRATA A5: kn = E_p*R per contact (YADE's 2 E R per sphere in series); "
+                            "the kinetic theory's E = kn/d; ERRATA A4: ks = kt_kn*kn"},
+        "dem": DEM, "rotations_free": DEM["rotations"],
+        "conventions": {"stress": "total = contact + kinetic, compression positive",
+                        "Z": "2 Nc/Np with rattlers (A.3 (4)); Z_nr without rattlers",
+                        "strain": "log strain from the specimen's state (cooling continues its "
+                                  "heating test's strains); t from this test's start",
+                        "fabric": "chi = F/|F|, F = fabricTensor (trace 1)",
+                        "E_el": "sum |Fn|^2/(2kn) + |Fs|^2/(2ks) over contacts / V, elastic forces",
+                        "T": "sum m|u'|^2/(3 sum m), u' = vel - velGrad pos"},
+        "yade_version": common.yade_version(), "script_version": common.SCRIPT_VERSION,
+    }
+    common.write_json(OUT["meta"], meta)
+    os.replace(ROWS, OUT["raw"] + ".tmp")
+    os.replace(OUT["raw"] + ".tmp", OUT["raw"])
+    if os.path.exists(CHECKPOINT):
+        os.remove(CHECKPOINT)
+    common.progress(kind="test", test=SPEC["test"], stage="done", frac=1.0, wall=meta["wall_time"],
+                    steps=meta["steps"])
+
+
+def bench():
+    """SPEC["bench"] = {steps, python}: time `steps` steps of this test from its start state.
+
+    python true: the real loop (servo every step, rows at the output interval); false: the
+    same engines without the PyRunner, velGrad fixed (isochoric, Je_dot_f). Writes meta only.
+    """
+    global CHECKPOINT, ROWS, SPECIMEN
+    os.makedirs(OUT["checkpoints"], exist_ok=True)
+    CHECKPOINT = os.path.join(OUT["checkpoints"], "bench.yade.gz")
+    ROWS = os.path.join(OUT["checkpoints"], "bench_rows.csv")
+    fresh_start()
+    SPECIMEN = specimen_constants()
+    python = SPEC["bench"]["python"]
+    if not python:
+        common.build_engines(0.0, [])
+        rates, _ = servo.constant_volume_rates((0.0, 0.0, 0.0), 0.0, 0.0, PROG["Je_dot_f"], 0.0, 0.0, 0.0)
+        O.cell.velGrad = measure.velgrad_from_rates(rates)
+    clock = common.Clock()
+    O.run(SPEC["bench"]["steps"], True)
+    wall = clock.elapsed()
+    common.write_json(OUT["meta"], {"bench": {"python": python, "steps": SPEC["bench"]["steps"],
+                                              "wall": wall, "steps_per_s": SPEC["bench"]["steps"] / wall,
+                                              "rows": S["rows"], "n_particles": len(O.bodies),
+                                              "Z_end": utils.avgNumInteractions()}})
+
+
+if "bench" in SPEC:
+    bench()
+else:
+    main()
