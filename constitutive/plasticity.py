@@ -100,7 +100,7 @@ class QSConsts(NamedTuple):
 
 
 @functools.lru_cache(maxsize=64)
-def qs_consts(params: Params, ftol: float = 1e-9, stol: float = 1e-5, b8_sign: float = B8_SIGN) -> QSConsts:
+def qs_consts(params: Params, ftol: float = 1e-10, stol: float = 1e-5, b8_sign: float = B8_SIGN) -> QSConsts:
     """Kernel constants of `params` (cached). ftol: yield-surface tolerance on f (f is
     dimensionless, O(1)); stol: relative local error per substep of the stress update;
     b8_sign: the reading of ERRATA B8 (the other one only to show it fails)."""
@@ -220,12 +220,19 @@ def _lode_lin(x0, x60, c3):
 @njit(cache=True)
 def _yield(k, sig, chi, rc):
     """f (Eq. 15) with r = sigma:chi (16), J2* (17), J3* (18), s* = sigma - r chi (19).
-    +inf where r <= 0 (outside the closed surface)."""
+
+    +inf outside the closed surface: where r <= 0, and beyond the apex, where the deviatoric
+    part g(t) = 3 B t:t - 9 sqrt(3) gamma det t of Eq. 15 (t = s*/r) decreases outward along
+    t (t : dg/dt < 0; in compression eta > 2B/gamma = 3.09): there f <= 0 again only on a
+    spurious, unbounded branch in the tension region."""
     r = _ddot(sig, chi)
     if r <= 0.0:
         return np.inf
     t = _lin(1.0 / r, sig, -1.0, chi)  # s*/r
-    return k.A * math.log(r / rc) + k.B * 3.0 * _ddot(t, t) - k.gamma * 9.0 * SQRT3 * _det(t)
+    tt, dt = _ddot(t, t), _det(t)
+    if 6.0 * k.B * tt - 27.0 * SQRT3 * k.gamma * dt < 0.0:  # t : dg/dt < 0 (t : cof t = 3 det t)
+        return np.inf
+    return k.A * math.log(r / rc) + k.B * 3.0 * tt - k.gamma * 9.0 * SQRT3 * dt
 
 
 @njit(cache=True)
@@ -356,35 +363,137 @@ def _crossing(k, sig, chi, rc, dsig_el, a0, a1):
 
 @njit(cache=True)
 def _elastic_fraction(k, sig, chi, rc, deps):
-    """Fraction alpha of deps that is elastic: 1 if the trial state stays inside f <= 0,
-    else the crossing of f = 0 (from inside, or after an elastic unloading)."""
+    """Fraction alpha of the straight path deps that is elastic: 1 if the elastic path stays
+    inside f <= 0 (checked at 32 points, so that a large increment cannot cross the closed
+    surface and land inside again), else the first crossing of f = 0 (Illinois method);
+    0 when loading starts on the surface."""
     dsig = _el(k, deps)
-    if _yield(k, _lin(1.0, sig, 1.0, dsig), chi, rc) <= k.ftol:
-        return 1.0
-    if _yield(k, sig, chi, rc) < -k.ftol:
-        return _crossing(k, sig, chi, rc, dsig, 0.0, 1.0)
-    m = _gradients(k, sig, chi, rc)[1]
-    if _ddot(m, dsig) >= -1e-6 * _norm(m) * _norm(dsig):
-        return 0.0  # plastic from the start
-    # elastic unloading first: the last point inside before the first point outside
-    a_in, a_out = 0.0, 1.0
-    for j in range(1, 64):
-        fj = _yield(k, _lin(1.0, sig, j / 64.0, dsig), chi, rc)
+    f0 = _yield(k, sig, chi, rc)
+    if f0 >= -k.ftol:
+        m = _gradients(k, sig, chi, rc)[1]
+        if _ddot(m, dsig) >= -1e-6 * _norm(m) * _norm(dsig):
+            return 0.0  # on the surface and loading
+    n = 32
+    a_in = 0.0
+    for j in range(1, n + 1):
+        fj = _yield(k, _lin(1.0, sig, j / n, dsig), chi, rc)
         if fj > k.ftol:
-            a_out = j / 64.0
-            break
+            if a_in == 0.0 and f0 >= -k.ftol:
+                return 0.0  # left the surface inwards too little to resolve: plastic
+            return _crossing(k, sig, chi, rc, dsig, a_in, j / n)
         if fj < -k.ftol:
-            a_in = j / 64.0
-    if a_in == 0.0:
-        return 0.0
-    return _crossing(k, sig, chi, rc, dsig, a_in, a_out)
+            a_in = j / n
+    return 1.0
 
 
 @njit(cache=True)
-def _update(k, sig, chi, rc, epl, e, deps):
+def _pack(a, v, off):
+    v[off], v[off + 1], v[off + 2] = a[0, 0], a[1, 1], a[2, 2]
+    v[off + 3], v[off + 4], v[off + 5] = a[0, 1], a[1, 2], a[0, 2]
+
+
+@njit(cache=True)
+def _unpack(v, off):
+    a = np.empty((3, 3))
+    a[0, 0], a[1, 1], a[2, 2] = v[off], v[off + 1], v[off + 2]
+    a[0, 1] = a[1, 0] = v[off + 3]
+    a[1, 2] = a[2, 1] = v[off + 4]
+    a[0, 2] = a[2, 0] = v[off + 5]
+    return a
+
+
+@njit(cache=True)
+def _be_residual(k, y, sig_tr, chi_n, lnrc_n, e1, scale, dscale):
+    """Backward-Euler residual over one plastic increment, unknowns y = (sigma/r_c (6),
+    chi (6), ln r_c, dLambda/dscale): sigma = sigma_tr - dLambda D:n, chi and ln r_c
+    advanced by dLambda times their rates, all at the end state, and f = 0 there."""
+    R = np.empty(14)
+    lnrc = y[12]
+    rc = math.exp(lnrc)
+    sig = _lin(rc, _unpack(y, 0), 0.0, sig_tr)
+    chi = _unpack(y, 6)
+    if not math.isfinite(_yield(k, sig, chi, rc)):
+        R[:] = np.inf
+        return R
+    f, m, n, h_chi, h_lnrc, H = _flow(k, sig, chi, rc, e1)
+    dl = y[13] * dscale
+    _pack(_lin(1.0 / scale, _lin(1.0, sig, -1.0, sig_tr), dl / scale, _el(k, n)), R, 0)
+    _pack(_lin(1.0, chi, -1.0, _normalise(_lin(1.0, chi_n, dl, h_chi))), R, 6)
+    R[12] = lnrc - lnrc_n - dl * h_lnrc
+    R[13] = f
+    return R
+
+
+@njit(cache=True)
+def _implicit_step(k, sig, chi, lnrc, epl, e1, deps):
+    """Plastic increment deps from a state on the surface by backward Euler (Newton on
+    `_be_residual` with a forward-difference Jacobian and backtracking). For increments
+    that are large against the elastic range (E |deps| >> |sigma|: the collapsed cap of a
+    liquefied material), where explicit substeps would have to be ~|sigma|/E."""
+    sig_tr = _lin(1.0, sig, 1.0, _el(k, deps))
+    scale = _norm(sig) + _norm(_el(k, deps))
+    dscale = _norm(deps)
+    y = np.empty(14)
+    rc = math.exp(lnrc)
+    _pack(_lin(1.0 / rc, sig, 0.0, sig), y, 0)
+    _pack(chi, y, 6)
+    y[12] = lnrc
+    y[13] = 1.0 / SQRT3_2  # rigid-plastic guess: dLambda |n_dev| ~ |deps|
+    R = _be_residual(k, y, sig_tr, chi, lnrc, e1, scale, dscale)
+    if not math.isfinite(R[0]):
+        return sig, chi, lnrc, epl, False
+    Jm = np.empty((14, 14))
+    for it in range(60):
+        nr = math.sqrt(np.sum(R * R))
+        if nr <= 1e-11:
+            break
+        for j in range(14):
+            yp = y.copy()
+            h = 1e-7 * max(1.0, abs(y[j]))
+            yp[j] += h
+            Rp = _be_residual(k, yp, sig_tr, chi, lnrc, e1, scale, dscale)
+            if not math.isfinite(Rp[0]):
+                yp[j] -= 2.0 * h
+                Rp = _be_residual(k, yp, sig_tr, chi, lnrc, e1, scale, dscale)
+                h = -h
+            Jm[:, j] = (Rp - R) / h
+        dy = np.linalg.solve(Jm, -R)
+        lam = 1.0
+        for _ in range(30):
+            yn = y + lam * dy
+            Rn = _be_residual(k, yn, sig_tr, chi, lnrc, e1, scale, dscale)
+            if math.isfinite(Rn[0]) and math.sqrt(np.sum(Rn * Rn)) < (1.0 - 1e-4 * lam) * nr:
+                break
+            lam *= 0.5
+        y, R = yn, Rn
+        if not math.isfinite(R[0]):
+            return sig, chi, lnrc, epl, False
+    ok = math.sqrt(np.sum(R * R)) <= 1e-9
+    lnrc1 = y[12]
+    sig1 = _lin(math.exp(lnrc1), _unpack(y, 0), 0.0, sig)
+    chi1 = _normalise(_unpack(y, 6))
+    f, m, n, h_chi, h_lnrc, H = _flow(k, sig1, chi1, math.exp(lnrc1), e1)
+    return sig1, chi1, lnrc1, _lin(1.0, epl, y[13] * dscale, n), ok
+
+
+#: substeps beyond which `_update` finishes the path with one backward-Euler step
+MAX_EXPLICIT_SUBSTEPS = 64
+
+
+@njit(cache=True)
+def _update(k, sig, chi, rc, epl, e, deps, taus, s_floor):
     """Quasi-static update for a straight strain path deps from (sig, chi, rc, epl, e).
 
-    Returns (sig, chi, rc, epl, e, n_substeps, plastic, ok). e follows Eq. 3 exactly:
+    s_floor [Pa]: the local stress error is measured relative to max(|sigma|, s_floor)
+    (a driver passes a fraction of the total stress: the quasi-static part need not be
+    resolved more finely than its share of the total).
+    taus: substep ends as fractions of the plastic part of the path; empty for adaptive
+    substeps (error control with k.stol), else reused as given, so that the update is a
+    smooth function of deps (a driver's Newton iterations reuse the first evaluation's).
+    When the adaptive substeps would exceed MAX_EXPLICIT_SUBSTEPS (a cap collapsed to a
+    size far below E |deps|), the rest of the path is one backward-Euler step (`_implicit_step`),
+    marked in taus by a final value 2.
+    Returns (sig, chi, rc, epl, e, taus_used, plastic, ok). e follows Eq. 3 exactly:
     1 + e = (1 + e_n) exp(-tr deps_partial) along the path.
     """
     one_e = 1.0 + e
@@ -392,36 +501,60 @@ def _update(k, sig, chi, rc, epl, e, deps):
     a_el = _elastic_fraction(k, sig, chi, rc, deps)
     sig = _lin(1.0, sig, a_el, _el(k, deps))
     if a_el >= 1.0:
-        return sig, chi, rc, epl, one_e * math.exp(-tr) - 1.0, 0, False, True
+        return sig, chi, rc, epl, one_e * math.exp(-tr) - 1.0, taus[:0], False, True
+    adaptive = taus.size == 0
+    used = np.empty(MAX_EXPLICIT_SUBSTEPS + 1) if adaptive else taus.copy()
     lnrc = math.log(rc)
-    T, dT, nsub, ok, rejected = a_el, 1.0 - a_el, 0, True, False
-    while T < 1.0 - 1e-14 and nsub < 200000:
-        dT = min(dT, 1.0 - T)
+    tau, dtau, nsub, nacc, ok, rejected = 0.0, 1.0, 0, 0, True, False
+    while tau < 1.0 - 1e-14:
+        implicit = False
+        if adaptive:
+            if nacc >= MAX_EXPLICIT_SUBSTEPS or nsub >= 4 * MAX_EXPLICIT_SUBSTEPS:
+                implicit = True
+        elif nacc >= used.size:
+            break
+        elif used[nacc] > 1.5:
+            implicit = True
+        if implicit:  # backward Euler for the rest of the path
+            used[nacc] = 2.0
+            nacc += 1
+            dT = (1.0 - tau) * (1.0 - a_el)
+            sig, chi, lnrc, epl, good = _implicit_step(k, sig, chi, lnrc, epl, one_e * math.exp(-tr) - 1.0,
+                                                       _lin(dT, deps, 0.0, deps))
+            ok = ok and good
+            tau = 1.0
+            break
+        dtau = min(dtau, 1.0 - tau) if adaptive else used[nacc] - tau
+        T0 = a_el + tau * (1.0 - a_el)
+        dT = dtau * (1.0 - a_el)
         de = _lin(dT, deps, 0.0, deps)
-        e0 = one_e * math.exp(-T * tr) - 1.0
-        e1 = one_e * math.exp(-(T + dT) * tr) - 1.0
+        e0 = one_e * math.exp(-T0 * tr) - 1.0
+        e1 = one_e * math.exp(-(T0 + dT) * tr) - 1.0
         ds1, dc1, dl1, dp1, _ = _plastic_rates(k, sig, chi, lnrc, e0, de)
         ds2, dc2, dl2, dp2, _ = _plastic_rates(k, _lin(1.0, sig, 1.0, ds1), _normalise(_lin(1.0, chi, 1.0, dc1)),
                                                lnrc + dl1, e1, de)
         s_new = _lin(1.0, sig, 0.5, _lin(1.0, ds1, 1.0, ds2))
-        err = max(0.5 * _norm(_lin(1.0, ds2, -1.0, ds1)) / _norm(s_new), 0.5 * abs(dl2 - dl1),
+        err = max(0.5 * _norm(_lin(1.0, ds2, -1.0, ds1)) / max(_norm(s_new), s_floor), 0.5 * abs(dl2 - dl1),
                   0.5 * _norm(_lin(1.0, dc2, -1.0, dc1)))
         nsub += 1
-        if err > k.stol and dT > 1e-12:
-            dT *= max(0.9 * math.sqrt(k.stol / err), 0.1)
+        if adaptive and err > k.stol and dtau > 1e-12:
+            dtau *= max(0.9 * math.sqrt(k.stol / err), 0.1)
             rejected = True
             continue
         sig = s_new
         chi = _normalise(_lin(1.0, chi, 0.5, _lin(1.0, dc1, 1.0, dc2)))
         lnrc += 0.5 * (dl1 + dl2)
         epl = _lin(1.0, epl, 0.5, _lin(1.0, dp1, 1.0, dp2))
-        T += dT
+        tau += dtau
+        if adaptive:
+            used[nacc] = tau
+        nacc += 1
         sig, chi, lnrc, epl, good = _return_to_surface(k, sig, chi, lnrc, epl, e1)
         ok = ok and good
-        dT *= min(0.9 * math.sqrt(k.stol / max(err, 1e-300)), 1.0 if rejected else 2.0)
+        dtau *= min(0.9 * math.sqrt(k.stol / max(err, 1e-300)), 1.0 if rejected else 2.0)
         rejected = False
-    ok = ok and T >= 1.0 - 1e-14
-    return sig, chi, math.exp(lnrc), epl, one_e * math.exp(-tr) - 1.0, nsub, True, ok
+    ok = ok and tau >= 1.0 - 1e-12
+    return sig, chi, math.exp(lnrc), epl, one_e * math.exp(-tr) - 1.0, used[:nacc], True, ok
 
 
 @njit(cache=True)
@@ -520,13 +653,23 @@ class QSUpdate(NamedTuple):
     r_c: float  # [Pa]
     eps_pl: np.ndarray
     e: float
-    n_substeps: int
+    taus: np.ndarray  # substep ends, as fractions of the plastic part of the path
     plastic: bool
     ok: bool  # every substep returned to |f| <= ftol
 
+    @property
+    def n_substeps(self) -> int:
+        return int(self.taus.size)
 
-def update(sig, chi, r_c: float, eps_pl, e: float, deps, params: Params, consts: QSConsts | None = None) -> QSUpdate:
-    """Quasi-static state after the strain increment deps (straight path; Eqs. 3, 13-33)."""
+
+_NO_TAUS = np.empty(0)
+
+
+def update(sig, chi, r_c: float, eps_pl, e: float, deps, params: Params, consts: QSConsts | None = None,
+           taus=None, s_floor: float = 0.0) -> QSUpdate:
+    """Quasi-static state after the strain increment deps (straight path; Eqs. 3, 13-33).
+    taus: substep ends to reuse, None for adaptive substeps; s_floor [Pa] (see `_update`)."""
     k = consts if consts is not None else qs_consts(params)
-    out = _update(k, _arr(sig), _arr(chi), float(r_c), _arr(eps_pl), float(e), _arr(deps))
+    t = _NO_TAUS if taus is None else _arr(taus)
+    out = _update(k, _arr(sig), _arr(chi), float(r_c), _arr(eps_pl), float(e), _arr(deps), t, float(s_floor))
     return QSUpdate(*out)

@@ -1,0 +1,554 @@
+"""Element tests under mixed control (Section 5): heating (Eq. 37), cooling (Eq. 38) and
+constant-volume tests, returning the table of the DESIGN schema.
+
+Loading stays principal (x major, y intermediate, z minor; no shear strain): the unknowns of
+a step are the three principal strain increments, fixed by three constraints, each a
+residual of (deps, sigma) at the end of the step, as matmodlab2 does for component control:
+a strain component or a stress component may be prescribed, and so may an invariant
+(I1 of the total stress, its Lode angle, the deviatoric strain rate J_e-dot of Eq. 37/38, the
+volume). A step is solved by Newton's method on these residuals with a forward-difference
+Jacobian, reused between steps and updated by Broyden's rule; if Newton fails, scipy's hybrid
+method is tried, and if that fails too the step is halved. The quasi-static substeps of the
+first evaluation of a step are reused by its other evaluations, so the residual is smooth.
+
+Steps are adaptive: each is limited by the changes it makes (deviatoric strain, void ratio,
+quasi-static stress, r_c, T) and by the kinks of the J_e-dot program; `refine` scales every
+limit (refine = 0.5 halves the steps, for convergence checks).
+
+Public API: `run_heating`, `run_cooling`, `run` (any `Control` and `RateProgram`),
+`Result` (table, final State, loading, statistics and per-step control record).
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from constitutive import model as mdl
+from constitutive import plasticity as pl
+from constitutive.params import Params
+from constitutive.tensors import SQRT3
+
+DEG = math.pi / 180.0
+
+
+# --- J_e-dot programs (Eqs. 37, 38) ---------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class RateProgram:
+    """Piecewise-linear J_e-dot(t) [1/s] through knots (t_i [s], rate_i), constant after the
+    last knot; t = 0 at the start of the test."""
+
+    knots: tuple[tuple[float, float], ...]
+
+    def __post_init__(self):
+        ts = [t for t, _ in self.knots]
+        if not self.knots or ts[0] != 0.0 or any(b <= a for a, b in zip(ts, ts[1:])):
+            raise ValueError(f"knots must start at t = 0 and increase: {self.knots}")
+        if any(not (math.isfinite(r) and r >= 0.0) for _, r in self.knots):
+            raise ValueError(f"rates must be finite and >= 0: {self.knots}")
+
+    @classmethod
+    def heating(cls, Je_dot_f: float, accel: float) -> "RateProgram":
+        """Eq. 37: J_e-dot = (Je_dot_f / t1) t up to t1 = Je_dot_f / accel, then Je_dot_f."""
+        return cls(((0.0, 0.0), (Je_dot_f / accel, Je_dot_f)))
+
+    @classmethod
+    def cooling(cls, Je_dot_0: float, decel: float) -> "RateProgram":
+        """Eq. 38: J_e-dot = Je_dot_0 (1 - t/t1) up to t1 = Je_dot_0 / decel, then 0."""
+        return cls(((0.0, Je_dot_0), (Je_dot_0 / decel, 0.0)))
+
+    def rate(self, t: float) -> float:
+        ts, rs = zip(*self.knots)
+        return float(np.interp(t, ts, rs))
+
+    def increment(self, t0: float, t1: float) -> float:
+        """Exact integral of J_e-dot over [t0, t1] (the rate is linear between knots)."""
+        pts = [t0] + [t for t, _ in self.knots if t0 < t < t1] + [t1]
+        return sum(0.5 * (self.rate(a) + self.rate(b)) * (b - a) for a, b in zip(pts, pts[1:]))
+
+    def next_knot(self, t: float) -> float:
+        """The first knot after t (inf when none)."""
+        return next((k for k, _ in self.knots if k > t * (1.0 + 1e-12) + 1e-300), math.inf)
+
+
+# --- constraints ------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class StepContext:
+    """What a residual may need besides (deps, sigma): dt [s], the program's deviatoric
+    strain increment dJ over the step and a strain scale for strain residuals."""
+
+    dt: float
+    dJ: float
+    strain_scale: float
+
+
+@dataclass(frozen=True)
+class StressComponent:
+    """sigma_i = value [Pa] (i = 0, 1, 2 for x, y, z); residual relative to `scale` [Pa]."""
+
+    i: int
+    value: float
+    scale: float
+
+    def __call__(self, de, s, c: StepContext) -> float:
+        return (s[self.i] - self.value) / self.scale
+
+
+@dataclass(frozen=True)
+class StrainRate:
+    """eps-dot_i = rate [1/s] (i = 0, 1, 2)."""
+
+    i: int
+    rate: float
+
+    def __call__(self, de, s, c: StepContext) -> float:
+        return (de[self.i] - self.rate * c.dt) / c.strain_scale
+
+
+@dataclass(frozen=True)
+class MeanStress:
+    """I1 of the total stress = I1 [Pa]."""
+
+    I1: float
+
+    def __call__(self, de, s, c: StepContext) -> float:
+        return (s[0] + s[1] + s[2] - self.I1) / self.I1
+
+    def error(self, s) -> float:
+        return abs(s[0] + s[1] + s[2] - self.I1) / self.I1
+
+
+@dataclass(frozen=True)
+class LodeAngle:
+    """Lode angle of the total stress = alpha [rad], written linearly in sigma:
+    sqrt(3)(s_y - s_z) cos(alpha) - (2 s_x - s_y - s_z) sin(alpha) = 0 (DESIGN definition,
+    with 2 s_x - s_y - s_z > 0); residual relative to `scale` [Pa]."""
+
+    alpha: float
+    scale: float
+
+    def __call__(self, de, s, c: StepContext) -> float:
+        return (SQRT3 * (s[1] - s[2]) * math.cos(self.alpha) - (2.0 * s[0] - s[1] - s[2]) * math.sin(self.alpha)) / self.scale
+
+
+@dataclass(frozen=True)
+class DeviatoricRate:
+    """|dev deps| = dJ, the increment of J_e-dot's program over the step (Eq. 37/38)."""
+
+    def __call__(self, de, s, c: StepContext) -> float:
+        m = (de[0] + de[1] + de[2]) / 3.0
+        return (math.sqrt((de[0] - m) ** 2 + (de[1] - m) ** 2 + (de[2] - m) ** 2) - c.dJ) / c.dJ
+
+
+@dataclass(frozen=True)
+class Isochoric:
+    """tr deps = 0 (constant volume)."""
+
+    def __call__(self, de, s, c: StepContext) -> float:
+        return (de[0] + de[1] + de[2]) / c.strain_scale
+
+
+@dataclass(frozen=True)
+class EqualStrain:
+    """deps_i = deps_j (with J_e-dot = 0 only isotropic strain increments remain)."""
+
+    i: int
+    j: int
+
+    def __call__(self, de, s, c: StepContext) -> float:
+        return (de[self.i] - de[self.j]) / c.strain_scale
+
+
+@dataclass(frozen=True)
+class Control:
+    """Three constraints while shearing (dJ > 0) and three at rest (dJ = 0)."""
+
+    moving: tuple
+    rest: tuple
+
+    def __post_init__(self):
+        if len(self.moving) != 3 or len(self.rest) != 3:
+            raise ValueError("a principal test needs three constraints per phase")
+
+    @classmethod
+    def drained(cls, I1: float, lode_deg: float) -> "Control":
+        """Constant I1 [Pa] and Lode angle of the total stress, J_e-dot prescribed."""
+        return cls((MeanStress(I1), LodeAngle(lode_deg * DEG, I1), DeviatoricRate()),
+                   (MeanStress(I1), EqualStrain(0, 1), EqualStrain(1, 2)))
+
+    @classmethod
+    def constant_volume(cls, I1_scale: float, lode_deg: float) -> "Control":
+        """Constant volume and Lode angle of the total stress, J_e-dot prescribed."""
+        return cls((Isochoric(), LodeAngle(lode_deg * DEG, I1_scale), DeviatoricRate()),
+                   (Isochoric(), EqualStrain(0, 1), EqualStrain(1, 2)))
+
+
+# --- loadings and results ------------------------------------------------------------------
+
+
+CONTROLS = ("drained", "constant_volume")
+
+
+@dataclass(frozen=True)
+class Heating:
+    """A heating test (Table 4): isotropic start at e0 [-] under I1 [Pa]; Lode angle
+    lode_deg [deg]; control "drained" (constant I1) or "constant_volume"; J_e-dot by Eq. 37
+    up to Je_dot_f [1/s] at accel [1/s^2]; ends at J_e = Je_end [-]."""
+
+    e0: float
+    I1: float
+    lode_deg: float
+    control: str
+    Je_dot_f: float
+    accel: float
+    Je_end: float
+
+    def __post_init__(self):
+        if self.control not in CONTROLS:
+            raise ValueError(f"control = {self.control!r}; allowed: {', '.join(CONTROLS)}")
+        for name, lo in (("e0", 0.0), ("I1", 0.0), ("Je_dot_f", 0.0), ("accel", 0.0), ("Je_end", 0.0)):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > lo):
+                raise ValueError(f"{name} = {v!r} must be finite and > {lo}")
+        if not 0.0 <= self.lode_deg <= 60.0:
+            raise ValueError(f"lode_deg = {self.lode_deg!r} must lie in [0, 60]")
+
+    def control_spec(self) -> Control:
+        if self.control == "drained":
+            return Control.drained(self.I1, self.lode_deg)
+        return Control.constant_volume(self.I1, self.lode_deg)
+
+
+@dataclass(frozen=True)
+class Cooling:
+    """A cooling test (Table 5): from the end state of `heating`, J_e-dot by Eq. 38 from
+    Je_dot_0 [1/s] (default: the heating's Je_dot_f) to 0 at decel [1/s^2], then rest_time [s]
+    at rest; same control, I1 and Lode angle as the heating test."""
+
+    heating: Heating
+    decel: float
+    rest_time: float
+    Je_dot_0: float | None = None
+
+    def __post_init__(self):
+        if self.Je_dot_0 is None:
+            object.__setattr__(self, "Je_dot_0", self.heating.Je_dot_f)
+        for name in ("decel", "Je_dot_0"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0.0):
+                raise ValueError(f"{name} = {v!r} must be finite and > 0")
+        if not (math.isfinite(self.rest_time) and self.rest_time >= 0.0):
+            raise ValueError(f"rest_time = {self.rest_time!r} must be finite and >= 0")
+
+    @property
+    def t1(self) -> float:
+        """End of the deceleration [s] (Eq. 38)."""
+        return self.Je_dot_0 / self.decel
+
+
+@dataclass(frozen=True)
+class Steps:
+    """Per-step record of the control: start time t [s], dt [s], the achieved and the
+    programmed mean J_e-dot [1/s] over the step, |I1 - target|/target, |alpha - target| [deg]
+    (nan while the deviator is below 1e-6 I1), tr eps [-], Newton iterations, final residual,
+    whether a fallback solver was needed."""
+
+    t: np.ndarray
+    dt: np.ndarray
+    Je_dot: np.ndarray
+    Je_dot_program: np.ndarray
+    I1_err: np.ndarray
+    alpha_err_deg: np.ndarray
+    tr_eps: np.ndarray
+    iterations: np.ndarray
+    residual: np.ndarray
+    fallback: np.ndarray
+
+
+@dataclass(frozen=True)
+class Result:
+    """A model test: `table` (DESIGN schema, one row per step, the first row the initial
+    state), `final` State, its `loading`, the per-step control record `steps` and `stats`
+    (steps, rejected steps, Newton iterations, Jacobians, fallbacks, wall time [s])."""
+
+    table: dict
+    final: mdl.State
+    loading: object
+    steps: Steps
+    stats: dict = field(default_factory=dict)
+
+
+# --- the step solver ------------------------------------------------------------------------
+
+
+class _Solver:
+    """Newton on the three constraints of a step, with Jacobian reuse and fallbacks."""
+
+    def __init__(self, params: Params, stol: float):
+        self.k = mdl.model_consts(params, stol=stol)
+        self.J = None
+        self.J_dt = None
+        self.n_jac = 0
+        self.n_fallback = 0
+        self.tol = 1e-9
+
+    def _eval(self, st: mdl.State, x, dt, cons, ctx, taus):
+        deps = np.diag(x)
+        out = mdl._step(self.k, st.sig_qs, st.chi, st.r_c, st.eps_pl, st.e, st.T, st.sig, deps, dt, taus)
+        s = np.diag(out[0] + out[7])
+        r = np.array([c(x, s, ctx) for c in cons])
+        return out, r
+
+    def _fd_jacobian(self, st, x, r0, dt, cons, ctx, taus):
+        h = 1e-7 * max(np.max(np.abs(x)), ctx.strain_scale)
+        J = np.empty((3, 3))
+        for j in range(3):
+            xp = x.copy()
+            xp[j] += h
+            J[:, j] = (self._eval(st, xp, dt, cons, ctx, taus)[1] - r0) / h
+        self.n_jac += 1
+        self.J, self.J_dt = J, dt
+        return J
+
+    def solve(self, st: mdl.State, x0, dt, cons, ctx):
+        """(x, kernel output, iterations, residual, fallback) or None if unsolved."""
+        out, r = self._eval(st, x0, dt, cons, ctx, pl._NO_TAUS)
+        taus = out[8]
+        x = x0.copy()
+        fresh = False
+        if self.J is None or abs(math.log(dt / self.J_dt)) > math.log(1.5):
+            self._fd_jacobian(st, x, r, dt, cons, ctx, taus)
+            fresh = True
+        J = self.J
+        for it in range(1, 16):
+            if np.max(np.abs(r)) <= self.tol:
+                self.J = J
+                return x, out, it - 1, float(np.max(np.abs(r))), False
+            if it == 6 and not fresh:
+                J = self._fd_jacobian(st, x, r, dt, cons, ctx, taus)
+                fresh = True
+            try:
+                dx = np.linalg.solve(J, -r)
+            except np.linalg.LinAlgError:
+                break
+            out_n, r_n = self._eval(st, x + dx, dt, cons, ctx, taus)
+            J = J + np.outer(r_n - r - J @ dx, dx) / float(dx @ dx)  # Broyden
+            x, out, r = x + dx, out_n, r_n
+        self.J = None
+        return self._fallback(st, x0, dt, cons, ctx, taus)
+
+    def _fallback(self, st, x0, dt, cons, ctx, taus):
+        from scipy.optimize import root  # only when Newton failed
+
+        self.n_fallback += 1
+        sol = root(lambda x: self._eval(st, x, dt, cons, ctx, taus)[1], x0, method="hybr", options={"xtol": 1e-13})
+        out, r = self._eval(st, sol.x, dt, cons, ctx, taus)
+        if np.max(np.abs(r)) <= 10.0 * self.tol:
+            return sol.x, out, int(sol.nfev), float(np.max(np.abs(r))), True
+        return None
+
+
+# --- the run loop ---------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class _Limits:
+    """Largest change per step, times refine: deviatoric strain dJ_max and dJ_rel J_e (plus
+    floor), void ratio, relative quasi-static stress, ln r_c, relative T (above T_floor)."""
+
+    dJ_max: float = 2e-3
+    dJ_rel: float = 0.05
+    de: float = 2e-4
+    dsig_rel: float = 0.03
+    dlnrc: float = 0.03
+    dT_rel: float = 0.1
+    knot_fraction: float = 0.02  # dt <= this fraction of the time between kinks of J_e-dot
+    qs_share: float = 0.1  # see `_changes`
+
+
+def _changes(a: mdl.State, b: mdl.State, dJ: float, J_e: float, T_floor: float, lim: _Limits, refine: float):
+    """Ratios (change made by the step a -> b) / (allowed change). The quasi-static stress and
+    r_c are weighed by the quasi-static share of the stress (at least lim.qs_share): once
+    liquefied, their relative changes no longer matter to the response."""
+    n_qs, n = np.linalg.norm(a.sig_qs), np.linalg.norm(a.sig)
+    ds = np.linalg.norm(b.sig_qs - a.sig_qs) / max(n_qs, lim.qs_share * n)
+    w = min(1.0, n_qs / (lim.qs_share * n))
+    return (
+        dJ / (lim.dJ_max * refine),
+        dJ / (lim.dJ_rel * refine * max(J_e, 1e-4)),
+        abs(b.e - a.e) / (lim.de * refine),
+        ds / (lim.dsig_rel * refine),
+        w * abs(math.log(b.r_c / a.r_c)) / (lim.dlnrc * refine),
+        abs(b.T - a.T) / (lim.dT_rel * refine * (max(a.T, b.T) + T_floor)),
+    )
+
+
+def _J(eps) -> float:
+    d = np.diag(eps) - np.trace(eps) / 3.0
+    return float(np.linalg.norm(d))
+
+
+def run(params: Params, state: mdl.State, program: RateProgram, control: Control, *, Je_end: float = math.inf,
+        t_end: float = math.inf, refine: float = 1.0, stol: float = 1e-4, lode_deg: float = 0.0, loading=None,
+        max_steps: int = 200000, trace=None) -> Result:
+    """Integrate from `state` (its t is the program's t = 0) until J_e >= Je_end or
+    t >= t_end. refine scales every step limit; stol is the quasi-static substeps' local
+    error (scaled by refine too). lode_deg is the target used to start the first step's
+    strain direction and to report alpha errors. Raises RuntimeError when a step cannot be
+    solved. trace: a list to which every step's figures are appended (diagnostics)."""
+    if not (math.isfinite(Je_end) or math.isfinite(t_end)):
+        raise ValueError("give Je_end or t_end")
+    wall = time.perf_counter()
+    lim = _Limits()
+    solver = _Solver(params, stol * refine)
+    alpha_t = lode_deg * DEG
+    t0_state = state.t
+    # first guess: deviatoric along the target Lode angle (x major)
+    direction = np.array([math.cos(alpha_t), math.cos(alpha_t - 2 * math.pi / 3), math.cos(alpha_t + 2 * math.pi / 3)])
+    direction *= math.sqrt(2.0 / 3.0)
+    x_prev, dJ_prev = None, 0.0
+    rate_max = max(r for _, r in program.knots)
+    T_floor = (1e-3 * params.micro.d * max(rate_max, 1e-3)) ** 2
+    knots = [k for k, _ in program.knots[1:]]
+    span = min([b - a for a, b in zip([0.0] + knots, knots)] or [math.inf])
+    dt = min(span * lim.knot_fraction * refine, 1e-4 * refine / max(rate_max, 1e-6))
+    states, recs = [state], []
+    rejected = 0
+    scale_strain = 1e-9
+    while True:
+        t = state.t - t0_state
+        J_e = _J(state.eps)
+        if J_e >= Je_end * (1.0 - 1e-9) or t >= t_end * (1.0 - 1e-12):
+            break
+        if len(recs) >= max_steps:
+            raise RuntimeError(f"more than {max_steps} steps at t = {t:g} s")
+        if knots and t < knots[-1]:
+            dt = min(dt, span * lim.knot_fraction * refine)  # resolve the ramp of Eq. 37/38
+        dt = min(dt, program.next_knot(t) - t, t_end - t)
+        r_now = program.rate(t)
+        if math.isfinite(Je_end) and r_now > 0.0:
+            dt = min(dt, max((Je_end - J_e) / r_now * (1.0 + 1e-6), 1e-12))
+        dJ = program.increment(t, t + dt)
+        cons = control.moving if dJ > 0.0 else control.rest
+        if dJ > 0.0:
+            scale_strain = dJ
+        ctx = StepContext(dt, dJ, scale_strain)
+        if x_prev is not None and dJ_prev > 0.0 and dJ > 0.0:
+            x0 = x_prev * (dJ / dJ_prev)
+        elif dJ > 0.0:
+            x0 = direction * dJ
+        else:
+            x0 = np.zeros(3)
+        sol = solver.solve(state, x0, dt, cons, ctx)
+        if sol is None:
+            rejected += 1
+            dt *= 0.25
+            if dt < 1e-15:
+                raise RuntimeError(f"step not solvable at t = {t:g} s (J_e = {J_e:g})")
+            continue
+        x, out, its, res, fb = sol
+        s1, c1, rc1, p1, e1, T1, fr, sc = out[:8]
+        new = mdl.State(t=state.t + dt, eps=state.eps + np.diag(x), sig_qs=s1, sig_col=sc, chi=c1, r_c=rc1,
+                        eps_pl=p1, e=e1, T=T1, f_r=fr, D=np.diag(x) / dt)
+        ratios = _changes(state, new, float(np.linalg.norm(x - x.mean())), J_e, T_floor, lim, refine)
+        ratio = max(ratios)
+        if ratio > 2.0 and dt > 1e-14:
+            if trace is not None:
+                trace.append(("rej", dt, ratio, ratios))
+            rejected += 1
+            dt *= max(0.5 / ratio, 0.1)
+            continue
+        sig = np.diag(new.sig)
+        I1_t = control.moving[0].I1 if isinstance(control.moving[0], MeanStress) else None
+        js = float(np.linalg.norm(sig - sig.mean()))
+        alpha = math.atan2(SQRT3 * (sig[1] - sig[2]), 2 * sig[0] - sig[1] - sig[2])
+        recs.append((t, dt, float(np.linalg.norm(x - x.mean())) / dt, dJ / dt,
+                     abs(sig.sum() - I1_t) / I1_t if I1_t else math.nan,
+                     abs(alpha - alpha_t) / DEG if js > 1e-6 * abs(sig.sum()) else math.nan,
+                     float(np.trace(new.eps)), its, res, fb))
+        states.append(new)
+        if trace is not None:  # (t, dt, J_e, e, r_c, T, ratio, iterations, limiting change, substeps)
+            trace.append((t, dt, J_e, new.e, new.r_c, new.T, ratio, its, int(np.argmax(ratios)), out[8].size))
+        state = new
+        if dJ > 0.0:
+            x_prev, dJ_prev = x, dJ
+        dt *= min(2.0, max(0.3, 0.9 / max(ratio, 1e-12)))
+    cols = list(zip(*recs)) if recs else [()] * 10
+    steps = Steps(*(np.array(c, dtype=float) for c in cols))
+    stats = {
+        "steps": len(recs), "rejected": rejected, "newton_iterations": int(steps.iterations.sum()),
+        "max_iterations": int(steps.iterations.max()) if recs else 0,
+        "max_residual": float(steps.residual.max()) if recs else 0.0,
+        "jacobians": solver.n_jac, "fallbacks": solver.n_fallback,
+        "wall_time": time.perf_counter() - wall,
+    }
+    return Result(table=table(params, states, t0_state), final=state, loading=loading, steps=steps, stats=stats)
+
+
+def table(params: Params, states, t0: float = 0.0) -> dict:
+    """The DESIGN-schema columns (model ones included) of a sequence of States."""
+    sig = np.array([np.diag(s.sig) for s in states])
+    sqs = np.array([np.diag(s.sig_qs) for s in states])
+    scol = np.array([np.diag(s.sig_col) for s in states])
+    eps = np.array([np.diag(s.eps) for s in states])
+    chi = np.array([np.diag(s.chi) for s in states])
+    t = np.array([s.t for s in states]) - t0
+    I1 = sig.sum(axis=1)
+    dev = sig - I1[:, None] / 3.0
+    J_s = np.linalg.norm(dev, axis=1)
+    J_e = np.linalg.norm(eps - eps.mean(axis=1)[:, None], axis=1)
+    D = np.array([np.diag(s.D) for s in states])
+    Je_dot = np.linalg.norm(D - D.mean(axis=1)[:, None], axis=1)
+    alpha = np.degrees(np.arctan2(SQRT3 * (sig[:, 1] - sig[:, 2]), 2 * sig[:, 0] - sig[:, 1] - sig[:, 2]))
+    rho = params.micro.rho_p
+    e = np.array([s.e for s in states])
+    T = np.array([s.T for s in states])
+    E_f_k = 1.5 * rho * T / (1.0 + e)  # Eq. 7
+    E_f_el = E_f_k * np.array([s.f_r for s in states])  # Eq. 8
+    E_qs_el = np.array([pl.elastic_energy(s.sig_qs, params) for s in states])
+    cols = {
+        "t": t, "eps_x": eps[:, 0], "eps_y": eps[:, 1], "eps_z": eps[:, 2],
+        "sig_x": sig[:, 0], "sig_y": sig[:, 1], "sig_z": sig[:, 2],
+        "I1": I1, "J_s": J_s, "J_e": J_e, "Je_dot": Je_dot, "alpha_sigma": alpha,
+        "eta": 3.0 * math.sqrt(1.5) * J_s / I1, "e": e, "T": T,
+        "chi_xx": chi[:, 0], "chi_yy": chi[:, 1], "chi_zz": chi[:, 2],
+        "E_el": E_qs_el + E_f_el, "E_kf": E_f_k,
+        "sigqs_x": sqs[:, 0], "sigqs_y": sqs[:, 1], "sigqs_z": sqs[:, 2],
+        "sigcol_x": scol[:, 0], "sigcol_y": scol[:, 1], "sigcol_z": scol[:, 2],
+        "r_c": np.array([s.r_c for s in states]), "E_qs_el": E_qs_el, "E_f_el": E_f_el, "E_f_k": E_f_k,
+    }
+    return cols
+
+
+# --- the paper's tests ------------------------------------------------------------------------
+
+
+def run_heating(params: Params, e0: float, I1: float, lode_deg: float, control: str, Je_dot_f: float,
+                accel: float, Je_end: float, *, refine: float = 1.0, T0: float = 0.0) -> Result:
+    """A heating test (Table 4, Eq. 37) from the isotropic state (`model.initial_state`);
+    I1 [Pa], lode_deg [deg], control "drained" | "constant_volume", Je_dot_f [1/s],
+    accel [1/s^2], up to J_e = Je_end."""
+    h = Heating(e0, I1, lode_deg, control, Je_dot_f, accel, Je_end)
+    st = mdl.initial_state(params, e0, I1, T0)
+    return run(params, st, RateProgram.heating(Je_dot_f, accel), h.control_spec(), Je_end=Je_end,
+               refine=refine, lode_deg=lode_deg, loading=h)
+
+
+def run_cooling(params: Params, start: Result, decel: float, rest_time: float, *, Je_dot_0: float | None = None,
+                refine: float = 1.0) -> Result:
+    """A cooling test (Table 5, Eq. 38) from the final state of the heating Result `start`:
+    J_e-dot from Je_dot_0 (default the heating's Je_dot_f) down to 0 at decel [1/s^2], then
+    rest_time [s] at rest. The table's t restarts at 0; strains continue."""
+    if not isinstance(start.loading, Heating):
+        raise ValueError("a cooling test starts from a heating test's Result")
+    c = Cooling(start.loading, decel, rest_time, Je_dot_0)
+    h = c.heating
+    st = replace(start.final, t=0.0)
+    return run(params, st, RateProgram.cooling(c.Je_dot_0, decel), h.control_spec(), t_end=c.t1 + rest_time,
+               refine=refine, lode_deg=h.lode_deg, loading=c)
