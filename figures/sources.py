@@ -8,6 +8,7 @@ the report (nothing is cached on disk). Model runs are labelled by parameter set
 """
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -146,11 +147,27 @@ class Inputs:
         return "; ".join(notes) or None
 
 
+def scaled(campaign: Campaign, factor: float) -> Campaign:
+    """The campaign with every heating test's Je_end times `factor` (a preset's Je_end_scale,
+    as its DEM runs use it) and each cooling test starting from the scaled heating test."""
+    if factor == 1.0:
+        return campaign
+    tests = {}
+    for name, t in campaign.tests.items():
+        if isinstance(t, Heating):
+            tests[name] = dataclasses.replace(t, Je_end=t.Je_end * factor)
+    for name, t in campaign.tests.items():
+        if isinstance(t, Cooling):
+            tests[name] = dataclasses.replace(t, source=tests[t.source.name])
+    return dataclasses.replace(campaign, tests={n: tests[n] for n in campaign.tests})
+
+
 def load_inputs(campaign: Campaign, preset: str, dem_dir=None, calibration=None,
                 runner: Runner | None = None, quick: bool = False) -> Inputs:
     """Collect the inputs of preset `preset`; UserError (one line) if there are no DEM tables
-    for it or no calibration: a report without either would compare nothing."""
-    campaign.preset(preset)  # unknown preset -> one line naming the known ones
+    for it or no calibration: a report without either would compare nothing. The model runs
+    the preset's tests as its DEM does (heating tests to Je_end times the preset's Je_end_scale)."""
+    campaign = scaled(campaign, campaign.preset(preset).Je_end_scale)  # unknown preset: one line
     dem_dir = Path(dem_dir) if dem_dir is not None else DEM_ROOT / preset
     calibration = Path(calibration) if calibration is not None else CAL_ROOT / f"{preset}.toml"
     tables, metas, missing = {}, {}, []

@@ -2,8 +2,9 @@
 
 The report is run for real (the CLI, the model) on a FIXTURE generated in a temporary folder:
 model tables with perturbed parameters stand in for the DEM (labelled so in their metadata and
-hence in the report), with a stand-in coordination number; heating tests shortened to
-J_e = 0.3 to keep the test fast. Never DEM data, never committed.
+hence in the report), with a stand-in coordination number. To keep the test fast it uses the
+tiny preset (heating tests end at its Je_end_scale, as its DEM runs do), the campaign without
+the S_* sweep tests, and --quick sweeps. Never DEM data, never committed.
 """
 from __future__ import annotations
 
@@ -17,7 +18,7 @@ import pytest
 import tomli_w
 
 from constitutive.params import Params, QuasiStatic, save_params
-from figures.sources import DriverRunner
+from figures.sources import DriverRunner, scaled
 from figures.derived import energetic_transition_Je, first_crossing, strain_lode_deg, transition_Z
 from pipeline.campaign import load_campaign
 from pipeline.postprocess import preset_tables
@@ -46,12 +47,11 @@ def fixture(tmp_path_factory):
 
     root = tmp_path_factory.mktemp("figures_fixture")
     data = tomllib.loads((ROOT / "campaign.toml").read_text())
-    for t in data["tests"].values():
-        if t["kind"] == "heating":
-            t["Je_end"] = 0.3
+    data["tests"] = {n: t for n, t in data["tests"].items() if not n.startswith("S_")}
     campaign_path = root / "campaign.toml"
     campaign_path.write_text(tomli_w.dumps(data))
     campaign = load_campaign(campaign_path)
+    campaign = scaled(campaign, campaign.preset("tiny").Je_end_scale)  # as the report runs the tiny preset
     stand_in = Params(quasi_static=dataclasses.replace(QuasiStatic(), E=1.3 * QuasiStatic().E,
                                                        gamma=QuasiStatic().gamma + 0.05))
     dem = root / "dem"
