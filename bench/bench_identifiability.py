@@ -42,15 +42,16 @@ def main(argv=None) -> int:
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--seed", type=int, default=3)
     ap.add_argument("--refine", type=float, default=None, help="driver step factor of the synthetic tables (default: the spec's)")
+    ap.add_argument("--campaign", default=None, help="campaign file (default: the repository's)")
     ap.add_argument("--out", default=str(ROOT / "data" / "calibration" / "synthetic_report.md"))
     args = ap.parse_args(argv)
     with open(cal.DEFAULT_SPEC, "rb") as fh:
         data = perturbed(tomllib.load(fh), args.seed)
     spec = cal.spec_from_dict(data)
-    campaign = load_campaign()
+    campaign = load_campaign(args.campaign)
     truth = Params(micro=campaign.micro)
     t0 = time.perf_counter()
-    ref = cal.synthetic_reference(truth, spec.tests, refine=args.refine or spec.refine)
+    ref = cal.synthetic_reference(truth, spec.tests, campaign.path, refine=args.refine or spec.refine)
     res = cal.calibrate(ref, spec, campaign.micro, campaign.path, jobs=args.jobs, final_refine=args.refine or spec.refine)
     wall = time.perf_counter() - t0
     header = dict(provenance(), title="synthetic data (the model with Table 3 as the DEM)",

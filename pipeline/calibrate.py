@@ -24,6 +24,7 @@ import dataclasses
 import hashlib
 import math
 import os
+import signal
 import sys
 import time
 import tomllib
@@ -86,7 +87,8 @@ class Spec:
     """The whole calibration: stages in order, the optional joint refinement, start values and
     bounds of the 13 (SI), and the numerics: n_points J_e values per curve, driver time step
     refine [-] (the driver's step-size factor: its adaptive step limits times this), diff_step
-    (relative finite-difference step), profile_rmse and identify_tol [-]."""
+    (relative finite-difference step), run_timeout [s] per model run (beyond it the run counts as
+    failed), profile_rmse and identify_tol [-]."""
 
     stages: tuple[Stage, ...]
     joint: Stage | None
@@ -94,6 +96,7 @@ class Spec:
     bounds: dict
     n_points: int
     refine: float
+    run_timeout: float
     diff_step: float
     profile_rmse: float
     identify_tol: float
@@ -162,7 +165,7 @@ def spec_from_dict(data: dict, where: str = "calibration spec") -> Spec:
     """Spec from the TOML layout of data/calibration/stages.toml; UserError names the key."""
     _keys(where, data, {"settings", "start", "bounds", "stages", "joint"})
     s = _keys(f"{where} [settings]", data["settings"],
-              {"n_points", "refine", "diff_step", "max_nfev", "profile_rmse", "identify_tol"})
+              {"n_points", "refine", "run_timeout", "diff_step", "max_nfev", "profile_rmse", "identify_tol"})
     max_nfev = int(_number(f"{where} settings.max_nfev", s["max_nfev"], 1, 10_000))
     start = {n: _number(f"{where} start.{n}", v) for n, v in _keys(f"{where} [start]", data["start"], set(QS_NAMES)).items()}
     bounds = {}
@@ -191,6 +194,7 @@ def spec_from_dict(data: dict, where: str = "calibration spec") -> Spec:
     return Spec(tuple(stages), joint, start, bounds,
                 n_points=int(_number(f"{where} settings.n_points", s["n_points"], 4, 10_000)),
                 refine=_number(f"{where} settings.refine", s["refine"], 0.05, 20.0),
+                run_timeout=_number(f"{where} settings.run_timeout", s["run_timeout"], 0.1, 3600.0),
                 diff_step=_number(f"{where} settings.diff_step", s["diff_step"], 1e-8, 0.5),
                 profile_rmse=_number(f"{where} settings.profile_rmse", s["profile_rmse"], 1e-6, 1.0),
                 identify_tol=_number(f"{where} settings.identify_tol", s["identify_tol"], 1e-6, 10.0))
@@ -287,20 +291,39 @@ def model_table(params: Params, test: Heating, refine: float) -> dict:
 _CAMPAIGN = {}
 
 
+class RunTimeout(RuntimeError):
+    """A model run took longer than the spec's run_timeout."""
+
+
+def _alarm(signum, frame):
+    raise RunTimeout("model run exceeded run_timeout")
+
+
 def _run_job(job) -> dict | str:
-    """Worker: run one model test, return {column: values at its grid} or the error text."""
-    simulate, campaign_path, params, test_name, Je_end, refine, wanted = job
+    """Worker: run one model test, return {column: values at its grid} or the error text.
+    A run that fails is retried once with halved steps; one that exceeds `timeout` [s]
+    (SIGALRM, checked between driver steps) counts as failed."""
+    simulate, campaign_path, params, test_name, Je_end, refine, timeout, wanted = job
     if campaign_path not in _CAMPAIGN:
         _CAMPAIGN[campaign_path] = load_campaign(campaign_path)
     test = dataclasses.replace(_CAMPAIGN[campaign_path].test(test_name), Je_end=Je_end)
-    for attempt in (refine, refine / 2):  # a run that fails is retried once with halved steps
-        try:
-            table = simulate(params, test, attempt)
-        except (ArithmeticError, ValueError, RuntimeError) as exc:  # non-convergence, overflow, invalid state
-            error = f"{type(exc).__name__}: {exc}"
-            continue
-        return {key: curve_on_grid(table, column, grid) for key, (column, grid) in wanted.items()}
-    return error
+    previous = signal.signal(signal.SIGALRM, _alarm)
+    try:
+        for attempt in (refine, refine / 2):
+            signal.setitimer(signal.ITIMER_REAL, timeout)
+            try:
+                table = simulate(params, test, attempt)
+            except RunTimeout as exc:
+                return f"{type(exc).__name__}: {exc}"
+            except (ArithmeticError, ValueError, RuntimeError) as exc:  # non-convergence, overflow, invalid state
+                error = f"{type(exc).__name__}: {exc}"
+                continue
+            finally:
+                signal.setitimer(signal.ITIMER_REAL, 0)
+            return {key: curve_on_grid(table, column, grid) for key, (column, grid) in wanted.items()}
+        return error
+    finally:
+        signal.signal(signal.SIGALRM, previous)
 
 
 class Pool:
@@ -339,7 +362,8 @@ class Problem:
     def __init__(self, curves, names, base: Params, reference: Reference, spec: Spec, pool: Pool,
                  simulate, campaign_path):
         self.curves, self.names, self.base = tuple(curves), tuple(names), base
-        self.pool, self.simulate, self.campaign_path, self.refine = pool, simulate, str(campaign_path), spec.refine
+        self.pool, self.simulate, self.campaign_path = pool, simulate, str(campaign_path)
+        self.refine, self.timeout = spec.refine, spec.run_timeout
         self.grids, self.dem, self.weights = [], [], []
         for c in self.curves:
             table = reference.tables[c.test]
@@ -368,7 +392,7 @@ class Problem:
             p = self.params(x)
             for t in self.tests:
                 wanted = {i: (c.column, g) for i, (c, g) in enumerate(zip(self.curves, self.grids)) if c.test == t}
-                jobs.append((self.simulate, self.campaign_path, p, t, self.Je_end[t], self.refine, wanted))
+                jobs.append((self.simulate, self.campaign_path, p, t, self.Je_end[t], self.refine, self.timeout, wanted))
         results = iter(self.pool.map(jobs))
         out = []
         for _ in xs:
@@ -591,8 +615,14 @@ def calibrate(reference: Reference, spec: Spec, micro: Micro, campaign_path=None
     params = dataclasses.replace(base, quasi_static=QuasiStatic(**x))
     fit = {}
     for t in (COMPRESSION, EXTENSION):
-        table = simulate(params, campaign.test(t), final_refine)
-        fit.update({(t, c): nrmse(table, reference.tables[t], c) for c in CURVES})
+        for attempt in (final_refine, final_refine / 2):  # as in _run_job: one retry with halved steps
+            try:
+                table = simulate(params, campaign.test(t), attempt)
+                break
+            except (ArithmeticError, ValueError, RuntimeError) as exc:
+                print(f"calibrate: the final run of {t} failed ({type(exc).__name__}: {exc})", file=sys.stderr)
+                table = None
+        fit.update({(t, c): nrmse(table, reference.tables[t], c) if table else math.nan for c in CURVES})
     return Result(params, staged, tuple(results), joint, kept, critical, fit, time.perf_counter() - t0,
                   runs + 2, jobs, reference, spec)
 

@@ -14,6 +14,8 @@ from pipeline.errors import UserError
 
 #: the curves of the paper's comparisons (Figs. 5, 7-10): J_s-J_e, e-J_e, chi_xx-J_e
 CURVES = ("J_s", "e", "chi_xx")
+#: two tables whose axes end this close (relative) end at the same point (stopping criteria differ in the last digits)
+END_TOL = 1e-6
 #: the quantities whose steady (end) values are compared
 STEADY = ("J_s", "e", "T")
 
@@ -87,6 +89,9 @@ def nrmse(model: dict, dem: dict, column: str, lo: float | None = None, hi: floa
     x_dem, _ = monotone_axis(dem, axis)
     lo = float(x_dem[0]) if lo is None else lo
     hi = float(x_dem[-1]) if hi is None else hi
+    x_end = float(monotone_axis(model, axis)[0][-1])
+    if hi > x_end >= hi - END_TOL * max(abs(hi), 1.0):  # both ended "at J_e = 1", in the last digits apart
+        hi = x_end
     grid = je_grid(max(lo, 0.0), hi, n)
     d = curve_on_grid(dem, column, grid, axis)
     m = curve_on_grid(model, column, grid, axis)

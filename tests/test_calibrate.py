@@ -17,7 +17,7 @@ from pipeline.errors import UserError
 CAMPAIGN = load_campaign()
 
 
-def toy_model(params: Params, test, dt):
+def toy_model(params: Params, test, refine):
     """An analytic stand-in for the driver (machinery tests only): J_s, e, chi_xx against J_e
     shaped like a loose heating test. G = E/(2(1 + nu)) is all that E and nu enter through, and
     c_ppsi, B_p enter nowhere: their profiles are flat by construction."""
@@ -118,7 +118,7 @@ def test_staged_toy_recovers_identifiable_parameters_and_names_flat_ones():
         assert got[n] == pytest.approx(true[n], rel=0.05), n
     assert max(res.fit.values()) < 0.01
     text = cal.report(res, dict(title="toy", command="test", code_version="v", created_utc="now",
-                                host="h", spec="toy", final_dt="toy"))
+                                host="h", spec="toy", final_refine="toy"))
     for n in flat:
         assert f"- {n}: flat profile" in text
     assert "| gamma |" in text and "Table 3" in text and "## Fit quality" in text
@@ -180,3 +180,81 @@ def test_cli_bad_input_exits_2_with_one_line_and_writes_nothing(tmp_path, monkey
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "no DEM table for calibration test" in err[0]
     assert not out.parent.exists()
+
+
+# --- the real model -----------------------------------------------------------------------------
+
+def test_identifiability_fast_variant_on_the_real_model():
+    """Synthetic data: the model with Table 3 stands in for the DEM. Three parameters of two
+    stages (Section 4 steps 3 and 2, on the first part of the compression test) start 25-40%
+    off; every one the procedure calls identifiable must come back within 5%. The full variant
+    (all 13, every stage, joint refinement) is bench/bench_identifiability.py."""
+    data = repo_spec(n_points=16)
+    data["settings"]["max_nfev"] = 10
+    data["stages"] = [
+        {"name": "yield function", "params": ["gamma"],
+         "curves": [{"test": "H_0-10_1", "column": "J_s", "Je": [0.0, 0.4]}]},
+        {"name": "kinematic hardening", "params": ["theta_cc", "c_pc"],
+         "curves": [{"test": "H_0-10_1", "column": "chi_xx", "Je": [0.0, 0.3]}]},
+    ]
+    data["joint"]["enabled"] = False
+    true = dataclasses.asdict(QuasiStatic())
+    factors = {"gamma": 1.3, "theta_cc": 1.4, "c_pc": 0.75}
+    data["start"].update({n: true[n] * f for n, f in factors.items()})
+    spec = cal.spec_from_dict(data)
+    truth = Params(micro=CAMPAIGN.micro)
+    ref = cal.synthetic_reference(truth, (cal.COMPRESSION, cal.EXTENSION), refine=1.0)  # the driver default
+    res = cal.calibrate(ref, spec, CAMPAIGN.micro, jobs=1, progress=False, final_refine=spec.refine)
+    ident = res.identifiability()
+    got = dataclasses.asdict(res.params.quasi_static)
+    # e_cc from the synthetic steady state: the model at J_e = 1 is close to, not at, Psi = 0
+    assert res.critical["e_cc"][0] == pytest.approx(truth.collisional.e_cc, abs=2e-3)
+    assert {n for n, (ok, _, _) in ident.items() if ok} == set(factors)
+    for n in factors:
+        assert got[n] == pytest.approx(true[n], rel=0.05), (n, got[n], true[n])
+    assert all(st.rmse < 0.1 * st.rmse_start for st in res.stages)
+
+
+PAPER_DEM = cal.ROOT / "data" / "dem" / "paper"
+PAPER_CAL = cal.ROOT / "data" / "calibration" / "paper.toml"
+needs_paper = pytest.mark.skipif(
+    not (PAPER_CAL.exists() and all((PAPER_DEM / f"{t}.csv").exists() for t in (cal.COMPRESSION, cal.EXTENSION))),
+    reason="the committed paper-preset DEM data and calibration (data/dem/paper, data/calibration/paper.toml) are not there yet")
+
+
+@needs_paper
+def test_calibrated_model_fits_the_calibration_tests():
+    from constitutive.params import load_params
+    from pipeline.compare import nrmse
+    from pipeline.tables import read_table
+    params = load_params(PAPER_CAL)
+    for t in (cal.COMPRESSION, cal.EXTENSION):
+        dem, _ = read_table(PAPER_DEM / f"{t}.csv")
+        model = cal.model_table(params, CAMPAIGN.test(t), 1.0)
+        for column in ("J_s", "e"):
+            assert nrmse(model, dem, column) < 0.10, (t, column)
+
+
+@needs_paper
+def test_calibrated_set_loads_and_runs_every_test(tmp_path):
+    names = list(CAMPAIGN.tests)
+    for name in names:
+        out = tmp_path / f"{name}.csv"
+        assert cli_main(["model", "run", name, "--params", str(PAPER_CAL), "--out", str(out)]) == 0, name
+        assert out.exists()
+
+
+def slow_toy(params, test, refine):
+    import time
+    time.sleep(3.0)
+    return toy_model(params, test, refine)
+
+
+def test_a_run_beyond_run_timeout_counts_as_failed_with_the_penalty():
+    spec = cal.spec_from_dict(repo_spec(n_points=12, run_timeout=0.2))
+    with cal.Pool(1) as pool:
+        prob = cal.Problem(spec.stages[1].curves, ("c_pc",), Params(), toy_reference(), spec, pool, slow_toy,
+                           CAMPAIGN.path)
+        r = prob.residuals([np.array([35.0])])[0]
+        assert pool.failures == 1
+    assert prob.curve_nrmse(r) == pytest.approx([cal.PENALTY])  # every point counts 100% of the range

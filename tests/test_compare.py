@@ -38,6 +38,9 @@ def test_model_that_stops_early_gives_nan_not_a_flattering_number():
     model = _table(Je[:50], J_s=Je[:50])
     assert np.isnan(nrmse(model, dem, "J_s"))
     assert nrmse(model, dem, "J_s", hi=0.4) == pytest.approx(0.0, abs=1e-12)
+    # ... but two runs that both stop "at J_e = 1", a few 1e-9 apart, compare over the whole span
+    short = _table(Je * (1 - 2e-9), J_s=Je)
+    assert nrmse(short, dem, "J_s") == pytest.approx(0.0, abs=1e-6)
 
 
 def test_rest_phase_axis_is_monotone_and_keeps_the_settled_row():
