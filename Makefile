@@ -31,7 +31,7 @@ all: setup data/calibration/$(PRESET).toml ## calibrate if missing or older than
 	$(VENV)/bin/phasebench figures --preset $(PRESET)
 
 # The calibration is redone when the DEM data, the model, the calibration code or the campaign changed.
-data/calibration/$(PRESET).toml: $(wildcard data/dem/$(PRESET)/*.csv) $(wildcard constitutive/*.py) pipeline/calibrate.py campaign.toml | setup
+data/calibration/$(PRESET).toml: $(wildcard data/dem/$(PRESET)/*.csv) $(wildcard constitutive/*.py) pipeline/calibrate.py data/calibration/stages.toml campaign.toml | setup
 	$(VENV)/bin/phasebench calibrate --preset $(PRESET)
 
 dem: setup ## regenerate the DEM reference data of PRESET (default paper) on JOBS cores

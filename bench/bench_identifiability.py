@@ -21,7 +21,7 @@ import numpy as np
 from constitutive.params import Params, QuasiStatic
 from pipeline import calibrate as cal
 from pipeline.campaign import load_campaign
-from pipeline.tables import ROOT, _atomic_write, provenance
+from pipeline.tables import ROOT, atomic_write, provenance
 
 
 def perturbed(data: dict, seed: int) -> dict:
@@ -78,7 +78,7 @@ def main(argv=None) -> int:
                      f"{res.critical[key][0] - true_ec:+.1e} (abs.) | - | - |")
     lines.append("")
     lines.append("Identifiable and not recovered within 5%: " + (", ".join(failed) if failed else "none") + ".")
-    _atomic_write(ROOT / args.out if not args.out.startswith("/") else args.out,
+    atomic_write(ROOT / args.out if not args.out.startswith("/") else args.out,
                   cal.report(res, header) + "\n".join(lines) + "\n")
     print("\n".join(lines), file=sys.stderr)
     return 1 if failed else 0

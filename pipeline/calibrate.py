@@ -41,7 +41,7 @@ from constitutive.params import Collisional, Micro, Params, ParamsError, QuasiSt
 from pipeline.campaign import Heating, load_campaign
 from pipeline.compare import CURVES, curve_on_grid, curve_range, je_grid, nrmse
 from pipeline.errors import UserError
-from pipeline.tables import ROOT, _atomic_write, code_version, provenance, read_table
+from pipeline.tables import ROOT, atomic_write, code_version, provenance, read_table
 
 QS_NAMES = tuple(f.name for f in fields(QuasiStatic))
 #: compression and extension calibration tests (Section 4): they give e_cc and e_ce
@@ -737,7 +737,7 @@ def main(args) -> int:
                        f"(sha256 {hashlib.sha256(spec_path.read_bytes()).hexdigest()[:12]})",
                   final_refine="1 (the driver's default steps)")
     report_path = out.with_name(out.stem + "_report.md")
-    _atomic_write(report_path, report(result, header))
+    atomic_write(report_path, report(result, header))
     save_params(result.params, out, header=(
         f"Calibrated on data/dem/{args.preset} by `phasebench calibrate --preset {args.preset}`\n"
         f"code version {prov['code_version']}, {prov['created_utc']}; report: {report_path.name}"))

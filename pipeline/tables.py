@@ -54,9 +54,6 @@ def atomic_write(path: str | os.PathLike, text: str) -> None:
         raise
 
 
-_atomic_write = atomic_write  # old private name, still imported by calibrate.py (to be renamed there)
-
-
 def ordered_columns(names) -> list[str]:
     """Schema columns first (in schema order), then any extra columns in their given order."""
     names = list(names)
