@@ -44,13 +44,12 @@ class DemNumerics:
     checkpoint_every: int
     # -- specimen preparation (dem/yade_scripts/prepare.py, issue 3) --
     # prep_nu0 [-] solid fraction of the initial cloud; prep_fast_rate [1/s] damped compression
-    # of the gas up to solid fraction prep_nu_switch [-]; prep_rate [1/s] constant-rate
-    # compression to I1 = prep_I1 [Pa] (A.1 stage II, 15 kPa); prep_damping [-] Cundall damping
-    # during preparation only (0 while shearing).
+    # of the gas up to solid fraction prep_nu_switch [-]; then the specimen's prep_rate up to
+    # I1 = prep_I1 [Pa] (A.1 stage II, 15 kPa); prep_damping [-] Cundall damping during
+    # preparation only (0 while shearing).
     prep_nu0: float
     prep_fast_rate: float
     prep_nu_switch: float
-    prep_rate: float
     prep_I1: float
     prep_damping: float
     # gain_p [1/(Pa s)]: proportional part of the servo (ERRATA A8; 0 is Appendix A.2's law)
@@ -68,7 +67,6 @@ class DemNumerics:
         _range("dem.prep_nu0", self.prep_nu0, 0.0, 0.4, lo_open=True)
         _range("dem.prep_fast_rate", self.prep_fast_rate, 0.0, 1e3, lo_open=True)
         _range("dem.prep_nu_switch", self.prep_nu_switch, self.prep_nu0, 0.6)
-        _range("dem.prep_rate", self.prep_rate, 0.0, 1e3, lo_open=True)
         _range("dem.prep_I1", self.prep_I1, 0.0, 1e8, lo_open=True)
         _range("dem.prep_damping", self.prep_damping, 0.0, 1.0, hi_open=True)
         _range("dem.gain_p", self.gain_p, 0.0, 1e3)
@@ -95,18 +93,21 @@ class Preset:
 
 @dataclass(frozen=True)
 class Specimen:
-    """Appendix A.1: prepared with friction prep_friction [-], consolidated to I1 [Pa].
+    """Appendix A.1: prepared with friction prep_friction [-] compressed at prep_rate [1/s]
+    (stage II: the knob that sets e0, faster = looser), consolidated to I1 [Pa].
 
     e0 [-] is the paper's initial void ratio: the DEM's target and the model's initial state.
     """
 
     name: str
     prep_friction: float
+    prep_rate: float
     I1: float
     e0: float
 
     def __post_init__(self):
         _range(f"specimens.{self.name}.prep_friction", self.prep_friction, 0.0, 1.0)
+        _range(f"specimens.{self.name}.prep_rate", self.prep_rate, 0.0, 1e3, lo_open=True)
         _range(f"specimens.{self.name}.I1", self.I1, 0.0, 1e8, lo_open=True)
         _range(f"specimens.{self.name}.e0", self.e0, 0.3, 2.0)
 
@@ -291,7 +292,7 @@ def _parse(path: Path, data: dict) -> Campaign:
     dem = DemNumerics(**_typed(f"{path} [dem]", data["dem"], _spec_of(DemNumerics)))
     preset_spec = _spec_of(Preset)
     presets = {n: Preset(name=n, **_typed(f"{path} [presets.{n}]", t, preset_spec)) for n, t in data["presets"].items()}
-    spec_spec = {"prep_friction": float, "I1": float, "e0": float}
+    spec_spec = _spec_of(Specimen)
     specimens = {n: Specimen(name=n, **_typed(f"{path} [specimens.{n}]", t, spec_spec)) for n, t in data["specimens"].items()}
     tests: dict[str, Test] = {}
     raw = data["tests"]

@@ -9,10 +9,10 @@ Protocol (Appendix A.1; tuning recorded in the metadata):
   I.   N equal spheres placed at random, without contact, at solid fraction dem.prep_nu0.
   II.  with the preparation friction (0.3 loose, 0.1 dense): a fast damped compression at
        dem.prep_fast_rate up to solid fraction dem.prep_nu_switch (still a gas), then isotropic
-       compression at the constant rate dem.prep_rate until the contact stress reaches
+       compression at the constant rate specimen.prep_rate until the contact stress reaches
        I1 = dem.prep_I1 (15 kPa), then that stress is held (a proportional servo at
-       most dem.prep_rate) until the unbalanced force ratio is below dem.unbalanced_tol.
-       dem.prep_rate is the tuning knob for e0: the faster, the looser.
+       most specimen.prep_rate) until the unbalanced force ratio is below dem.unbalanced_tol.
+       specimen.prep_rate is the tuning knob for e0: the faster, the looser.
   III. friction mu_p (0.35) on every contact, isotropic compression at dem.prep_strain_rate
        to the specimen's I1, wait again until unbalanced < tol, then velGrad = 0 and a last
        wait at rest, so that the saved state has no affine velocity field (YADE_NOTES).
@@ -120,11 +120,11 @@ steps["IIa"] = run_until("IIa", lambda: solid_fraction() >= DEM["prep_nu_switch"
 
 # ---- stage II b: constant-rate isotropic compression with the preparation friction until the
 # contact stress reaches I1 = 15 kPa, then (c) held there until static (unbalanced < tol)
-rate = DEM["prep_rate"]
+rate = SPECIMEN["prep_rate"]
 O.cell.velGrad = Matrix3(-rate, 0, 0, 0, -rate, 0, 0, 0, -rate)
 steps["IIb"] = run_until("IIb", lambda: -utils.getStress().trace() >= DEM["prep_I1"], 200,
                          int(10.0 / rate / dt))
-hold(DEM["prep_I1"], DEM["prep_rate"])
+hold(DEM["prep_I1"], SPECIMEN["prep_rate"])
 steps["IIc"] = run_until("IIc", lambda: FLAGS["done"], 2000, 20_000_000)
 e_II = O.cell.volume / SPEC_CONST.v_solid - 1.0
 
@@ -172,10 +172,11 @@ meta = {
                 "cn": phys.cn, "cs": phys.cs, "kn_expected": kn, "ks_expected": ks,
                 "note": "ERRATA A5: kn = E_p*R per contact (YADE: 2 E R per sphere in series); "
                         "kinetic theory's E = kn/d; ERRATA A4: ks = kt_kn*kn"},
-    "protocol": {k: DEM[k] for k in ("prep_nu0", "prep_fast_rate", "prep_nu_switch",
-                                      "prep_rate", "prep_I1", "prep_strain_rate",
-                                      "prep_damping", "unbalanced_tol", "rotations",
-                                      "dt_fraction", "kt_kn")},
+    "protocol": dict({k: DEM[k] for k in ("prep_nu0", "prep_fast_rate", "prep_nu_switch",
+                                           "prep_I1", "prep_strain_rate",
+                                           "prep_damping", "unbalanced_tol", "rotations",
+                                           "dt_fraction", "kt_kn")},
+                     prep_rate=SPECIMEN["prep_rate"]),
     "prep_friction": SPECIMEN["prep_friction"], "mu_p": MICRO["mu_p"],
     "yade_version": common.yade_version(), "script_version": common.SCRIPT_VERSION,
 }
