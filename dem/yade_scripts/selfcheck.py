@@ -2,7 +2,7 @@
 
     yade -n -j1 -x selfcheck.py STATE.yade.gz OUT.json RHO_P D
 
-Loads a saved state, computes one measure.row() and, independently, with plain loops:
+Loads a saved state, runs one step (overlaps are not saved), computes one measure.row() and, independently, with plain loops:
 the contact stress sum(f (x) l)/V (compression positive: the force on body 2 along the branch
 vector 1 -> 2), the kinetic stress sum(m u' (x) u')/V and T with u' = vel - velGrad pos,
 E_el = sum(kn delta^2/2 + |Fs|^2/(2 ks))/V from the overlaps, the fabric sum(n (x) n)/Nc and
@@ -23,6 +23,9 @@ import measure  # noqa: E402
 
 state, out, rho_p, d = sys.argv[1], sys.argv[2], float(sys.argv[3]), float(sys.argv[4])
 O.load(state)
+# one step without the test's PyRunners: overlaps (geom.penetrationDepth) are not saved
+O.engines = [e for e in O.engines if not isinstance(e, PyRunner)]
+O.run(1, True)
 spec = measure.Specimen(rho_p, d, O.cell.trsf)
 r = measure.row(spec, 0.0)
 volume = O.cell.volume
