@@ -36,6 +36,7 @@ path and give identical tables (-j1). A run finding its checkpoint resumes from 
 import json
 import os
 import sys
+import time
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(sys.argv[0])))  # yade sets __file__ to itself
 
@@ -90,6 +91,7 @@ def servo_step():
 
 
 def write_row(t):
+    t_start = time.perf_counter()
     r = measure.row(SPECIMEN, t)
     S["last_Je"], S["last_t"] = S["Je_int"], t
     S["rows"] += 1
@@ -102,6 +104,7 @@ def write_row(t):
         common.progress(kind="test", test=SPEC["test"], step=O.iter - S["step0"], J_e=r["J_e"],
                         t=t, frac=fraction_done(r, t), wall=S["wall_before"] + CLOCK.elapsed(),
                         I1=r["I1"], e=r["e"], T=r["T"])
+    TIMES["rows"] += time.perf_counter() - t_start
 
 
 def fraction_done(r, t):
@@ -273,10 +276,11 @@ def main():
 
 
 def bench():
-    """SPEC["bench"] = {steps, python}: time `steps` steps of this test from its start state.
+    """SPEC["bench"] = {steps}: run `steps` steps of this test from its start state, as a stage
+    does (servo every step, rows at the output interval), timing the Python parts inside.
 
-    python true: the real loop (servo every step, rows at the output interval); false: the
-    same engines without the PyRunner, velGrad fixed (isochoric, Je_dot_f). Writes meta only.
+    Writes meta only: wall time, time in the servo (rows excluded) and in the rows, and the
+    overhead = Python time / (wall - Python time), i.e. relative to YADE's own loop.
     """
     global CHECKPOINT, ROWS, SPECIMEN
     os.makedirs(OUT["checkpoints"], exist_ok=True)
@@ -284,18 +288,29 @@ def bench():
     ROWS = os.path.join(OUT["checkpoints"], "bench_rows.csv")
     fresh_start()
     SPECIMEN = specimen_constants()
-    python = SPEC["bench"]["python"]
-    if not python:
-        common.build_engines(0.0, [])
-        rates, _ = servo.constant_volume_rates((0.0, 0.0, 0.0), 0.0, 0.0, PROG["Je_dot_f"], 0.0, 0.0, 0.0)
-        O.cell.velGrad = measure.velgrad_from_rates(rates)
+    O.engines = [e for e in O.engines if not isinstance(e, PyRunner)]
+    O.engines = O.engines[:-1] + [PyRunner(command="timed_servo_step()", iterPeriod=1)] + O.engines[-1:]
+    steps = SPEC["bench"]["steps"]
     clock = common.Clock()
-    O.run(SPEC["bench"]["steps"], True)
+    O.run(steps, True)
     wall = clock.elapsed()
-    common.write_json(OUT["meta"], {"bench": {"python": python, "steps": SPEC["bench"]["steps"],
-                                              "wall": wall, "steps_per_s": SPEC["bench"]["steps"] / wall,
-                                              "rows": S["rows"], "n_particles": len(O.bodies),
-                                              "Z_end": utils.avgNumInteractions()}})
+    py = TIMES["servo"] + TIMES["rows"]
+    common.write_json(OUT["meta"], {"bench": {
+        "steps": steps, "wall": wall, "steps_per_s": steps / wall, "servo_s": TIMES["servo"],
+        "rows_s": TIMES["rows"], "rows": S["rows"], "overhead": py / (wall - py),
+        "steps_per_s_without_python": steps / (wall - py), "n_particles": len(O.bodies),
+        "Z_end": utils.avgNumInteractions(), "J_e_end": S["last_row"]["J_e"]}})
+
+
+TIMES = {"servo": 0.0, "rows": 0.0}
+
+
+def timed_servo_step():
+    """servo_step with its time (rows apart, through write_row) added to TIMES."""
+    t0 = time.perf_counter()
+    rows0 = TIMES["rows"]
+    servo_step()
+    TIMES["servo"] += time.perf_counter() - t0 - (TIMES["rows"] - rows0)
 
 
 if "bench" in SPEC:
