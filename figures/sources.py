@@ -8,8 +8,10 @@ the report (nothing is cached on disk). Model runs are labelled by parameter set
 """
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import hashlib
+import signal
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -28,6 +30,28 @@ STEADY_FILE = "steady.csv"  # pipeline.postprocess.preset_tables writes both
 PHASE_FILE = "phase_diagram.csv"
 
 Runner = Callable[[Heating | Cooling, Params], dict]
+#: [s] wall-time limit of one model-only run (the figure sweeps), so one slow run cannot
+#: take the report's budget; beyond it the run is left out and named in the report
+OPTIONAL_TIMEOUT = 60.0
+
+
+class RunTimeout(RuntimeError):
+    """A model-only run took longer than OPTIONAL_TIMEOUT."""
+
+
+@contextlib.contextmanager
+def time_limit(seconds: float):
+    """Raise RunTimeout in the main thread after `seconds` of wall time (SIGALRM)."""
+    def expired(_signum, _frame):
+        raise RunTimeout(f"model run exceeded {seconds:g} s")
+
+    previous = signal.signal(signal.SIGALRM, expired)
+    signal.setitimer(signal.ITIMER_REAL, seconds)
+    try:
+        yield
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0.0)
+        signal.signal(signal.SIGALRM, previous)
 
 
 class DriverRunner:
@@ -119,8 +143,9 @@ class Inputs:
 
     def run_all(self, plan, optional=()) -> None:
         """Run every (test, which) of `plan` and `optional` not yet run, with a progress bar on
-        stderr. A failure of an `optional` run (the figures' own model-only sweeps) is recorded
-        in `failed` and its point left out; a failure of a `plan` run propagates."""
+        stderr. A failure of an `optional` run (the figures' own model-only sweeps), or one
+        taking longer than OPTIONAL_TIMEOUT, is recorded in `failed` and its point left out;
+        a failure of a `plan` run propagates."""
         optional = [k for k in dict.fromkeys(optional) if k not in set(plan)]
         todo = [(k, False) for k in dict.fromkeys(plan)] + [(k, True) for k in optional]
         todo = [(k, opt) for k, opt in todo if k not in self._runs and k not in self.failed]
@@ -129,8 +154,9 @@ class Inputs:
                 self.model(test, which)
                 continue
             try:
-                self.model(test, which)
-            except (ArithmeticError, ValueError, RuntimeError) as exc:  # non-convergence, invalid state
+                with time_limit(OPTIONAL_TIMEOUT):
+                    self.model(test, which)
+            except (ArithmeticError, ValueError, RuntimeError) as exc:  # non-convergence, invalid state, too slow
                 self.failed[(test, which)] = f"{type(exc).__name__}: {exc}"
 
     def data_version(self) -> str:
