@@ -145,7 +145,9 @@ def initial_state(params: Params, e0: float, I1: float, T0: float = 0.0) -> Stat
 
 @njit(cache=True)
 def _fluct_residual(kc, e1, u, Ef0, dt, D, Je_dot, ec, g2):
-    """Backward-Euler residual of Eq. 4 at T = u^2 and the collisional coefficients there."""
+    """Backward-Euler residual of Eq. 4 at T = u^2 and the collisional coefficients there
+    (u >= 1e-30: kinetic.f_r_kc is 0/0 at T = 0 for e <= e_c)."""
+    u = max(u, 1e-30)
     p, eta, kappa, gam, fr = _point(e1, u * u, Je_dot, ec, g2, kc)
     trD = _tr(D)
     power = 2.0 * eta * Je_dot * Je_dot + kappa * trD * trD + p * trD  # sigma_col : D
@@ -154,8 +156,11 @@ def _fluct_residual(kc, e1, u, Ef0, dt, D, Je_dot, ec, g2):
 
 @njit(cache=True)
 def _solve_T(kc, e1, T0, Ef0, dt, D, Je_dot, ec, g2):
-    """T >= 0 with zero backward-Euler residual of Eq. 4: bracket in u = T^(1/2), then the
-    Illinois method to 1e-13 relative. Returns (T, iterations)."""
+    """T >= 0 with zero backward-Euler residual of Eq. 4: the largest root, bracketed in
+    u = T^(1/2) within a factor 4 (up from max(T0^(1/2), 1e-6) until the residual is positive,
+    then down until it is negative), then the Illinois method to 1e-13 relative. T = 0 when
+    no negative residual is found down to u = 1e-30 (nothing produced, nothing stored).
+    Returns (T, iterations)."""
     u_hi = max(math.sqrt(T0), 1e-6)
     r_hi = _fluct_residual(kc, e1, u_hi, Ef0, dt, D, Je_dot, ec, g2)[0]
     it = 0
@@ -163,22 +168,19 @@ def _solve_T(kc, e1, T0, Ef0, dt, D, Je_dot, ec, g2):
         u_hi *= 4.0
         r_hi = _fluct_residual(kc, e1, u_hi, Ef0, dt, D, Je_dot, ec, g2)[0]
         it += 1
-    u_lo = 0.0
-    r_lo = _fluct_residual(kc, e1, 0.0, Ef0, dt, D, Je_dot, ec, g2)[0]
-    if r_lo >= 0.0:  # T = 0 is a root (no production, nothing to dissipate): look for a positive one
-        u_lo = u_hi
-        for _ in range(60):
-            u_lo *= 0.25
-            r_lo = _fluct_residual(kc, e1, u_lo, Ef0, dt, D, Je_dot, ec, g2)[0]
-            if r_lo < 0.0:
-                break
-        if r_lo >= 0.0:
+    u_lo, r_lo = u_hi, r_hi
+    while r_lo >= 0.0:
+        u_hi, r_hi = u_lo, r_lo
+        u_lo *= 0.25
+        if u_lo < 1e-30:
             return 0.0, it
+        r_lo = _fluct_residual(kc, e1, u_lo, Ef0, dt, D, Je_dot, ec, g2)[0]
+        it += 1
     side = 0
     u = u_hi
     while it < 400:
         it += 1
-        u = u_hi - r_hi * (u_hi - u_lo) / (r_hi - r_lo)
+        u = 0.5 * (u_lo + u_hi) if r_hi == r_lo else u_hi - r_hi * (u_hi - u_lo) / (r_hi - r_lo)
         r = _fluct_residual(kc, e1, u, Ef0, dt, D, Je_dot, ec, g2)[0]
         if r == 0.0 or (u_hi - u_lo) <= 1e-13 * u_hi:
             break
@@ -209,7 +211,7 @@ def _step(k, sig_qs, chi, rc, epl, e, T, sig_prev, deps, dt, taus):
     c3 = _cos3(sd) if _norm(sd) > 1e-12 * abs(_tr(sig_prev)) else _cos3(Dd)
     ec = _lode_lin(kq.ec_0, kq.ec_60, c3)  # Eq. 12 at the total stress' Lode angle
     g2 = _g2(ec, _M_cs(math.acos(c3) / 3.0, kq.gamma), kc)
-    Ef0 = _E_f(e, T, ec, kc)
+    Ef0 = _E_f(e, T, ec, kc) if T > 0.0 else 0.0  # E_f(T = 0) = 0 (Eqs. 6-8)
     T1, it = _solve_T(kc, e1, T, Ef0, dt, D, Je_dot, ec, g2)
     r, p, eta, kappa, fr = _fluct_residual(kc, e1, math.sqrt(T1), Ef0, dt, D, Je_dot, ec, g2)
     sig_col = _iso(_lin(2.0 * eta, D, 0.0, D), (kappa - 2.0 * eta / 3.0) * _tr(D) + p)  # Eqs. 9, 10

@@ -226,7 +226,7 @@ def _yield(k, sig, chi, rc):
     t (t : dg/dt < 0; in compression eta > 2B/gamma = 3.09): there f <= 0 again only on a
     spurious, unbounded branch in the tension region."""
     r = _ddot(sig, chi)
-    if r <= 0.0:
+    if not (r > 0.0 and rc > 0.0 and math.isfinite(r / rc)):
         return np.inf
     t = _lin(1.0 / r, sig, -1.0, chi)  # s*/r
     tt, dt = _ddot(t, t), _det(t)
@@ -344,7 +344,7 @@ def _crossing(k, sig, chi, rc, dsig_el, a0, a1):
     f1 = _yield(k, _lin(1.0, sig, a1, dsig_el), chi, rc)
     side = 0
     for _ in range(200):
-        am = 0.5 * (a0 + a1) if math.isinf(f1) else a1 - f1 * (a1 - a0) / (f1 - f0)
+        am = 0.5 * (a0 + a1) if math.isinf(f1) or f1 == f0 else a1 - f1 * (a1 - a0) / (f1 - f0)
         fm = _yield(k, _lin(1.0, sig, am, dsig_el), chi, rc)
         if abs(fm) <= 0.1 * k.ftol or (a1 - a0) < 1e-15:
             return am
@@ -409,6 +409,9 @@ def _be_residual(k, y, sig_tr, chi_n, lnrc_n, e1, scale, dscale):
     advanced by dLambda times their rates, all at the end state, and f = 0 there."""
     R = np.empty(14)
     lnrc = y[12]
+    if not abs(lnrc) < 700.0:
+        R[:] = np.inf
+        return R
     rc = math.exp(lnrc)
     sig = _lin(rc, _unpack(y, 0), 0.0, sig_tr)
     chi = _unpack(y, 6)
@@ -505,9 +508,9 @@ def _update(k, sig, chi, rc, epl, e, deps, taus, s_floor):
     adaptive = taus.size == 0
     used = np.empty(MAX_EXPLICIT_SUBSTEPS + 1) if adaptive else taus.copy()
     lnrc = math.log(rc)
-    tau, dtau, nsub, nacc, ok, rejected = 0.0, 1.0, 0, 0, True, False
+    tau, dtau, nsub, nacc, ok, rejected, force_implicit = 0.0, 1.0, 0, 0, True, False, False
     while tau < 1.0 - 1e-14:
-        implicit = False
+        implicit = force_implicit
         if adaptive:
             if nacc >= MAX_EXPLICIT_SUBSTEPS or nsub >= 4 * MAX_EXPLICIT_SUBSTEPS:
                 implicit = True
@@ -515,6 +518,8 @@ def _update(k, sig, chi, rc, epl, e, deps, taus, s_floor):
             break
         elif used[nacc] > 1.5:
             implicit = True
+        if implicit and not adaptive and nacc >= used.size:
+            break
         if implicit:  # backward Euler for the rest of the path
             used[nacc] = 2.0
             nacc += 1
@@ -531,12 +536,20 @@ def _update(k, sig, chi, rc, epl, e, deps, taus, s_floor):
         e0 = one_e * math.exp(-T0 * tr) - 1.0
         e1 = one_e * math.exp(-(T0 + dT) * tr) - 1.0
         ds1, dc1, dl1, dp1, _ = _plastic_rates(k, sig, chi, lnrc, e0, de)
-        ds2, dc2, dl2, dp2, _ = _plastic_rates(k, _lin(1.0, sig, 1.0, ds1), _normalise(_lin(1.0, chi, 1.0, dc1)),
-                                               lnrc + dl1, e1, de)
+        s_pred, c_pred = _lin(1.0, sig, 1.0, ds1), _normalise(_lin(1.0, chi, 1.0, dc1))
+        nsub += 1
+        if not math.isfinite(_yield(k, s_pred, c_pred, math.exp(lnrc + dl1))):
+            # the Euler predictor left the closed surface's domain (no rates there)
+            if adaptive and dtau > 1e-6:
+                dtau *= 0.1
+                rejected = True
+            else:
+                force_implicit = True
+            continue
+        ds2, dc2, dl2, dp2, _ = _plastic_rates(k, s_pred, c_pred, lnrc + dl1, e1, de)
         s_new = _lin(1.0, sig, 0.5, _lin(1.0, ds1, 1.0, ds2))
         err = max(0.5 * _norm(_lin(1.0, ds2, -1.0, ds1)) / max(_norm(s_new), s_floor), 0.5 * abs(dl2 - dl1),
                   0.5 * _norm(_lin(1.0, dc2, -1.0, dc1)))
-        nsub += 1
         if adaptive and err > k.stol and dtau > 1e-12:
             dtau *= max(0.9 * math.sqrt(k.stol / err), 0.1)
             rejected = True

@@ -1,0 +1,40 @@
+"""Wall time of every Table 4 heating test with the model: in-process (driver only) and as a
+whole process (`phasebench model run`, imports and compiled-kernel loading included)."""
+from __future__ import annotations
+
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+TABLE4 = ("H_0-10_1", "H_0-100_2", "H_0-10_3", "H_0-10_4", "H_0-10_5", "H_0-10_10", "H_0-10_1_CV", "H_0-100_2_CV")
+
+
+def main() -> int:
+    from pipeline.campaign import load_campaign
+    from pipeline.model_run import run_test
+    from constitutive.params import Params
+
+    camp, params = load_campaign(), Params()
+    run_test(camp.test("H_0-10_1"), params)  # compile / load the kernels once
+    exe = Path(sys.executable).parent / "phasebench"
+    print(f"{'test':14s} {'steps':>6s} {'driver [s]':>11s} {'process [s]':>12s}")
+    with tempfile.TemporaryDirectory() as tmp:
+        for name in TABLE4:
+            t0 = time.perf_counter()
+            res = run_test(camp.test(name), params)
+            t_drv = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            subprocess.run([str(exe), "model", "run", name, "--out", f"{tmp}/{name}.csv"], check=True,
+                           capture_output=True)
+            t_proc = time.perf_counter() - t0
+            print(f"{name:14s} {res.stats['steps']:6d} {t_drv:11.2f} {t_proc:12.2f}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

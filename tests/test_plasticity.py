@@ -1,0 +1,267 @@
+"""Quasi-static elastoplasticity (Eqs. 13-33) against independent properties: the yield
+surface closed and through the initial state, gradients against finite differences, elastic
+unloading equal to D_el, f = 0 after plastic steps, r_c-dot = chi-dot = 0 at critical state
+(ERRATA B7), the dilatancy sign (ERRATA B8), frame indifference of the 3D update."""
+
+import math
+
+import numpy as np
+import pytest
+
+from constitutive import critical_state as cs
+from constitutive import plasticity as pl
+from constitutive.params import Params
+from constitutive.tensors import I2, J_norm, eta, principal_from_invariants
+
+P = Params()
+K = pl.qs_consts(P)
+CHI0 = np.eye(3) / math.sqrt(3.0)
+DEG = math.pi / 180.0
+
+
+def _rotation(seed: int) -> np.ndarray:
+    q, r = np.linalg.qr(np.random.default_rng(seed).normal(size=(3, 3)))
+    return q * np.sign(np.diag(r))
+
+
+def _stress(I1, eta_, alpha):
+    """Diagonal stress with trace I1, stress ratio eta (= q/p) and Lode angle alpha [rad]."""
+    J_s = eta_ * I1 / (3.0 * math.sqrt(1.5))
+    return np.diag(principal_from_invariants(I1, J_s, alpha))
+
+
+def _on_surface(seed):
+    """A random anisotropic state on the yield surface (sigma, chi, r_c)."""
+    rng = np.random.default_rng(seed)
+    chi = CHI0 + 0.1 * rng.normal(size=(3, 3))
+    chi = 0.5 * (chi + chi.T)
+    chi /= np.linalg.norm(chi)
+    sig = _stress(150e3, rng.uniform(0.1, 0.5), rng.uniform(0, math.pi / 3))
+    R = _rotation(seed)
+    sig = R @ sig @ R.T
+    return sig, chi, pl.r_c_through(sig, chi, P)
+
+
+def test_surface_passes_through_the_isotropic_initial_state():
+    sig = np.eye(3) * 50e3
+    r_c = pl.r_c_through(sig, CHI0, P)
+    assert r_c == pytest.approx(150e3 / math.sqrt(3.0), rel=1e-14)  # r = sigma:chi = I1/sqrt(3)
+    assert abs(pl.yield_function(sig, CHI0, r_c, P)) < 1e-14
+    for seed in range(3):
+        s, c, rc = _on_surface(seed)
+        assert abs(pl.yield_function(s, c, rc, P)) < 1e-12
+
+
+@pytest.mark.parametrize("alpha_deg", [0.0, 30.0, 60.0])
+def test_surface_is_closed_in_the_meridian_plane(alpha_deg):
+    """Along each stress ratio the surface is crossed once (f increases as A ln(p)), its p
+    decreases from the cap (p = r_c/sqrt(3) at eta = 0) to the apex at the origin, and beyond
+    the apex (compression: eta > 2B/gamma) nothing is admissible: the domain is bounded."""
+    r_c = 1.0e5
+    etas = np.linspace(0.0, 4.0, 401)
+    p_star = []
+    for et in etas:
+        s_hat = _stress(3.0, et, alpha_deg * DEG)  # p = 1
+        f1 = pl.yield_function(s_hat, CHI0, r_c, P)
+        if math.isinf(f1):
+            p_star.append(0.0)
+            continue
+        # f(lambda s_hat) = f(s_hat) + A ln(lambda): one crossing
+        A = K.A
+        lam = math.exp(-f1 / A)
+        assert abs(pl.yield_function(lam * s_hat, CHI0, r_c, P)) < 1e-10
+        p_star.append(lam)
+    p_star = np.array(p_star)
+    assert p_star[0] == pytest.approx(r_c / math.sqrt(3.0), rel=1e-12)
+    assert np.all(np.diff(p_star) <= 1e-12 * r_c)  # monotone from cap to apex
+    assert p_star[-1] == 0.0 and np.max(p_star * etas) < r_c  # bounded, closed at the origin
+    if alpha_deg == 0.0:
+        apex = 2.0 * K.B / K.gamma
+        assert p_star[etas < apex - 0.05].min() > 0.0
+        assert np.all(p_star[etas > apex + 0.01] == 0.0)
+        assert p_star[np.searchsorted(etas, apex) - 1] < 1e-12 * r_c
+
+
+def test_gradients_match_finite_differences():
+    for seed in range(4):
+        sig, chi, rc = _on_surface(seed)
+        sig = sig * 1.01
+        f, m, dchi, drc = pl.yield_gradients(sig, chi, rc, P)
+        h = 1e-3
+        for i in range(3):
+            for j in range(3):
+                E = np.zeros((3, 3))
+                E[i, j] = 1.0
+                fd = (pl.yield_function(sig + h * E, chi, rc, P) - pl.yield_function(sig - h * E, chi, rc, P)) / (2 * h)
+                assert fd == pytest.approx(m[i, j], rel=1e-5, abs=1e-12)
+                hc = 1e-6
+                fd = (pl.yield_function(sig, chi + hc * E, rc, P) - pl.yield_function(sig, chi - hc * E, rc, P)) / (2 * hc)
+                assert fd == pytest.approx(dchi[i, j], rel=1e-5, abs=1e-8)
+        fd = (pl.yield_function(sig, chi, rc + 1.0, P) - pl.yield_function(sig, chi, rc - 1.0, P)) / 2.0
+        assert fd == pytest.approx(drc, rel=1e-6)
+
+
+def test_yield_function_is_homogeneous_of_degree_zero():
+    sig, chi, rc = _on_surface(7)
+    f = pl.yield_function(1.1 * sig, chi, rc, P)
+    assert pl.yield_function(3.7 * 1.1 * sig, chi, 3.7 * rc, P) == pytest.approx(f, rel=1e-12)
+
+
+def test_small_unloading_step_is_elastic_with_D_el():
+    D = pl.D_el(P)
+    for seed in range(4):
+        sig, chi, rc = _on_surface(seed)
+        m = pl.yield_gradients(sig, chi, rc, P)[1]
+        deps = -1e-6 * m / np.linalg.norm(m)  # m : D : deps < 0: unloading
+        out = pl.update(sig, chi, rc, np.zeros((3, 3)), 0.7, deps, P)
+        assert not out.plastic
+        np.testing.assert_allclose(out.sig - sig, np.tensordot(D, deps, 2), rtol=1e-12, atol=1e-9)
+        assert out.r_c == rc and np.array_equal(out.chi, chi)
+        assert 1.0 + out.e == pytest.approx(1.7 * math.exp(-np.trace(deps)), rel=1e-14)  # Eq. 3
+
+
+def test_D_el_is_isotropic_linear_elasticity():
+    D = pl.D_el(P)
+    E, nu = P.quasi_static.E, P.quasi_static.nu
+    eps = np.diag([1e-4, 0.0, 0.0])
+    s = np.tensordot(D, eps, 2)
+    # uniaxial strain: sigma_xx = E(1-nu)/((1+nu)(1-2nu)) eps
+    assert s[0, 0] == pytest.approx(E * (1 - nu) / ((1 + nu) * (1 - 2 * nu)) * 1e-4, rel=1e-12)
+    assert pl.elastic_energy(s, P) == pytest.approx(0.5 * float(np.vdot(s, eps)), rel=1e-12)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_plastic_step_ends_on_the_yield_surface(seed):
+    rng = np.random.default_rng(seed)
+    sig, chi, rc = _on_surface(seed)
+    m = pl.yield_gradients(sig, chi, rc, P)[1]
+    deps = rng.normal(size=(3, 3)) * 2e-4
+    deps = 0.5 * (deps + deps.T)
+    if np.vdot(np.tensordot(pl.D_el(P), deps, 2), m) < 0:
+        deps = -deps  # loading
+    out = pl.update(sig, chi, rc, np.zeros((3, 3)), 0.7, deps, P)
+    assert out.plastic and out.ok
+    assert abs(pl.yield_function(out.sig, out.chi, out.r_c, P)) <= 1e-9
+    assert np.linalg.norm(out.chi) == pytest.approx(1.0, abs=1e-12)
+
+
+def test_update_from_inside_finds_the_crossing():
+    sig = np.eye(3) * 50e3
+    rc = 1.2 * pl.r_c_through(sig, CHI0, P)  # inside
+    deps = np.diag([2.0, -1.0, -1.0]) * 1e-3
+    out = pl.update(sig, CHI0, rc, np.zeros((3, 3)), 0.7, deps, P)
+    assert out.plastic and abs(pl.yield_function(out.sig, out.chi, out.r_c, P)) <= 1e-9
+    # the same path cut at the crossing: first part elastic, up to f = 0
+    a = pl._elastic_fraction(K, sig, CHI0, rc, deps)
+    assert 0.0 < a < 1.0
+    s_a = sig + a * np.tensordot(pl.D_el(P), deps, 2)
+    assert abs(pl.yield_function(s_a, CHI0, rc, P)) < 1e-9
+
+
+def test_large_increment_cannot_jump_across_the_surface():
+    """An elastic trial landing beyond the apex (spurious f < 0 branch) is plastic."""
+    sig = np.eye(3) * 1e3
+    rc = pl.r_c_through(sig, CHI0, P)
+    deps = np.diag([2.0, -1.0, -1.0]) * 1e-3  # D_el : deps ~ 4e5 Pa >> r_c
+    out = pl.update(sig, CHI0, rc, np.zeros((3, 3)), 0.7, deps, P)
+    assert out.plastic and out.ok
+
+
+def test_tangent_D_qs_is_the_limit_of_the_update():
+    sig, chi, rc = _on_surface(3)
+    e = 0.71
+    m = pl.yield_gradients(sig, chi, rc, P)[1]
+    d = np.diag([2.0, -1.0, -1.0]) / math.sqrt(6.0)
+    if np.vdot(np.tensordot(pl.D_el(P), d, 2), m) < 0:
+        d = -d
+    h = 1e-9
+    out = pl.update(sig, chi, rc, np.zeros((3, 3)), e, h * d, P)
+    Dqs = pl.D_qs(sig, chi, rc, e, P)
+    np.testing.assert_allclose((out.sig - sig) / h, np.tensordot(Dqs, d, 2), rtol=1e-4, atol=1e-3 * np.linalg.norm(np.tensordot(Dqs, d, 2)))
+
+
+def _critical_state(alpha):
+    """sigma with eta = M_cs(alpha), e with Psi = 0 (Eq. 34), chi = chi_hat (Eq. 28, fixed
+    point: chi_hat depends on chi through s*), r_c on the yield surface."""
+    I1 = 150e3
+    sig = _stress(I1, cs.M_cs(alpha, P.quasi_static.gamma), alpha)
+    col = P.collisional
+    e = cs.e_c(alpha, col.e_cc, col.e_ce) - 2.0 * I1 / (3.0 * cs.a(P.micro.mu_p) * P.micro.E_p)
+    chi = CHI0.copy()
+    for _ in range(200):
+        fl = pl.flow(sig, chi, 1.0, e, P)
+        step = fl["h_chi"] / (np.linalg.norm(fl["n"]) * (P.quasi_static.c_pc))  # = chi_hat - chi (chi:chi_hat)
+        chi = chi + step
+        chi /= np.linalg.norm(chi)
+    return sig, chi, pl.r_c_through(sig, chi, P), e
+
+
+@pytest.mark.parametrize("alpha_deg", [0.0, 60.0])
+def test_critical_state_is_stationary_ERRATA_B7(alpha_deg):
+    """At critical state (Psi = 0, Phi = 0, chi = chi_hat): no volumetric plastic flow,
+    chi-dot = 0 and r_c-dot = 0 with ERRATA B7's sqrt(3) (eps_p-dot : chi) in Eq. 31."""
+    alpha = alpha_deg * DEG
+    sig, chi, rc, e = _critical_state(alpha)
+    _, psi, phi = pl.state_functions(sig, e, P)
+    assert abs(psi) < 1e-12 and abs(phi) < 1e-12
+    fl = pl.flow(sig, chi, rc, e, P)
+    n = fl["n"]
+    assert abs(np.trace(n)) < 1e-12  # F_d = 0 (Eq. 21)
+    assert np.linalg.norm(fl["h_chi"]) < 1e-10  # Eq. 25
+    assert abs(fl["h_rc"]) < 1e-9 * rc  # Eq. 31 with Eq. 33
+    # the other reading of B7 (eps_p-dot : chi without sqrt(3)) does not vanish there
+    nc = float(np.vdot(n, chi))
+    xi = cs.xi_hat(alpha, P.quasi_static.theta_cc, P.quasi_static.theta_ce)
+    other = (nc + xi * np.linalg.norm(n - nc * chi)) / P.quasi_static.B_p
+    assert abs(other) > 10.0
+
+
+def test_dilatancy_sign_ERRATA_B8():
+    """F_d = delta_1 Psi - delta_2 Phi: a loose state (Psi > 0) below the critical ratio
+    compacts, a dense one (Psi < 0) near it dilates; as printed (+delta_2 Phi) the loose one
+    would dilate from the start (the paper's Fig. 8B shows it compacting)."""
+    loose = _stress(150e3, 0.05, 0.0)
+    assert pl.dilatancy(loose, 0.727, P) > 0.0
+    assert pl.dilatancy(_stress(150e3, 0.55, 0.0), 0.657, P) < 0.0
+    printed = pl.qs_consts(P, b8_sign=1.0)
+    fl = pl._flow(printed, loose, CHI0, pl.r_c_through(loose, CHI0, P), 0.727)
+    assert np.trace(fl[2]) < 0.0  # the printed sign dilates the loose specimen at eta ~ 0
+
+
+def test_kernel_lode_interpolations_equal_critical_state():
+    qs, col = P.quasi_static, P.collisional
+    for alpha in np.linspace(0, math.pi / 3, 7):
+        c3 = math.cos(3 * alpha)
+        assert pl._lode_lin(K.ec_0, K.ec_60, c3) == pytest.approx(cs.e_c(alpha, col.e_cc, col.e_ce), rel=1e-14)
+        assert pl._lode_lin(K.th_0, K.th_60, c3) == pytest.approx(
+            cs.theta_hat(0.0, alpha, qs.theta_cc, qs.theta_ce, qs.theta_psi), rel=1e-14)
+        assert pl._lode_lin(K.xi_0, K.xi_60, c3) == pytest.approx(cs.xi_hat(alpha, qs.theta_cc, qs.theta_ce), rel=1e-14)
+        sig = _stress(150e3, 0.3, alpha)
+        a, psi, phi = pl.state_functions(sig, 0.7, P)
+        assert a == pytest.approx(alpha, abs=1e-7)
+        assert phi == pytest.approx(eta(sig) - cs.M_cs(alpha, qs.gamma), abs=1e-12)
+
+
+def test_update_is_frame_indifferent():
+    sig, chi, rc = _on_surface(5)
+    deps = np.diag([3e-4, -1e-4, -2e-4])
+    R = _rotation(11)
+    a = pl.update(sig, chi, rc, np.zeros((3, 3)), 0.7, deps, P)
+    b = pl.update(R @ sig @ R.T, R @ chi @ R.T, rc, np.zeros((3, 3)), 0.7, R @ deps @ R.T, P, taus=a.taus)
+    np.testing.assert_allclose(b.sig, R @ a.sig @ R.T, rtol=1e-9, atol=1e-6)
+    np.testing.assert_allclose(b.chi, R @ a.chi @ R.T, atol=1e-10)
+    assert b.r_c == pytest.approx(a.r_c, rel=1e-10)
+
+
+def test_substep_error_control_converges():
+    """Halving the local tolerance changes the result of a long plastic increment little."""
+    sig = np.eye(3) * 50e3
+    rc = pl.r_c_through(sig, CHI0, P)
+    deps = np.diag([2.0, -1.0, -1.0]) * 5e-3 / math.sqrt(6.0)
+    res = [pl.update(sig, CHI0, rc, np.zeros((3, 3)), 0.727, deps, P, consts=pl.qs_consts(P, stol=s))
+           for s in (1e-4, 1e-6, 1e-8)]
+    err_coarse = J_norm(res[0].sig - res[2].sig) / J_norm(res[2].sig)
+    err_fine = J_norm(res[1].sig - res[2].sig) / J_norm(res[2].sig)
+    assert err_fine < 1e-4 and err_fine < err_coarse
+    assert res[2].taus.size > res[0].taus.size
+    assert I2.shape == (3, 3)
