@@ -479,8 +479,10 @@ def _implicit_step(k, sig, chi, lnrc, epl, e1, deps):
     return sig1, chi1, lnrc1, _lin(1.0, epl, y[13] * dscale, n), ok
 
 
-#: substeps beyond which `_update` finishes the path with one backward-Euler step
+#: substeps beyond which `_update` finishes the path with one backward-Euler step when the
+#: increment is stiff (|D_el : deps| > STIFF_RATIO |sigma|), or in any case after 64 times as many
 MAX_EXPLICIT_SUBSTEPS = 64
+STIFF_RATIO = 10.0
 
 
 @njit(cache=True)
@@ -506,14 +508,15 @@ def _update(k, sig, chi, rc, epl, e, deps, taus, s_floor):
     if a_el >= 1.0:
         return sig, chi, rc, epl, one_e * math.exp(-tr) - 1.0, taus[:0], False, True
     adaptive = taus.size == 0
-    used = np.empty(MAX_EXPLICIT_SUBSTEPS + 1) if adaptive else taus.copy()
+    used = np.empty(64 * MAX_EXPLICIT_SUBSTEPS + 1) if adaptive else taus.copy()
+    stiff = _norm(_el(k, deps)) > STIFF_RATIO * _norm(sig)
     lnrc = math.log(rc)
     tau, dtau, nsub, nacc, ok, rejected, force_implicit = 0.0, 1.0, 0, 0, True, False, False
     while tau < 1.0 - 1e-14:
         implicit = force_implicit
-        if adaptive:
-            if nacc >= MAX_EXPLICIT_SUBSTEPS or nsub >= 4 * MAX_EXPLICIT_SUBSTEPS:
-                implicit = True
+        if adaptive and (nacc >= MAX_EXPLICIT_SUBSTEPS or nsub >= 4 * MAX_EXPLICIT_SUBSTEPS):
+            # stiff only when the rest of the path is large against the elastic range
+            implicit = stiff or nacc >= 64 * MAX_EXPLICIT_SUBSTEPS
         elif nacc >= used.size:
             break
         elif used[nacc] > 1.5:
