@@ -174,7 +174,7 @@ def load_params(path: str | os.PathLike) -> Params:
             data = tomllib.load(fh)
     except FileNotFoundError:
         raise ParamsError(f"{path}: no such parameter file") from None
-    except (OSError, tomllib.TOMLDecodeError) as exc:
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
         raise ParamsError(f"{path}: cannot read parameter file: {exc}") from None
     return params_from_dict(data, where=str(path))
 

@@ -329,6 +329,6 @@ def load_campaign(path: str | Path | None = None) -> Campaign:
             data = tomllib.load(fh)
     except FileNotFoundError:
         raise CampaignError(f"{path}: no such campaign file") from None
-    except (OSError, tomllib.TOMLDecodeError) as exc:
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
         raise CampaignError(f"{path}: cannot read campaign file: {exc}") from None
     return _parse(path, data)
