@@ -179,14 +179,16 @@ def load_params(path: str | os.PathLike) -> Params:
     return params_from_dict(data, where=str(path))
 
 
-def save_params(params: Params, path: str | os.PathLike, header: str = "") -> None:
-    """Write `params` as TOML atomically (temporary file, then rename)."""
+def atomic_write(path: str | os.PathLike, text: str) -> None:
+    """Write `text` to `path` through a temporary file in the same folder, then rename.
+
+    The file gets the usual permissions (0666 less the umask), not mkstemp's 0600.
+    """
     path = Path(path)
-    text = "".join(f"# {line}\n" for line in header.splitlines()) + tomli_w.dumps(params_to_dict(params))
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
-        with os.fdopen(fd, "w") as fh:
+        with os.fdopen(fd, "w", newline="") as fh:
             fh.write(text)
         umask = os.umask(0)
         os.umask(umask)
@@ -195,3 +197,9 @@ def save_params(params: Params, path: str | os.PathLike, header: str = "") -> No
     except BaseException:
         os.unlink(tmp)
         raise
+
+
+def save_params(params: Params, path: str | os.PathLike, header: str = "") -> None:
+    """Write `params` as TOML atomically (temporary file, then rename)."""
+    text = "".join(f"# {line}\n" for line in header.splitlines()) + tomli_w.dumps(params_to_dict(params))
+    atomic_write(path, text)

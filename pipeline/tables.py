@@ -12,11 +12,11 @@ import json
 import os
 import platform
 import subprocess
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
+from constitutive.params import atomic_write  # noqa: F401 (re-exported: the one atomic writer)
 from pipeline.errors import UserError
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -32,26 +32,6 @@ MODEL_COLUMNS = (
     "sigqs_x", "sigqs_y", "sigqs_z", "sigcol_x", "sigcol_y", "sigcol_z",
     "r_c", "E_qs_el", "E_f_el", "E_f_k",
 )
-
-
-def atomic_write(path: str | os.PathLike, text: str) -> None:
-    """Write `text` to `path` through a temporary file in the same folder, then rename.
-
-    The file gets the usual permissions (0644 less the umask), not mkstemp's 0600.
-    """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", newline="") as fh:
-            fh.write(text)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        os.replace(tmp, path)
-    except BaseException:
-        os.unlink(tmp)
-        raise
 
 
 def ordered_columns(names) -> list[str]:
