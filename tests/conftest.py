@@ -1,4 +1,5 @@
-"""Known gaps of the model (issue 2) and the DEM servo (issue 3), still open,, marked here in one place so that `make test`
+"""Known gaps of the model (issue 2) and the DEM servo (issue 3), still open,
+marked here in one place so that `make test`
 stays meaningful while they are fixed. Each entry names why; remove it when the cause is gone.
 
 xfail entries still run (non-strict: a test that passes shows as XPASS); skip entries are not
