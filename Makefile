@@ -34,8 +34,11 @@ all: setup data/calibration/$(PRESET).toml ## calibrate if missing or older than
 data/calibration/$(PRESET).toml: $(wildcard data/dem/$(PRESET)/*.csv) $(wildcard constitutive/*.py) pipeline/calibrate.py data/calibration/stages.toml campaign.toml | setup
 	$(VENV)/bin/phasebench calibrate --preset $(PRESET)
 
+# The calibration tests of Section 4 first (and what they need), then the rest of the DAG.
+DEM_FIRST ?= H_0-10_1 H_0-10_5
 dem: setup ## regenerate the DEM reference data of PRESET (default paper) on JOBS cores
-	$(VENV)/bin/snakemake -s dem/Snakefile --cores $(JOBS) --config preset=$(PRESET) --keep-going $(DEM_ARGS)
+	$(VENV)/bin/snakemake -s dem/Snakefile --cores $(JOBS) --config preset=$(PRESET) --keep-going \
+	  --prioritize $(foreach t,$(DEM_FIRST),data/dem/$(PRESET)/$(t).csv) $(DEM_ARGS)
 
 calibrate: setup ## fit the model to the DEM of PRESET (Section 4)
 	$(VENV)/bin/phasebench calibrate --preset $(PRESET)

@@ -30,7 +30,8 @@ class DemNumerics:
     dt_fraction [-] of PWaveTimeStep (A8); gain [1/(Pa s)] servo gain g of Appendix A.2 (A8);
     unbalanced_tol [-] static criterion of A.1; prep_strain_rate [1/s] of A.1 stage III;
     output_dJe [-] output interval in J_e while shearing; output_dt [s] at rest;
-    checkpoint_every [steps].
+    checkpoint_every [steps]; servo_sample_every [steps]: the servo acts every step on the total
+    stress measured every servo_sample_every steps (sample and hold; 1 = measured every step).
     """
 
     kt_kn: float
@@ -42,16 +43,15 @@ class DemNumerics:
     output_dJe: float
     output_dt: float
     checkpoint_every: int
+    servo_sample_every: int
     # -- specimen preparation (dem/yade_scripts/prepare.py, issue 3) --
     # prep_nu0 [-] solid fraction of the initial cloud; prep_fast_rate [1/s] damped compression
     # of the gas up to solid fraction prep_nu_switch [-]; then the specimen's prep_rate up to
-    # I1 = prep_I1 [Pa] (A.1 stage II, 15 kPa); prep_damping [-] Cundall damping during
-    # preparation only (0 while shearing).
+    # I1 = prep_I1 [Pa] (A.1 stage II, 15 kPa).
     prep_nu0: float
     prep_fast_rate: float
     prep_nu_switch: float
     prep_I1: float
-    prep_damping: float
     # gain_p [1/(Pa s)]: proportional part of the servo (ERRATA A8; 0 is Appendix A.2's law)
     gain_p: float
 
@@ -64,11 +64,14 @@ class DemNumerics:
         _range("dem.output_dJe", self.output_dJe, 0.0, 0.1, lo_open=True)
         _range("dem.output_dt", self.output_dt, 0.0, 1.0, lo_open=True)
         _range("dem.checkpoint_every", self.checkpoint_every, 1, 10**9)
+        _range("dem.servo_sample_every", self.servo_sample_every, 1, 1000)
+        if self.checkpoint_every % self.servo_sample_every:
+            raise CampaignError(f"dem.checkpoint_every ({self.checkpoint_every}) must be a multiple of "
+                                f"dem.servo_sample_every ({self.servo_sample_every})")
         _range("dem.prep_nu0", self.prep_nu0, 0.0, 0.4, lo_open=True)
         _range("dem.prep_fast_rate", self.prep_fast_rate, 0.0, 1e3, lo_open=True)
         _range("dem.prep_nu_switch", self.prep_nu_switch, self.prep_nu0, 0.6)
         _range("dem.prep_I1", self.prep_I1, 0.0, 1e8, lo_open=True)
-        _range("dem.prep_damping", self.prep_damping, 0.0, 1.0, hi_open=True)
         _range("dem.gain_p", self.gain_p, 0.0, 1e3)
 
 
@@ -94,7 +97,9 @@ class Preset:
 @dataclass(frozen=True)
 class Specimen:
     """Appendix A.1: prepared with friction prep_friction [-] compressed at prep_rate [1/s]
-    (stage II: the knob that sets e0, faster = looser), consolidated to I1 [Pa].
+    (stage II) under Cundall damping prep_damping [-] (every preparation stage; none while
+    shearing), consolidated to I1 [Pa]. prep_rate and prep_damping are the knobs that set e0
+    (faster or more damped = looser).
 
     e0 [-] is the paper's initial void ratio: the DEM's target and the model's initial state.
     """
@@ -102,12 +107,14 @@ class Specimen:
     name: str
     prep_friction: float
     prep_rate: float
+    prep_damping: float
     I1: float
     e0: float
 
     def __post_init__(self):
         _range(f"specimens.{self.name}.prep_friction", self.prep_friction, 0.0, 1.0)
         _range(f"specimens.{self.name}.prep_rate", self.prep_rate, 0.0, 1e3, lo_open=True)
+        _range(f"specimens.{self.name}.prep_damping", self.prep_damping, 0.0, 1.0, hi_open=True)
         _range(f"specimens.{self.name}.I1", self.I1, 0.0, 1e8, lo_open=True)
         _range(f"specimens.{self.name}.e0", self.e0, 0.3, 2.0)
 

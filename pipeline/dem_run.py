@@ -71,7 +71,7 @@ def specimen_spec(campaign: Campaign, preset: str, name: str, lay: Layout) -> di
     return {
         "name": name, "preset": preset, "n_particles": p.n_particles, "seed": p.seed,
         "micro": dataclasses.asdict(campaign.micro), "dem": dataclasses.asdict(campaign.dem),
-        "specimen": {"prep_friction": s.prep_friction, "prep_rate": s.prep_rate, "I1": s.I1, "e0": s.e0},
+        "specimen": {k: v for k, v in dataclasses.asdict(s).items() if k != "name"},
         "out": {"state": str(lay.specimen(name, "yade.gz")),
                 "spherepack": str(lay.specimen(name, "spherepack.txt")),
                 "meta": str(lay.specimen(name, "json"))},

@@ -20,9 +20,6 @@ XFAIL = {
     "tests/test_calibrate.py::test_identifiability_fast_variant_on_the_real_model": _DRIVER,
     "tests/test_plasticity.py::test_surface_is_closed_in_the_meridian_plane": "the closed-surface scan fails at "
                                                                              "30 and 60 deg; issue 2",
-    "tests/test_dem_yade.py::test_servo_holds_I1_and_lode[H_0-10_5]": "at 60 deg on the tiny loose specimen "
-        "(prepared at 3/s since the 5000-sphere e0 tuning) the PI servo holds the Lode angle within 2 deg in "
-        "90.2% of rows, not 95%; the gains were tuned on the 1/s specimen; issue 3",
     "tests/test_plasticity.py::test_substep_error_control_converges": "substep cap forces the first-order "
                                                                       "implicit step at tight tolerance; issue 2",
 }

@@ -69,6 +69,9 @@ def _write(tmp_path, edit):
     (lambda d: d["dem"].update(gain=-1.0), "dem.gain = -1.0 is out of range"),
     (lambda d: d["presets"]["tiny"].update(n_particles=2.5), "n_particles must be int"),
     (lambda d: d["micro"].update(mu_p=5.0), "mu_p = 5.0 is out of range"),
+    (lambda d: d["dem"].update(servo_sample_every=3), "must be a multiple of dem.servo_sample_every (3)"),
+    (lambda d: d["specimens"]["loose"].update(prep_damping=1.0), "specimens.loose.prep_damping = 1.0 is out of range"),
+    (lambda d: d["specimens"]["dense"].pop("prep_damping"), "missing key 'prep_damping'"),
 ])
 def test_bad_campaign_files_are_rejected_with_the_key(tmp_path, edit, message):
     path = _write(tmp_path, edit)

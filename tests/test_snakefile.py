@@ -283,8 +283,8 @@ def test_specimen_stamp_ignores_the_servo_and_output_settings(tmp_path):
     c2 = dataclasses.replace(c, dem=dataclasses.replace(c.dem, gain=2 * c.dem.gain, output_dJe=2 * c.dem.output_dJe))
     assert eng.inputs_hash(eng.run_inputs(c2, PRESET, specimen="loose")) == eng.inputs_hash(spec)
     assert eng.inputs_hash(eng.run_inputs(c2, PRESET, test="H_0-10_1", scripts="a")) != eng.inputs_hash(test)
-    c3 = dataclasses.replace(c, dem=dataclasses.replace(c.dem, prep_damping=0.5 * c.dem.prep_damping))
+    c3 = dataclasses.replace(c, dem=dataclasses.replace(c.dem, prep_nu0=0.5 * c.dem.prep_nu0))
     assert eng.inputs_hash(eng.run_inputs(c3, PRESET, specimen="loose")) != eng.inputs_hash(spec)
-    c4 = dataclasses.replace(c, specimens=dict(c.specimens, loose=dataclasses.replace(c.specimens["loose"], prep_rate=1.0)))
+    c4 = dataclasses.replace(c, specimens=dict(c.specimens, loose=dataclasses.replace(c.specimens["loose"], prep_rate=2.0 * c.specimens["loose"].prep_rate)))
     assert eng.inputs_hash(eng.run_inputs(c4, PRESET, specimen="loose")) != eng.inputs_hash(spec)
     assert set(eng.SPECIMEN_SCRIPTS) <= {p.name for p in eng.SCRIPTS_DIR.glob("*.py")}

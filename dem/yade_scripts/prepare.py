@@ -16,7 +16,8 @@ Protocol (Appendix A.1; tuning recorded in the metadata):
   III. friction mu_p (0.35) on every contact, isotropic compression at dem.prep_strain_rate
        to the specimen's I1, wait again until unbalanced < tol, then velGrad = 0 and a last
        wait at rest, so that the saved state has no affine velocity field (YADE_NOTES).
-Cundall damping dem.prep_damping during preparation only (quasi-static device).
+Cundall damping specimen.prep_damping during preparation only (quasi-static device; the
+more damped, the looser).
 """
 import math
 import os
@@ -83,7 +84,7 @@ def hold(goal_I1, rate):
     """Engines holding I1 = goal_I1 [Pa] with rates up to `rate` [1/s]."""
     HOLD["goal"], HOLD["rate"] = goal_I1, rate
     FLAGS["done"] = False
-    common.build_engines(DEM["prep_damping"], [PyRunner(command="iso_servo()", iterPeriod=1)])
+    common.build_engines(SPECIMEN["prep_damping"], [PyRunner(command="iso_servo()", iterPeriod=1)])
 
 
 HOLD = {}
@@ -108,7 +109,7 @@ if placed != n:
 sp.toSimulation(material=mat)
 common.set_rotations(DEM["rotations"])
 SPEC_CONST = measure.Specimen(MICRO["rho_p"], d, O.cell.trsf)
-common.build_engines(DEM["prep_damping"], [])
+common.build_engines(SPECIMEN["prep_damping"], [])
 dt = common.set_time_step(DEM)
 steps = {}
 
@@ -131,7 +132,7 @@ e_II = O.cell.volume / SPEC_CONST.v_solid - 1.0
 # ---- stage III: mu_p on every contact, compression at the low rate (A.1: 1e-2/s) to the
 # specimen's I1, then held there until static
 common.set_friction(MICRO["mu_p"])
-common.build_engines(DEM["prep_damping"], [])
+common.build_engines(SPECIMEN["prep_damping"], [])
 rate = DEM["prep_strain_rate"]
 O.cell.velGrad = Matrix3(-rate, 0, 0, 0, -rate, 0, 0, 0, -rate)
 steps["III"] = run_until("III", lambda: measure.stresses()[2].trace() >= SPECIMEN["I1"], 500,
@@ -140,7 +141,7 @@ hold(SPECIMEN["I1"], DEM["prep_strain_rate"])
 steps["IIIb"] = run_until("IIIb", lambda: FLAGS["done"], 2000, 20_000_000)
 
 # ---- at rest: no affine field left, unbalanced force below the tolerance again
-common.build_engines(DEM["prep_damping"], [])
+common.build_engines(SPECIMEN["prep_damping"], [])
 O.cell.velGrad = Matrix3.Zero
 steps["rest"] = run_until("rest", lambda: utils.unbalancedForce() < DEM["unbalanced_tol"],
                           1000, 5_000_000)
@@ -174,9 +175,9 @@ meta = {
                         "kinetic theory's E = kn/d; ERRATA A4: ks = kt_kn*kn"},
     "protocol": dict({k: DEM[k] for k in ("prep_nu0", "prep_fast_rate", "prep_nu_switch",
                                            "prep_I1", "prep_strain_rate",
-                                           "prep_damping", "unbalanced_tol", "rotations",
+                                           "unbalanced_tol", "rotations",
                                            "dt_fraction", "kt_kn")},
-                     prep_rate=SPECIMEN["prep_rate"]),
+                     prep_rate=SPECIMEN["prep_rate"], prep_damping=SPECIMEN["prep_damping"]),
     "prep_friction": SPECIMEN["prep_friction"], "mu_p": MICRO["mu_p"],
     "yade_version": common.yade_version(), "script_version": common.SCRIPT_VERSION,
 }

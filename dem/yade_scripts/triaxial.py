@@ -12,7 +12,9 @@ SPEC (written by pipeline/dem_run.py):
        the checkpoint state and the rows written so far; raw.csv appears only at the end).
 
 Servo (Appendix A.2), a PyRunner every step, on the TOTAL stress (contact + kinetic),
-compression positive (measure.py), principal axes x major, y intermediate, z minor:
+compression positive (measure.py), principal axes x major, y intermediate, z minor. The stress
+is measured every dem.servo_sample_every steps and held in between (getStress costs about 30%
+of a step at 5000 spheres; a stress wave needs about 100 steps to cross the cell):
   eps_dot_y <- eps_dot_y + g (sig_y_req - sig_y),  eps_dot_z <- eps_dot_z + g (sig_z_req - sig_z)
   sig_y_req = b sig_x + (1-b)/(2-b) [I1 - sig_x (1+b)],  sig_z_req = [I1 - sig_x (1+b)]/(2-b)
   eps_dot_x = (eps_dot_y + eps_dot_z)/2 + sqrt(3)/2 sqrt(2 Je_dot^2 - (eps_dot_y - eps_dot_z)^2)
@@ -74,7 +76,9 @@ def servo_step():
     """PyRunner, every step: update velGrad; write a row when due; stop when the test ends."""
     t = O.time - S["t0"]
     jdot = je_dot_program(t)
-    sig = measure.principal_total_stress()
+    if (O.iter - S["step0"]) % DEM["servo_sample_every"] == 0:
+        S["sig"] = measure.principal_total_stress()
+    sig = S["sig"]
     if PROG["control"] == "drained":
         rates, (S["ey"], S["ez"]) = servo.drained_rates(sig, S["ey"], S["ez"], jdot, S["b"],
                                                          PROG["I1"], DEM["gain"], DEM["gain_p"])
@@ -196,7 +200,7 @@ def fresh_start():
         # a cooling test starts from its heating test's servo rates and strain reference
         "ey": prev["ey"] if prev else 0.0, "ez": prev["ez"] if prev else 0.0,
         "f0": prev["f0"] if prev else [O.cell.trsf[i, j] for i in range(3) for j in range(3)],
-        "Je_int": 0.0, "last_Je": 0.0, "last_t": 0.0, "rows": 0, "hist": [], "done": False,
+        "sig": None, "Je_int": 0.0, "last_Je": 0.0, "last_t": 0.0, "rows": 0, "hist": [], "done": False,
         "stop_reason": "program_end", "wall_before": 0.0, "checkpoints": 0,
         "source": prev["test"] if prev else None,
     }
@@ -248,7 +252,8 @@ def main():
         "test": SPEC["test"], "preset": SPEC["preset"], "kind": SPEC["kind"],
         "n_particles": len(O.bodies), "seed": SPEC.get("seed"), "specimen": SPEC.get("specimen"),
         "source_test": S["source"], "program": PROG, "b": S["b"],
-        "dt": O.dt, "gain": DEM["gain"], "steps": O.iter - S["step0"], "rows": S["rows"],
+        "dt": O.dt, "gain": DEM["gain"], "gain_p": DEM["gain_p"],
+        "servo_sample_every": DEM["servo_sample_every"], "steps": O.iter - S["step0"], "rows": S["rows"],
         "wall_time": S["wall_before"], "checkpoints": S["checkpoints"], "resumed": resumed,
         "stop_reason": S["stop_reason"], "steady": S.get("steady"),
         "steady_criterion": SPEC["steady"] if PROG.get("stop_when_steady") else None,
