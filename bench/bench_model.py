@@ -20,19 +20,26 @@ def main() -> int:
     from constitutive.params import Params
 
     camp, params = load_campaign(), Params()
+    t0 = time.perf_counter()
     run_test(camp.test("H_0-10_1"), params)  # compile / load the kernels once
+    print(f"first run (kernel load or compile included): {time.perf_counter() - t0:.2f} s")
     exe = Path(sys.executable).parent / "phasebench"
-    print(f"{'test':14s} {'steps':>6s} {'driver [s]':>11s} {'process [s]':>12s}")
+    print(f"{'test':14s} {'steps':>6s} {'evals':>6s} {'fb':>4s} {'driver [s]':>11s} {'process [s]':>12s}")
     with tempfile.TemporaryDirectory() as tmp:
         for name in TABLE4:
             t0 = time.perf_counter()
-            res = run_test(camp.test(name), params)
+            try:
+                res = run_test(camp.test(name), params)
+            except RuntimeError as exc:  # a failed run is a figure too: name it, go on
+                print(f"{name:14s} failed after {time.perf_counter() - t0:.2f} s: {exc}", flush=True)
+                continue
             t_drv = time.perf_counter() - t0
             t0 = time.perf_counter()
             subprocess.run([str(exe), "model", "run", name, "--out", f"{tmp}/{name}.csv"], check=True,
                            capture_output=True)
             t_proc = time.perf_counter() - t0
-            print(f"{name:14s} {res.stats['steps']:6d} {t_drv:11.2f} {t_proc:12.2f}", flush=True)
+            print(f"{name:14s} {res.stats['steps']:6d} {res.stats['evaluations']:6d} {res.stats['fallbacks']:4d}"
+                  f" {t_drv:11.2f} {t_proc:12.2f}", flush=True)
     return 0
 
 

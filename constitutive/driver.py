@@ -29,7 +29,7 @@ import numpy as np
 from constitutive import model as mdl
 from constitutive import plasticity as pl
 from constitutive.params import Params
-from constitutive.tensors import SQRT3
+from constitutive.tensors import SQRT2_3, SQRT3, TWO_PI_3
 
 DEG = math.pi / 180.0
 
@@ -287,71 +287,222 @@ class Result:
 # --- the step solver ------------------------------------------------------------------------
 
 
+def _dev_direction(b: float) -> np.ndarray:
+    """Principal deviatoric unit direction at Lode angle b [rad] (x major, z minor)."""
+    return SQRT2_3 * np.array([math.cos(b), math.cos(b - TWO_PI_3), math.cos(b + TWO_PI_3)])
+
+
+class _Unknowns:
+    """The unknowns z of a step and their map to the principal strain increments x.
+
+    When the phase prescribes J_e-dot (DeviatoricRate), x = (v/3)(1, 1, 1) + dJ d(b) with
+    d(b) the unit deviatoric direction at the strain Lode angle b: DeviatoricRate then holds
+    exactly and z = (v, b); Isochoric fixes v = 0 exactly (z = (b,)). At rest with two
+    EqualStrain constraints, x = (v/3)(1, 1, 1), z = (v,) (or nothing under Isochoric).
+    Otherwise z = x. The constraints left are those z must satisfy (as many as unknowns)."""
+
+    def __init__(self, cons, dJ: float):
+        kinds = [type(c) for c in cons]
+        self.dJ = dJ
+        self.fix_v = Isochoric in kinds
+        self.mode = ("dev" if dJ > 0.0 and DeviatoricRate in kinds else
+                     "iso" if dJ == 0.0 and kinds.count(EqualStrain) == 2 else "free")
+        drop = () if self.mode == "free" else (DeviatoricRate, EqualStrain, Isochoric)
+        self.cons = tuple(c for c in cons if not isinstance(c, drop))
+        n = {"dev": 2, "iso": 1, "free": 3}[self.mode] - (self.fix_v and self.mode != "free")
+        if len(self.cons) != n:
+            raise ValueError(f"{len(cons)} constraints do not fix the strain increment: {cons}")
+        self.n = n
+
+    def x(self, z) -> np.ndarray:
+        if self.mode == "free":
+            return np.asarray(z, dtype=float)
+        v = 0.0 if self.fix_v else z[0]
+        x = np.full(3, v / 3.0)
+        if self.mode == "dev":
+            x += self.dJ * _dev_direction(z[-1])
+        return x
+
+    def z(self, x) -> np.ndarray:
+        """The z whose x is closest to x (inverse of `x` on its range)."""
+        if self.mode == "free":
+            return np.array(x, dtype=float)
+        v = [] if self.fix_v else [float(np.sum(x))]
+        if self.mode == "iso":
+            return np.array(v)
+        d = np.asarray(x) - np.sum(x) / 3.0
+        return np.array(v + [math.atan2(SQRT3 * (d[1] - d[2]), 2.0 * d[0] - d[1] - d[2])])
+
+    def steps(self, z, strain_scale: float) -> np.ndarray:
+        """Finite-difference steps per unknown (strains: relative to the step's strain scale;
+        angles: 1e-7 rad)."""
+        h = np.empty(self.n)
+        for i in range(self.n):
+            angle = self.mode == "dev" and i == self.n - 1
+            h[i] = 1e-7 if angle else 1e-7 * max(abs(z[i]), strain_scale)
+        return h
+
+
 class _Solver:
-    """Newton on the three constraints of a step, with Jacobian reuse and fallbacks."""
+    """Newton with backtracking on the constraints of a step, in the reduced unknowns of
+    `_Unknowns`, with the Jacobian reused between steps (Broyden updates); iterates outside
+    the model's domain (e.g. e <= e_rcp) count as failed trials and are backtracked. Falls
+    back to a bracketed secant (one unknown) or scipy's hybrid method."""
 
     def __init__(self, params: Params, stol: float):
         self.k = mdl.model_consts(params, stol=stol)
-        self.J = None
-        self.J_dt = None
+        self.J = {}  # (mode, fix_v) -> (Jacobian, dt)
         self.n_jac = 0
         self.n_fallback = 0
+        self.n_eval = 0
         self.tol = 1e-9
 
     def _eval(self, st: mdl.State, x, dt, cons, ctx, taus):
-        deps = np.diag(x)
-        out = mdl._step(self.k, st.sig_qs, st.chi, st.r_c, st.eps_pl, st.e, st.T, st.sig, deps, dt, taus)
+        """(kernel output, residuals), or (None, None) outside the model's domain."""
+        self.n_eval += 1
+        try:
+            out = mdl._step(self.k, st.sig_qs, st.chi, st.r_c, st.eps_pl, st.e, st.T, st.sig, np.diag(x), dt, taus)
+        except (ArithmeticError, ValueError, np.linalg.LinAlgError):
+            return None, None
         s = np.diag(out[0] + out[7])
-        r = np.array([c(x, s, ctx) for c in cons])
-        return out, r
+        if not (np.all(np.isfinite(s)) and math.isfinite(out[5])):
+            return None, None
+        return out, np.array([c(x, s, ctx) for c in cons])
 
-    def _fd_jacobian(self, st, x, r0, dt, cons, ctx, taus):
-        h = 1e-7 * max(np.max(np.abs(x)), ctx.strain_scale)
-        J = np.empty((3, 3))
-        for j in range(3):
-            xp = x.copy()
-            xp[j] += h
-            J[:, j] = (self._eval(st, xp, dt, cons, ctx, taus)[1] - r0) / h
+    def _jacobian(self, F, z, r, h):
+        J = np.empty((z.size, z.size))
+        for j in range(z.size):
+            zp = z.copy()
+            zp[j] += h[j]
+            rp = F(zp)[1]
+            if rp is None:
+                zp[j] -= 2.0 * h[j]
+                rp = F(zp)[1]
+                if rp is None:
+                    return None
+                J[:, j] = (rp - r) / -h[j]
+            else:
+                J[:, j] = (rp - r) / h[j]
         self.n_jac += 1
-        self.J, self.J_dt = J, dt
         return J
 
     def solve(self, st: mdl.State, x0, dt, cons, ctx):
         """(x, kernel output, iterations, residual, fallback) or None if unsolved."""
-        out, r = self._eval(st, x0, dt, cons, ctx, pl._NO_TAUS)
-        taus = out[8]
-        x = x0.copy()
+        u = _Unknowns(cons, ctx.dJ)
+        z = u.z(x0)
+        x0 = u.x(z)
+        out, r = self._eval(st, x0, dt, u.cons, ctx, pl._NO_TAUS)
+        if out is None:
+            return None
+        taus = out[8]  # the first evaluation's substeps, reused: a smooth residual
+
+        def F(z):
+            return self._eval(st, u.x(z), dt, u.cons, ctx, taus)
+
+        if u.n == 0:
+            return x0, out, 0, 0.0, False
+        h = u.steps(z, ctx.strain_scale)
+        key = (u.mode, u.fix_v)
+        J, J_dt = self.J.get(key, (None, None))
         fresh = False
-        if self.J is None or abs(math.log(dt / self.J_dt)) > math.log(1.5):
-            self._fd_jacobian(st, x, r, dt, cons, ctx, taus)
-            fresh = True
-        J = self.J
-        for it in range(1, 16):
+        if J is None or abs(math.log(dt / J_dt)) > math.log(1.5):
+            J, fresh = self._jacobian(F, z, r, h), True
+            if J is None:
+                return None
+        for it in range(1, 25):
             if np.max(np.abs(r)) <= self.tol:
-                self.J = J
-                return x, out, it - 1, float(np.max(np.abs(r))), False
-            if it == 6 and not fresh:
-                J = self._fd_jacobian(st, x, r, dt, cons, ctx, taus)
-                fresh = True
+                self.J[key] = (J, dt)
+                return u.x(z), out, it - 1, float(np.max(np.abs(r))), False
             try:
-                dx = np.linalg.solve(J, -r)
+                dz = np.linalg.solve(J, -r)
             except np.linalg.LinAlgError:
-                break
-            out_n, r_n = self._eval(st, x + dx, dt, cons, ctx, taus)
-            J = J + np.outer(r_n - r - J @ dx, dx) / float(dx @ dx)  # Broyden
-            x, out, r = x + dx, out_n, r_n
-        self.J = None
-        return self._fallback(st, x0, dt, cons, ctx, taus)
+                dz = None
+            nr, lam, zn = float(np.linalg.norm(r)), 1.0, None
+            while dz is not None and lam > 1.0 / 64.0:
+                out_n, r_n = F(z + lam * dz)
+                if r_n is not None and np.linalg.norm(r_n) < (1.0 - 1e-4 * lam) * nr:
+                    zn = z + lam * dz
+                    break
+                lam *= 0.5
+            if zn is None:
+                if fresh:
+                    break
+                J, fresh = self._jacobian(F, z, r, h), True
+                if J is None:
+                    break
+                continue
+            sz = zn - z
+            J = J + np.outer(r_n - r - J @ sz, sz) / float(sz @ sz)  # Broyden
+            z, out, r, fresh = zn, out_n, r_n, False
+        self.J.pop(key, None)
+        return self._fallback(F, u, z if np.all(np.isfinite(z)) else u.z(x0))
 
-    def _fallback(self, st, x0, dt, cons, ctx, taus):
-        from scipy.optimize import root  # only when Newton failed
-
+    def _fallback(self, F, u: _Unknowns, z0):
         self.n_fallback += 1
-        sol = root(lambda x: self._eval(st, x, dt, cons, ctx, taus)[1], x0, method="hybr", options={"xtol": 1e-13})
-        out, r = self._eval(st, sol.x, dt, cons, ctx, taus)
-        if np.max(np.abs(r)) <= 10.0 * self.tol:
-            return sol.x, out, int(sol.nfev), float(np.max(np.abs(r))), True
+        if u.n == 1:
+            z = self._bracketed(F, z0[0], u)
+        else:
+            from scipy.optimize import root  # rare: only when Newton failed
+
+            def G(z):
+                r = F(z)[1]
+                return np.full(u.n, 1e6) if r is None else r
+
+            z = root(G, z0, method="hybr", options={"xtol": 1e-13}).x
+        if z is None:
+            return None
+        out, r = F(np.atleast_1d(z))
+        if r is not None and np.max(np.abs(r)) <= 10.0 * self.tol:
+            return u.x(np.atleast_1d(z)), out, 0, float(np.max(np.abs(r))), True
         return None
+
+    def _bracketed(self, F, z0: float, u: _Unknowns):
+        """One unknown: bracket a sign change of the residual around z0 (steps growing by 2
+        from the FD scale) and close it by the Illinois method; robust to the kink of the
+        collisional law at e = e_c. None when no bracket is found."""
+        def r(z):
+            res = F(np.array([z]))[1]
+            return None if res is None else float(res[0])
+
+        r0 = r(z0)
+        if r0 is None:
+            return None
+        step = u.steps(np.array([z0]), max(u.dJ, 1e-9))[0] * 10.0
+        a, ra, b, rb = z0, r0, None, None
+        for _ in range(60):
+            for zt in (z0 + step, z0 - step):
+                rt = r(zt)
+                if rt is not None and rt * r0 <= 0.0:
+                    b, rb = zt, rt
+                    break
+            if b is not None:
+                break
+            step *= 2.0
+        if b is None:
+            return None
+        side = 0
+        for _ in range(200):
+            if abs(rb) <= self.tol:
+                return b
+            if abs(ra) <= self.tol:
+                return a
+            if abs(b - a) <= 1e-15 * max(abs(a), abs(b)):
+                return None
+            zm = b - rb * (b - a) / (rb - ra)
+            rm = r(zm)
+            if rm is None:
+                zm = 0.5 * (a + b)
+                rm = r(zm)
+                if rm is None:
+                    return None
+            if rm * rb < 0.0:
+                a, ra = b, rb
+                side = 0
+            else:
+                ra = 0.5 * ra if side == 1 else ra
+                side = 1
+            b, rb = zm, rm
+        return b
 
 
 # --- the run loop ---------------------------------------------------------------------------
@@ -418,6 +569,7 @@ def run(params: Params, state: mdl.State, program: RateProgram, control: Control
     knots = [k for k, _ in program.knots[1:]]
     span = min([b - a for a, b in zip([0.0] + knots, knots)] or [math.inf])
     dt = min(span * lim.knot_fraction * refine, 1e-4 * refine / max(rate_max, 1e-6))
+    dt_min = 1e-4 * dt  # steps collapsing below this: the path is not integrable here, fail fast
     states, recs = [state], []
     rejected = 0
     scale_strain = 1e-9
@@ -445,6 +597,10 @@ def run(params: Params, state: mdl.State, program: RateProgram, control: Control
             x0 = direction * dJ
         else:
             x0 = np.zeros(3)
+        if dt < dt_min and dt < program.next_knot(t) - t and dt < t_end - t and \
+                not (math.isfinite(Je_end) and r_now > 0.0 and dt * r_now >= Je_end - J_e):
+            raise RuntimeError(f"steps collapsed to dt = {dt:.2g} s at t = {t:g} s (J_e = {J_e:g}, e = {state.e:.5f}, "
+                               f"r_c = {state.r_c:.3g} Pa)")
         sol = solver.solve(state, x0, dt, cons, ctx)
         if sol is None:
             rejected += 1
@@ -485,7 +641,7 @@ def run(params: Params, state: mdl.State, program: RateProgram, control: Control
         "steps": len(recs), "rejected": rejected, "newton_iterations": int(steps.iterations.sum()),
         "max_iterations": int(steps.iterations.max()) if recs else 0,
         "max_residual": float(steps.residual.max()) if recs else 0.0,
-        "jacobians": solver.n_jac, "fallbacks": solver.n_fallback,
+        "jacobians": solver.n_jac, "fallbacks": solver.n_fallback, "evaluations": solver.n_eval,
         "wall_time": time.perf_counter() - wall,
     }
     return Result(table=table(params, states, t0_state), final=state, loading=loading, steps=steps, stats=stats)

@@ -480,7 +480,8 @@ def _implicit_step(k, sig, chi, lnrc, epl, e1, deps):
 
 
 #: substeps beyond which `_update` finishes the path with one backward-Euler step when the
-#: increment is stiff (|D_el : deps| > STIFF_RATIO |sigma|), or in any case after 64 times as many
+#: increment is stiff (|D_el : deps| > STIFF_RATIO |sigma|) or the substeps stall (the rest of
+#: the path would need more than 4 times as many), or in any case after 64 times as many
 MAX_EXPLICIT_SUBSTEPS = 64
 STIFF_RATIO = 10.0
 
@@ -513,16 +514,17 @@ def _update(k, sig, chi, rc, epl, e, deps, taus, s_floor):
     lnrc = math.log(rc)
     tau, dtau, nsub, nacc, ok, rejected, force_implicit = 0.0, 1.0, 0, 0, True, False, False
     while tau < 1.0 - 1e-14:
-        implicit = force_implicit
-        if adaptive and (nacc >= MAX_EXPLICIT_SUBSTEPS or nsub >= 4 * MAX_EXPLICIT_SUBSTEPS):
-            # stiff only when the rest of the path is large against the elastic range
-            implicit = stiff or nacc >= 64 * MAX_EXPLICIT_SUBSTEPS
+        if adaptive:
+            # after MAX_EXPLICIT_SUBSTEPS, backward Euler for the rest when it is stiff (large
+            # against the elastic range), in any case after 64 times as many; `used` holds only
+            # what this call wrote (never read ahead of nacc)
+            many = nacc >= MAX_EXPLICIT_SUBSTEPS or nsub >= 4 * MAX_EXPLICIT_SUBSTEPS
+            stalled = (1.0 - tau) > 4 * MAX_EXPLICIT_SUBSTEPS * dtau  # substeps shrinking onto a singular point
+            implicit = force_implicit or (many and (stiff or stalled or nacc >= 64 * MAX_EXPLICIT_SUBSTEPS))
         elif nacc >= used.size:
             break
-        elif used[nacc] > 1.5:
-            implicit = True
-        if implicit and not adaptive and nacc >= used.size:
-            break
+        else:
+            implicit = force_implicit or used[nacc] > 1.5
         if implicit:  # backward Euler for the rest of the path
             used[nacc] = 2.0
             nacc += 1

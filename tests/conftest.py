@@ -7,26 +7,24 @@ run because they do not terminate in reasonable time. Nothing else is marked.
 """
 import pytest
 
-_DRIVER = ("the element-test driver still fails on some paths: a ZeroDivisionError in the "
-           "collisional kernel near T = 0 with e <= e_c, and Newton iterates that reach e <= e_rcp "
-           "where g~0 (correlation length, Appendix B) is undefined; issue 2")
+_DRIVER = ("the element-test driver fails on H_0-100_2 (and the cooling tests from it): at J_e = 0.945 the "
+           "liquefied quasi-static part (r_c ~ 0.3 Pa) re-hardens to r_c ~ 2.3 kPa within a step, then no step "
+           "above 1e-10 s is solvable (RuntimeError 'steps collapsed'); issue 2")
 XFAIL = {
-    "tests/test_driver.py": _DRIVER,
-    "tests/test_model.py": "T relaxation and small-T0 checks off by 2e-5 to 5% after the backward-Euler "
-                           "change in T; issue 2",
-    "tests/test_paper_model_claims.py": "the paper-claim and convergence tests were written but depend on "
-                                        "the driver above (and r_c in H_0-10_1 falls 28%, not 'marginally'); issue 2",
+    "tests/test_model.py::test_small_initial_temperature_does_not_change_the_response": "small-T0 check off "
+        "by 2e-5 to 5% after the backward-Euler change in T; issue 2",
+    "tests/test_paper_model_claims.py": _DRIVER,
+    "tests/test_driver.py::test_component_control_triaxial": "sig_x reaches 58.7 kPa at eps_x = 0.005, the test "
+        "asks > 60 kPa; not yet traced (the test never ran unmarked before); issue 2",
+    "tests/test_driver.py::test_cooling_starts_from_the_heating_end_and_ends_at_rest": "T decays to 1.2e-5 m^2/s^2 "
+        "(7.6e-4 of the heating's 1.6e-2) in the 2 ms rest, the test asks 1e-6; at rest L = d and, for e > e_c, "
+        "Gamma ~ T^(3/2) decays T only algebraically: the test's bound is not yet justified; issue 2",
     "tests/test_figures.py": "the fixture runs the model on every campaign test: blocked by the driver; issue 6",
     "tests/test_calibrate.py::test_identifiability_fast_variant_on_the_real_model": _DRIVER,
-    "tests/test_plasticity.py::test_surface_is_closed_in_the_meridian_plane": "the closed-surface scan fails at "
-                                                                             "30 and 60 deg; issue 2",
     "tests/test_plasticity.py::test_substep_error_control_converges": "substep cap forces the first-order "
                                                                       "implicit step at tight tolerance; issue 2",
 }
-SKIP = {
-    "tests/test_plasticity.py::test_plastic_step_ends_on_the_yield_surface": "the substep loop of "
-        "plasticity.update does not terminate on some random increments near the cap apex; issue 2",
-}
+SKIP = {}
 
 
 def pytest_collection_modifyitems(config, items):

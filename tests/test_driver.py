@@ -3,6 +3,7 @@
 component-controlled test, and the table schema."""
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -101,3 +102,18 @@ def test_bad_loading_is_rejected():
         dr.Heating(0.727, -1.0, 0.0, "drained", 10.0, 1e6, 1.0)
     with pytest.raises(ValueError):
         dr.Heating(0.727, 150e3, 75.0, "drained", 10.0, 1e6, 1.0)
+
+
+def test_a_heating_test_is_deterministic_across_fresh_processes(tmp_path):
+    """The same run in two fresh processes writes the same table, bit for bit (an
+    uninitialised substep buffer in plasticity._update once made runs differ)."""
+    import subprocess
+    import sys
+
+    outs = []
+    for i in range(2):
+        out = tmp_path / f"run{i}.csv"
+        subprocess.run([sys.executable, "-m", "pipeline.cli", "model", "run", "H_0-10_1", "--out", str(out)],
+                       check=True, capture_output=True, cwd=Path(__file__).resolve().parent.parent)
+        outs.append(out.read_bytes())
+    assert outs[0] == outs[1]
