@@ -16,25 +16,11 @@ import sys
 import time
 import tomllib
 
-import numpy as np
 
-from constitutive.params import Params, QuasiStatic
+from constitutive.params import Params
 from pipeline import calibrate as cal
 from pipeline.campaign import load_campaign
 from pipeline.tables import ROOT, atomic_write, provenance
-
-
-def perturbed(data: dict, seed: int) -> dict:
-    """Start values 20-50% off Table 3 (random sign, seeded), inside the spec's bounds."""
-    rng = np.random.default_rng(seed)
-    for n, v in dataclasses.asdict(QuasiStatic()).items():
-        lo, hi = data["bounds"][n]
-        for _ in range(100):
-            x = v * (1 + rng.choice([-1, 1]) * rng.uniform(0.2, 0.5))
-            if lo < x < hi:
-                break
-        data["start"][n] = float(x)
-    return data
 
 
 def main(argv=None) -> int:
@@ -46,7 +32,7 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=str(ROOT / "data" / "calibration" / "synthetic_report.md"))
     args = ap.parse_args(argv)
     with open(cal.DEFAULT_SPEC, "rb") as fh:
-        data = perturbed(tomllib.load(fh), args.seed)
+        data = cal.perturbed_start(tomllib.load(fh), args.seed)
     spec = cal.spec_from_dict(data)
     campaign = load_campaign(args.campaign)
     truth = Params(micro=campaign.micro)

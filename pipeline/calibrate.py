@@ -41,7 +41,7 @@ from constitutive.params import Collisional, Micro, Params, ParamsError, QuasiSt
 from pipeline.campaign import Heating, load_campaign
 from pipeline.compare import CURVES, curve_on_grid, curve_range, je_grid, nrmse
 from pipeline.errors import UserError
-from pipeline.tables import ROOT, atomic_write, code_version, provenance, read_table
+from pipeline.tables import ROOT, atomic_write, provenance, read_table
 
 QS_NAMES = tuple(f.name for f in fields(QuasiStatic))
 #: compression and extension calibration tests (Section 4): they give e_cc and e_ce
@@ -218,6 +218,23 @@ def load_spec(path: str | os.PathLike = DEFAULT_SPEC) -> Spec:
 
 # ---------------------------------------------------------------------------------------------
 # The reference data (DEM tables, or model tables standing in for them)
+
+def perturbed_start(data: dict, seed: int, lo_frac: float = 0.2, hi_frac: float = 0.5) -> dict:
+    """The spec `data` (as read from TOML) with its start values lo_frac-hi_frac off Table 3,
+    random sign (seeded), kept strictly inside the spec's bounds: the identifiability check
+    of issue 5 (synthetic data made with Table 3, fitted from these starts)."""
+    rng = np.random.default_rng(seed)
+    for n, v in dataclasses.asdict(QuasiStatic()).items():
+        lo, hi = data["bounds"][n]
+        for _ in range(100):
+            x = v * (1 + rng.choice([-1, 1]) * rng.uniform(lo_frac, hi_frac))
+            if lo < x < hi:
+                break
+        else:
+            raise ValueError(f"no start value {lo_frac:.0%}-{hi_frac:.0%} off {n} = {v:g} inside its bounds ({lo:g}, {hi:g})")
+        data["start"][n] = float(x)
+    return data
+
 
 @dataclass(frozen=True)
 class Reference:

@@ -50,20 +50,6 @@ def repo_spec(**settings) -> dict:
     return data
 
 
-def perturbed_start(data: dict, seed: int) -> dict:
-    """Start values 20-50% off Table 3, random sign (seeded), kept inside the bounds."""
-    rng = np.random.default_rng(seed)
-    true = dataclasses.asdict(QuasiStatic())
-    for n, v in true.items():
-        lo, hi = data["bounds"][n]
-        for _ in range(100):
-            x = v * (1 + rng.choice([-1, 1]) * rng.uniform(0.2, 0.5))
-            if lo < x < hi:
-                break
-        data["start"][n] = float(x)
-    return data
-
-
 def test_standard_errors_are_the_gauss_newton_formula_and_inf_for_dependent_columns():
     rng = np.random.default_rng(0)
     J = rng.normal(size=(30, 3))
@@ -101,7 +87,7 @@ def test_critical_void_ratio_adds_the_pressure_term_of_eq22():
 
 
 def test_staged_toy_recovers_identifiable_parameters_and_names_flat_ones():
-    data = perturbed_start(repo_spec(n_points=30), seed=3)
+    data = cal.perturbed_start(repo_spec(n_points=30), seed=3)
     spec = cal.spec_from_dict(data)
     ref = toy_reference()
     res = cal.calibrate(ref, spec, CAMPAIGN.micro, jobs=1, simulate=toy_model, progress=False)
@@ -258,3 +244,16 @@ def test_a_run_beyond_run_timeout_counts_as_failed_with_the_penalty():
         r = prob.residuals([np.array([35.0])])[0]
         assert pool.failures == 1
     assert prob.curve_nrmse(r) == pytest.approx([cal.PENALTY])  # every point counts 100% of the range
+
+
+def test_perturbed_start_is_20_to_50_percent_off_inside_the_bounds():
+    data = cal.perturbed_start(repo_spec(), seed=3)
+    for n, v in dataclasses.asdict(QuasiStatic()).items():
+        lo, hi = data["bounds"][n]
+        off = abs(data["start"][n] / v - 1)
+        assert 0.2 <= off <= 0.5 and lo < data["start"][n] < hi, (n, data["start"][n], v)
+    assert cal.perturbed_start(repo_spec(), seed=3) == data
+    tight = repo_spec()
+    tight["bounds"]["E"] = [0.99 * QuasiStatic().E, 1.01 * QuasiStatic().E]
+    with pytest.raises(ValueError, match="no start value 20%-50% off E"):
+        cal.perturbed_start(tight, seed=3)
