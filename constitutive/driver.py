@@ -365,7 +365,7 @@ class _Solver:
         except (ArithmeticError, ValueError, np.linalg.LinAlgError):
             return None, None
         s = np.diag(out[0] + out[7])
-        if not (np.all(np.isfinite(s)) and math.isfinite(out[5])):
+        if not (out[9] and np.all(np.isfinite(s)) and math.isfinite(out[5])):  # qs_ok: back on f = 0
             return None, None
         return out, np.array([c(x, s, ctx) for c in cons])
 
@@ -394,7 +394,8 @@ class _Solver:
         out, r = self._eval(st, x0, dt, u.cons, ctx, pl._NO_TAUS)
         if out is None:
             return None
-        taus = out[8]  # the first evaluation's substeps, reused: a smooth residual
+        # the first evaluation's substeps, reused: a smooth residual (not those of a zero increment)
+        taus = out[8] if np.any(x0) else pl._NO_TAUS
 
         def F(z):
             return self._eval(st, u.x(z), dt, u.cons, ctx, taus)
@@ -547,7 +548,7 @@ def _J(eps) -> float:
 
 def run(params: Params, state: mdl.State, program: RateProgram, control: Control, *, Je_end: float = math.inf,
         t_end: float = math.inf, refine: float = 1.0, stol: float = 1e-4, lode_deg: float = 0.0, loading=None,
-        max_steps: int = 200000, trace=None) -> Result:
+        max_steps: int = 20000, trace=None) -> Result:
     """Integrate from `state` (its t is the program's t = 0) until J_e >= Je_end or
     t >= t_end. refine scales every step limit; stol is the quasi-static substeps' local
     error (scaled by refine too). lode_deg is the target used to start the first step's
@@ -563,7 +564,7 @@ def run(params: Params, state: mdl.State, program: RateProgram, control: Control
     # first guess: deviatoric along the target Lode angle (x major)
     direction = np.array([math.cos(alpha_t), math.cos(alpha_t - 2 * math.pi / 3), math.cos(alpha_t + 2 * math.pi / 3)])
     direction *= math.sqrt(2.0 / 3.0)
-    x_prev, dJ_prev = None, 0.0
+    x_prev, dJ_prev, v_rate = None, 0.0, 0.0
     rate_max = max(r for _, r in program.knots)
     T_floor = (1e-3 * params.micro.d * max(rate_max, 1e-3)) ** 2
     knots = [k for k, _ in program.knots[1:]]
@@ -595,8 +596,8 @@ def run(params: Params, state: mdl.State, program: RateProgram, control: Control
             x0 = x_prev * (dJ / dJ_prev)
         elif dJ > 0.0:
             x0 = direction * dJ
-        else:
-            x0 = np.zeros(3)
+        else:  # at rest: the last step's volumetric rate
+            x0 = np.full(3, v_rate * dt / 3.0)
         if dt < dt_min and dt < program.next_knot(t) - t and dt < t_end - t and \
                 not (math.isfinite(Je_end) and r_now > 0.0 and dt * r_now >= Je_end - J_e):
             raise RuntimeError(f"steps collapsed to dt = {dt:.2g} s at t = {t:g} s (J_e = {J_e:g}, e = {state.e:.5f}, "
@@ -632,6 +633,7 @@ def run(params: Params, state: mdl.State, program: RateProgram, control: Control
         if trace is not None:  # (t, dt, J_e, e, r_c, T, ratio, iterations, limiting change, substeps)
             trace.append((t, dt, J_e, new.e, new.r_c, new.T, ratio, its, int(np.argmax(ratios)), out[8].size))
         state = new
+        v_rate = float(np.sum(x)) / dt
         if dJ > 0.0:
             x_prev, dJ_prev = x, dJ
         dt *= min(2.0, max(0.3, 0.9 / max(ratio, 1e-12)))

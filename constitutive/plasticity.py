@@ -33,12 +33,17 @@ from constitutive.params import Params
 
 
 
+#: the modules whose functions are compiled (directly or through jit_kernels)
+KERNEL_SOURCES = ("critical_state.py", "kinetic.py", "collisional.py", "plasticity.py", "model.py")
+
+
 def _drop_stale_numba_cache() -> None:
     """numba's on-disk cache of a kernel is keyed to its own file only: a kernel calling a
     kernel of another file keeps the old machine code when only the callee's file changes.
-    Drop every cached kernel of this package when any of its sources changed."""
+    Drop every cached kernel of this package when any of the sources kernels are compiled from
+    changed (KERNEL_SOURCES; the driver, parameters and tensors are plain Python)."""
     here = Path(__file__).resolve().parent
-    digest = hashlib.sha256(b"".join(p.read_bytes() for p in sorted(here.glob("*.py")))).hexdigest()
+    digest = hashlib.sha256(b"".join((here / n).read_bytes() for n in KERNEL_SOURCES)).hexdigest()
     cache = here / "__pycache__"
     stamp = cache / "numba_sources.sha256"
     try:
@@ -66,6 +71,12 @@ ETA_FACTOR = 3.0 * SQRT3_2  # eta = 3 sqrt(3/2) J_s / I1 (Eq. 24, ERRATA B10)
 #: and is the reading that reproduces the paper's figures (loose compacts from the start,
 #: dense dilates, Fig. 8B); see tests/test_paper_model_claims.py.
 B8_SIGN = -1.0
+
+#: angle [rad] between the yield-surface normal and the isotropic axis within which the unit
+#: deviatoric flow direction of Eq. 20 is regularised (see `_flow`)
+VERTEX_ANGLE = 0.2
+#: |d| (Eq. 29, dimensionless) below which the direction d/|d| of Eq. 28 is regularised (see `_flow`)
+TIP_WIDTH = 0.01
 
 _M_cs = njit(cache=True)(cs.M_cs)  # Eq. 36, critical_state's code compiled
 _Psi = njit(cache=True)(cs.Psi)  # Eq. 22, critical_state's code compiled
@@ -97,10 +108,13 @@ class QSConsts(NamedTuple):
     ftol: float  # |f| accepted on the yield surface [-]
     stol: float  # local relative error per substep [-]
     b8_sign: float  # sign of delta_2 Phi in Eq. 21 (ERRATA B8)
+    vertex: float  # regularisation angle of Eq. 20's deviatoric direction [rad] (VERTEX_ANGLE)
+    tip: float  # regularisation of Eq. 28's direction d/|d| (TIP_WIDTH)
 
 
 @functools.lru_cache(maxsize=64)
-def qs_consts(params: Params, ftol: float = 1e-10, stol: float = 1e-5, b8_sign: float = B8_SIGN) -> QSConsts:
+def qs_consts(params: Params, ftol: float = 1e-10, stol: float = 1e-5, b8_sign: float = B8_SIGN,
+              vertex: float = VERTEX_ANGLE, tip: float = TIP_WIDTH) -> QSConsts:
     """Kernel constants of `params` (cached). ftol: yield-surface tolerance on f (f is
     dimensionless, O(1)); stol: relative local error per substep of the stress update;
     b8_sign: the reading of ERRATA B8 (the other one only to show it fails)."""
@@ -117,7 +131,7 @@ def qs_consts(params: Params, ftol: float = 1e-10, stol: float = 1e-5, b8_sign: 
         th_0=cs.theta_hat(0.0, 0.0, qs.theta_cc, qs.theta_ce, qs.theta_psi),
         th_60=cs.theta_hat(0.0, a60, qs.theta_cc, qs.theta_ce, qs.theta_psi),
         xi_0=cs.xi_hat(0.0, qs.theta_cc, qs.theta_ce), xi_60=cs.xi_hat(a60, qs.theta_cc, qs.theta_ce),
-        a=cs.a(mic.mu_p), E_p=mic.E_p, ftol=ftol, stol=stol, b8_sign=b8_sign,
+        a=cs.a(mic.mu_p), E_p=mic.E_p, ftol=ftol, stol=stol, b8_sign=b8_sign, vertex=vertex, tip=tip,
     )
 
 
@@ -255,6 +269,15 @@ def _gradients(k, sig, chi, rc):
 
 
 @njit(cache=True)
+def _unit_scale(x, w):
+    """c with c a ~ a/|a| for a vector a of norm x: exactly 1/x for x >= w, (2 - x/w)/w below
+    (c x = smoothstep, C1 at w, linear at 0): the unit direction regularised over |a| < w."""
+    if x >= w:
+        return 1.0 / x
+    return (2.0 - x / w) / w
+
+
+@njit(cache=True)
 def _state_fns(k, sig, e):
     """(cos 3 alpha, Psi, Phi) of sigma_qs and e: Psi Eq. 22 with e_c(alpha) Eq. 12,
     Phi = eta - M_cs(alpha) Eq. 24, M_cs Eq. 36; alpha the Lode angle of sigma_qs."""
@@ -279,7 +302,11 @@ def _flow(k, sig, chi, rc, e):
     Fd = k.delta_1 * psi + k.b8_sign * k.delta_2 * phi
     md = _dev(m)
     nm = _norm(md)
-    sc = SQRT3_2 / nm if nm > 1e-12 * _norm(m) else 0.0  # isotropic gradient: no deviatoric direction yet
+    # Eq. 20's unit deviatoric direction is undefined where dev m = 0 (the point of the surface whose
+    # normal is isotropic, which isotropic compaction drives the stress to: a vertex of the flow
+    # rule); regularised for normals within k.vertex of the isotropic axis (exact beyond), the
+    # limit being the purely volumetric n = (F_d/3) I (the flow at the isotropic initial state)
+    sc = SQRT3_2 * _unit_scale(nm, k.vertex * _norm(m))
     n = _iso(_lin(sc, md, 0.0, md), Fd / 3.0)
     n_norm = _norm(n)  # Eq. 26 per unit Lambda: sqrt(eps_p-dot : eps_p-dot) (ERRATA B9)
     # Eqs. 27-30: kinematic hardening towards chi_hat
@@ -288,7 +315,11 @@ def _flow(k, sig, chi, rc, e):
     d = _dev(_lin(SQRT3 / r, sig, -SQRT3, chi))  # Eq. 29: sqrt(3) dev(s*)/r
     nd = _norm(d)
     th = _lode_lin(k.th_0, k.th_60, c3) - k.theta_psi * psi  # Eq. 30
-    chi_hat = _iso(_lin(math.sin(th) / nd if nd > 0.0 else 0.0, d, 0.0, d), math.cos(th) / SQRT3)  # Eq. 28
+    # Eq. 28; d/|d| is undefined at the tip of the cap (s* = 0, sigma along chi, where isotropic
+    # compaction drives the stress), and flips across it: regularised over |d| < k.tip (exact
+    # beyond, so that r_c-dot = 0 at critical state still), the limit being the average of the
+    # two sides, chi_hat = cos(theta_hat) I/sqrt(3)
+    chi_hat = _iso(_lin(math.sin(th) * _unit_scale(nd, k.tip), d, 0.0, d), math.cos(th) / SQRT3)
     h_chi = _lin(cp * n_norm, chi_hat, -cp * n_norm * _ddot(chi, chi_hat), chi)  # Eqs. 25-26
     # Eqs. 31-33 (ERRATA B7: sqrt(3) on the pseudo-volumetric term; B9: ':' contractions)
     nc = _ddot(n, chi)
@@ -321,9 +352,11 @@ def _return_to_surface(k, sig, chi, lnrc, epl, e):
     """Consistent correction of the drift off f = 0 (Sloan et al. 2001): move along D:n
     and the hardening rates by dLambda = f/(m:D:n + H); normal correction if that fails."""
     for _ in range(20):
-        f, m, n, h_chi, h_lnrc, H = _flow(k, sig, chi, math.exp(lnrc), e)
-        if abs(f) <= k.ftol:
+        if abs(_yield(k, sig, chi, math.exp(lnrc))) <= k.ftol:  # on f = 0 and on the closed surface
             return sig, chi, lnrc, epl, True
+        f, m, n, h_chi, h_lnrc, H = _flow(k, sig, chi, math.exp(lnrc), e)
+        if not math.isfinite(f):
+            break
         Dn = _el(k, n)
         dl = f / (_ddot(m, Dn) + H)
         s1 = _lin(1.0, sig, -dl, Dn)
@@ -409,7 +442,9 @@ def _be_residual(k, y, sig_tr, chi_n, lnrc_n, e1, scale, dscale):
     advanced by dLambda times their rates, all at the end state, and f = 0 there."""
     R = np.empty(14)
     lnrc = y[12]
-    if not abs(lnrc) < 700.0:
+    if not (abs(lnrc) < 700.0 and y[13] >= 0.0):  # dLambda >= 0 (Kuhn-Tucker): near the apex of a
+        # collapsed cap the normal reverses, and a root with dLambda < 0 (a plastic flow against
+        # deps that hardens r_c) also satisfies the other 13 equations
         R[:] = np.inf
         return R
     rc = math.exp(lnrc)
@@ -484,6 +519,10 @@ def _implicit_step(k, sig, chi, lnrc, epl, e1, deps):
 #: the path would need more than 4 times as many), or in any case after 64 times as many
 MAX_EXPLICIT_SUBSTEPS = 64
 STIFF_RATIO = 10.0
+#: |D_el : deps| > COLLAPSED_RATIO |sigma|: a collapsed cap (the path spans more than this many
+#: elastic ranges), backward Euler for the whole plastic part at once (explicit substeps would
+#: need ~COLLAPSED_RATIO of them and, reused with a perturbed deps, are not a smooth function of it)
+COLLAPSED_RATIO = 1e3
 
 
 @njit(cache=True)
@@ -512,7 +551,8 @@ def _update(k, sig, chi, rc, epl, e, deps, taus, s_floor):
     used = np.empty(64 * MAX_EXPLICIT_SUBSTEPS + 1) if adaptive else taus.copy()
     stiff = _norm(_el(k, deps)) > STIFF_RATIO * _norm(sig)
     lnrc = math.log(rc)
-    tau, dtau, nsub, nacc, ok, rejected, force_implicit = 0.0, 1.0, 0, 0, True, False, False
+    tau, dtau, nsub, nacc, ok, rejected = 0.0, 1.0, 0, 0, True, False
+    force_implicit = adaptive and _norm(_el(k, deps)) > COLLAPSED_RATIO * _norm(sig)
     while tau < 1.0 - 1e-14:
         if adaptive:
             # after MAX_EXPLICIT_SUBSTEPS, backward Euler for the rest when it is stiff (large

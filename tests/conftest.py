@@ -13,7 +13,21 @@ _DRIVER = ("the element-test driver fails on H_0-100_2 (and the cooling tests fr
 XFAIL = {
     "tests/test_model.py::test_small_initial_temperature_does_not_change_the_response": "small-T0 check off "
         "by 2e-5 to 5% after the backward-Euler change in T; issue 2",
-    "tests/test_paper_model_claims.py": _DRIVER,
+    "tests/test_paper_model_claims.py::test_slow_test_stays_quasi_static": "H_0-10_1: r_c falls 25.5% (peak "
+        "163.7 kPa -> 122.0 kPa at J_e = 1), the test asks < 10% ('marginal'); it tracks the quasi-static share "
+        "of I1 (0.73 at the end; ERRATA C: about a quarter collisional at 10/s), which passes (> 0.5); issue 2",
+    "tests/test_paper_model_claims.py::test_low_pressure_behaves_like_the_fast_test": "H_0-10_10 (15 kPa): at "
+        "J_e = 1 the quasi-static share of I1 is 13.9% and r_c 15.7% of its peak, both still falling; the inertial "
+        "number there is 0.0072, just below ERRATA C's fluidisation onset ~0.008: liquefaction needs more than "
+        "J_e = 1 (Je_end is campaign data) or a slightly different e_cc; issue 2",
+    "tests/test_paper_model_claims.py::test_constant_volume_peak_before_collapse_and_rate_independence_before_it":
+        "constant volume: r_c peaks (86.98 kPa, +0.43% over its start) at J_e = 1.13e-4, the J_s peak (5.25 kPa) "
+        "follows at J_e = 1.28e-4 with r_c 0.01% below its peak: the two peaks nearly coincide instead of r_c "
+        "still growing at the J_s peak; the collapse and the rate independence before it hold; issue 2",
+    "tests/test_paper_model_claims.py::test_cooling_ends_at_rest_and_faster_arrest_smaller_stress_ratio": "both "
+        "arrests end at rest, but the faster one (C_100-0_7, 1e6 s^-2) ends with eta = 0.174, the slower "
+        "(C_100-0_8, 1e4 s^-2) with 0.169 (Fig. 19 says smaller for the faster); the slow arrest shears on to "
+        "J_e = 1.5 (vs 1.005) and compacts more (e 0.659 vs 0.670); not yet traced; issue 2",
     "tests/test_driver.py::test_component_control_triaxial": "sig_x reaches 58.7 kPa at eps_x = 0.005, the test "
         "asks > 60 kPa; not yet traced (the test never ran unmarked before); issue 2",
     "tests/test_driver.py::test_cooling_starts_from_the_heating_end_and_ends_at_rest": "T decays to 1.2e-5 m^2/s^2 "
