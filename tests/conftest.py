@@ -7,9 +7,6 @@ run because they do not terminate in reasonable time. Nothing else is marked.
 """
 import pytest
 
-_DRIVER = ("the element-test driver fails on H_0-100_2 (and the cooling tests from it): at J_e = 0.945 the "
-           "liquefied quasi-static part (r_c ~ 0.3 Pa) re-hardens to r_c ~ 2.3 kPa within a step, then no step "
-           "above 1e-10 s is solvable (RuntimeError 'steps collapsed'); issue 2")
 XFAIL = {
     "tests/test_model.py::test_small_initial_temperature_does_not_change_the_response": "small-T0 check off "
         "by 2e-5 to 5% after the backward-Euler change in T; issue 2",
@@ -33,8 +30,14 @@ XFAIL = {
     "tests/test_driver.py::test_cooling_starts_from_the_heating_end_and_ends_at_rest": "T decays to 1.2e-5 m^2/s^2 "
         "(7.6e-4 of the heating's 1.6e-2) in the 2 ms rest, the test asks 1e-6; at rest L = d and, for e > e_c, "
         "Gamma ~ T^(3/2) decays T only algebraically: the test's bound is not yet justified; issue 2",
-    "tests/test_figures.py": "the fixture runs the model on every campaign test: blocked by the driver; issue 6",
-    "tests/test_calibrate.py::test_identifiability_fast_variant_on_the_real_model": _DRIVER,
+    "tests/test_figures.py::test_every_figure_and_table_is_produced": "the fixture's model runs stop: a cooling "
+        "test exceeds the driver's 20000-step cap at t = 4.5 ms (RuntimeError), also with refine 0.5; issue 2",
+    "tests/test_figures.py::test_two_runs_give_the_same_report_and_figures": "same fixture as above: a cooling "
+        "test exceeds the driver's 20000-step cap; issue 2",
+    "tests/test_calibrate.py::test_identifiability_fast_variant_on_the_real_model": "gamma comes back 1.2% off, "
+        "theta_cc 0.04%, c_pc 0.6% (all within the 5% asked), but the yield-function stage's RMSE falls to 0.101 "
+        "of its start (0.107 vs 1.061; same with max_nfev 20), the test asks < 0.1: the fit stalls short of the "
+        "truth it was generated with; not traced; issue 5",
     "tests/test_plasticity.py::test_substep_error_control_converges": "substep cap forces the first-order "
                                                                       "implicit step at tight tolerance; issue 2",
 }
