@@ -25,9 +25,14 @@ DEFAULT_OUT = ROOT / "work" / "model"
 
 def control_accuracy(result) -> dict:
     """Worst control errors of a driver Result over its steps: |I1 - target|/target, Lode
-    angle [deg], relative J_e-dot against the program's mean over each step, |tr eps|."""
+    angle [deg], relative J_e-dot against the program's mean over each step, |tr eps|.
+
+    J_e-dot is checked on the steps where the program moves: a step ending on the knot of
+    Eq. 38 carries a round-off remainder of the ramp (a programmed mean ~1e-29 /s, which the
+    driver rightly takes as rest), so steps below 1e-9 of the program's peak rate count as rest."""
     s = result.steps
-    moving = s.Je_dot_program > 0.0
+    peak = float(np.max(s.Je_dot_program)) if s.Je_dot_program.size else 0.0
+    moving = s.Je_dot_program > 1e-9 * peak
     return {
         "I1_rel_max": float(np.nanmax(s.I1_err)) if np.any(np.isfinite(s.I1_err)) else None,
         "alpha_deg_max": float(np.nanmax(s.alpha_err_deg)) if np.any(np.isfinite(s.alpha_err_deg)) else None,

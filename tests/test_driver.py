@@ -11,6 +11,7 @@ import pytest
 from constitutive import driver as dr
 from constitutive import model as mdl
 from constitutive.params import Params
+from pipeline.model_run import control_accuracy
 from pipeline.tables import COLUMNS, MODEL_COLUMNS
 
 P = Params()
@@ -28,14 +29,28 @@ def test_rate_programs_follow_Eqs_37_38():
 
 
 def _check_control(res, drained=True):
-    s = res.steps
-    moving = s.Je_dot_program > 0
-    assert np.max(np.abs(s.Je_dot[moving] / s.Je_dot_program[moving] - 1.0)) < 1e-3
-    assert np.nanmax(s.alpha_err_deg) < 0.1
+    """Issue 2, item 2: I1 within 0.1% and alpha within 0.1 deg (drained), |tr eps| < 1e-6
+    (constant volume), J_e-dot within 0.1% of Eq. 37/38 (pipeline.model_run.control_accuracy)."""
+    acc = control_accuracy(res)
+    assert acc["Je_dot_rel_max"] < 1e-3
+    assert acc["alpha_deg_max"] < 0.1
     if drained:
-        assert np.nanmax(s.I1_err) < 1e-3
+        assert acc["I1_rel_max"] < 1e-3
     else:
-        assert np.max(np.abs(s.tr_eps)) < 1e-6
+        assert acc["tr_eps_max"] < 1e-6
+
+
+def test_cooling_follows_eq38_to_rest():
+    """The step that ends on Eq. 38's knot carries a round-off remainder of the ramp (~1e-29 /s
+    programmed) and is rightly solved as rest: the J_e-dot check must not count it as a 100%
+    error, and every other step follows the ramp within 0.1%."""
+    from pipeline.campaign import load_campaign
+    from pipeline.model_run import run_test
+
+    res = run_test(load_campaign().test("C_10-0_6"), P)
+    _check_control(res)
+    s = res.steps
+    assert np.any((s.Je_dot_program > 0) & (s.Je_dot_program < 1e-20)), "no round-off step: the case is not exercised"
 
 
 @pytest.mark.parametrize("lode_deg", [0.0, 30.0, 60.0])
