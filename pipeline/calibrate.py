@@ -216,9 +216,6 @@ def load_spec(path: str | os.PathLike = DEFAULT_SPEC) -> Spec:
         raise UserError(str(exc) if str(exc).startswith(str(path)) else f"{path}: {exc}") from None
 
 
-# ---------------------------------------------------------------------------------------------
-# The reference data (DEM tables, or model tables standing in for them)
-
 def perturbed_start(data: dict, seed: int, lo_frac: float = 0.2, hi_frac: float = 0.5) -> dict:
     """The spec `data` (as read from TOML) with its start values lo_frac-hi_frac off Table 3,
     random sign (seeded), kept strictly inside the spec's bounds: the identifiability check
@@ -235,6 +232,9 @@ def perturbed_start(data: dict, seed: int, lo_frac: float = 0.2, hi_frac: float 
         data["start"][n] = float(x)
     return data
 
+
+# ---------------------------------------------------------------------------------------------
+# The reference data (DEM tables, or model tables standing in for them)
 
 @dataclass(frozen=True)
 class Reference:

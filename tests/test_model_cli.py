@@ -2,10 +2,7 @@
 line, a non-zero exit and no output file."""
 
 import json
-import subprocess
-import sys
 
-import numpy as np
 import pytest
 
 from pipeline.cli import main

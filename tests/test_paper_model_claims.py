@@ -2,7 +2,6 @@
 campaign's tests run through the driver. Each run is made once per session (cached)."""
 
 import functools
-import math
 
 import numpy as np
 import pytest
