@@ -1,7 +1,9 @@
-"""Wall time of every Table 4 heating test with the model: in-process (driver only) and as a
-whole process (`phasebench model run`, imports and compiled-kernel loading included)."""
+"""Time of every Table 4 heating test with the model: in-process (driver only) and as a whole
+process (`phasebench model run`, imports and compiled-kernel loading included), as wall time
+and as CPU time (user + sys: the figure to judge by on a machine shared with other runs)."""
 from __future__ import annotations
 
+import resource
 import subprocess
 import sys
 import tempfile
@@ -14,6 +16,11 @@ sys.path.insert(0, str(ROOT))
 TABLE4 = ("H_0-10_1", "H_0-100_2", "H_0-10_3", "H_0-10_4", "H_0-10_5", "H_0-10_10", "H_0-10_1_CV", "H_0-100_2_CV")
 
 
+def _children_cpu() -> float:
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
 def main() -> int:
     from pipeline.campaign import load_campaign
     from pipeline.model_run import run_test
@@ -24,22 +31,22 @@ def main() -> int:
     run_test(camp.test("H_0-10_1"), params)  # compile / load the kernels once
     print(f"first run (kernel load or compile included): {time.perf_counter() - t0:.2f} s")
     exe = Path(sys.executable).parent / "phasebench"
-    print(f"{'test':14s} {'steps':>6s} {'evals':>6s} {'fb':>4s} {'driver [s]':>11s} {'process [s]':>12s}")
+    print(f"{'test':14s} {'steps':>6s} {'evals':>6s} {'fb':>4s} {'driver wall/cpu [s]':>20s} {'process wall/cpu [s]':>21s}")
     with tempfile.TemporaryDirectory() as tmp:
         for name in TABLE4:
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             try:
                 res = run_test(camp.test(name), params)
             except RuntimeError as exc:  # a failed run is a figure too: name it, go on
                 print(f"{name:14s} failed after {time.perf_counter() - t0:.2f} s: {exc}", flush=True)
                 continue
-            t_drv = time.perf_counter() - t0
-            t0 = time.perf_counter()
+            t_drv, c_drv = time.perf_counter() - t0, time.process_time() - c0
+            t0, c0 = time.perf_counter(), _children_cpu()
             subprocess.run([str(exe), "model", "run", name, "--out", f"{tmp}/{name}.csv"], check=True,
                            capture_output=True)
-            t_proc = time.perf_counter() - t0
+            t_proc, c_proc = time.perf_counter() - t0, _children_cpu() - c0
             print(f"{name:14s} {res.stats['steps']:6d} {res.stats['evaluations']:6d} {res.stats['fallbacks']:4d}"
-                  f" {t_drv:11.2f} {t_proc:12.2f}", flush=True)
+                  f" {t_drv:9.2f} /{c_drv:9.2f} {t_proc:10.2f} /{c_proc:9.2f}", flush=True)
     return 0
 
 

@@ -7,8 +7,9 @@ residual of (deps, sigma) at the end of the step, as matmodlab2 does for compone
 a strain component or a stress component may be prescribed, and so may an invariant
 (I1 of the total stress, its Lode angle, the deviatoric strain rate J_e-dot of Eq. 37/38, the
 volume). A step is solved by Newton's method on these residuals with a forward-difference
-Jacobian, reused between steps and updated by Broyden's rule; if Newton fails, scipy's hybrid
-method is tried, and if that fails too the step is halved. The quasi-static substeps of the
+Jacobian, reused between steps and updated by Broyden's rule, compiled together with the
+model's step kernel (`step_solver`); if Newton fails, a bracketed secant (one unknown) or
+scipy's hybrid method is tried, and if that fails too the step is cut. The quasi-static substeps of the
 first evaluation of a step are reused by its other evaluations, so the residual is smooth.
 
 Steps are adaptive: each is limited by the changes it makes (deviatoric strain, void ratio,
@@ -23,13 +24,15 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field, replace
+from typing import NamedTuple
 
 import numpy as np
 
 from constitutive import model as mdl
 from constitutive import plasticity as pl
+from constitutive import step_solver as ss
 from constitutive.params import Params
-from constitutive.tensors import SQRT2_3, SQRT3, TWO_PI_3
+from constitutive.tensors import SQRT2_3, SQRT3
 
 DEG = math.pi / 180.0
 
@@ -76,16 +79,9 @@ class RateProgram:
 
 
 # --- constraints ------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class StepContext:
-    """What a residual may need besides (deps, sigma): dt [s], the program's deviatoric
-    strain increment dJ over the step and a strain scale for strain residuals."""
-
-    dt: float
-    dJ: float
-    strain_scale: float
+# Each constraint is a residual of the principal strain increments and the end-of-step total
+# stress, evaluated by the compiled step solver (`step_solver`, which writes them out) from
+# its row (kind, a, b, c).
 
 
 @dataclass(frozen=True)
@@ -96,8 +92,8 @@ class StressComponent:
     value: float
     scale: float
 
-    def __call__(self, de, s, c: StepContext) -> float:
-        return (s[self.i] - self.value) / self.scale
+    def row(self):
+        return (ss.STRESS, self.i, self.value, self.scale)
 
 
 @dataclass(frozen=True)
@@ -107,8 +103,8 @@ class StrainRate:
     i: int
     rate: float
 
-    def __call__(self, de, s, c: StepContext) -> float:
-        return (de[self.i] - self.rate * c.dt) / c.strain_scale
+    def row(self):
+        return (ss.STRAIN_RATE, self.i, self.rate, 0.0)
 
 
 @dataclass(frozen=True)
@@ -117,11 +113,8 @@ class MeanStress:
 
     I1: float
 
-    def __call__(self, de, s, c: StepContext) -> float:
-        return (s[0] + s[1] + s[2] - self.I1) / self.I1
-
-    def error(self, s) -> float:
-        return abs(s[0] + s[1] + s[2] - self.I1) / self.I1
+    def row(self):
+        return (ss.MEAN_STRESS, self.I1, 0.0, 0.0)
 
 
 @dataclass(frozen=True)
@@ -133,25 +126,24 @@ class LodeAngle:
     alpha: float
     scale: float
 
-    def __call__(self, de, s, c: StepContext) -> float:
-        return (SQRT3 * (s[1] - s[2]) * math.cos(self.alpha) - (2.0 * s[0] - s[1] - s[2]) * math.sin(self.alpha)) / self.scale
+    def row(self):
+        return (ss.LODE, self.alpha, self.scale, 0.0)
 
 
 @dataclass(frozen=True)
 class DeviatoricRate:
     """|dev deps| = dJ, the increment of J_e-dot's program over the step (Eq. 37/38)."""
 
-    def __call__(self, de, s, c: StepContext) -> float:
-        m = (de[0] + de[1] + de[2]) / 3.0
-        return (math.sqrt((de[0] - m) ** 2 + (de[1] - m) ** 2 + (de[2] - m) ** 2) - c.dJ) / c.dJ
+    def row(self):
+        return (ss.DEV_RATE, 0.0, 0.0, 0.0)
 
 
 @dataclass(frozen=True)
 class Isochoric:
     """tr deps = 0 (constant volume)."""
 
-    def __call__(self, de, s, c: StepContext) -> float:
-        return (de[0] + de[1] + de[2]) / c.strain_scale
+    def row(self):
+        return (ss.ISOCHORIC, 0.0, 0.0, 0.0)
 
 
 @dataclass(frozen=True)
@@ -161,8 +153,8 @@ class EqualStrain:
     i: int
     j: int
 
-    def __call__(self, de, s, c: StepContext) -> float:
-        return (de[self.i] - de[self.j]) / c.strain_scale
+    def row(self):
+        return (ss.EQUAL, self.i, self.j, 0.0)
 
 
 @dataclass(frozen=True)
@@ -287,161 +279,140 @@ class Result:
 # --- the step solver ------------------------------------------------------------------------
 
 
-def _dev_direction(b: float) -> np.ndarray:
-    """Principal deviatoric unit direction at Lode angle b [rad] (x major, z minor)."""
-    return SQRT2_3 * np.array([math.cos(b), math.cos(b - TWO_PI_3), math.cos(b + TWO_PI_3)])
+#: the strain directions that keep a state symmetric about the axisymmetric Lode angles,
+#: with the pair of principal components they keep equal: 0 (compression, y = z) and 60 deg
+#: (extension, x = y)
+_AXI = ((0.0, (1, 2), SQRT2_3 * np.array([1.0, -0.5, -0.5])),
+        (math.pi / 3.0, (0, 1), SQRT2_3 * np.array([0.5, 0.5, -1.0])))
+
+
+def _axisymmetric(cons, st: mdl.State):
+    """The index in _AXI of the phase's Lode angle when it is 0 or 60 deg and `st` is
+    symmetric about it (the pair's principal components of sigma_qs, sigma_col, chi and
+    eps_pl equal within round-off, 1e-12 relative), else None. The Lode constraint then holds
+    by symmetry along _AXI's direction: fixing it (rather than solving for the strain Lode
+    angle b) and the state's symmetry (`_symmetrised`) keeps the response symmetric where
+    it is unstable (the quasi-static update amplifies a y-z asymmetry of 1e-13 in the strain
+    increment to ~1 Pa in one step, which a finite-difference step in b cannot resolve)."""
+    alpha = next((c.alpha for c in cons if isinstance(c, LodeAngle)), None)
+    for n, (a, (i, j), _) in enumerate(_AXI):
+        if alpha is not None and abs(alpha - a) < 1e-12:
+            near = all(abs(m[i, i] - m[j, j]) <= 1e-12 * max(abs(m[i, i]), abs(m[j, j]))
+                       for m in (st.sig_qs, st.sig_col, st.chi, st.eps_pl))
+            return n if near else None
+    return None
+
+
+def _symmetrised(m, axi: int | None) -> np.ndarray:
+    """A copy of the 3x3 m with the pair of _AXI[axi] set to its mean (m itself copied when
+    axi is None): the round-off asymmetry of the last step (e.g. of the pivoting in
+    plasticity's backward-Euler solve) removed."""
+    m = np.array(m)
+    if axi is not None:
+        i, j = _AXI[axi][1]
+        m[i, i] = m[j, j] = 0.5 * (m[i, i] + m[j, j])
+    return m
 
 
 class _Unknowns:
-    """The unknowns z of a step and their map to the principal strain increments x.
+    """The unknowns z of a step and their map to the principal strain increments x
+    (`step_solver.x_of_z`).
 
-    When the phase prescribes J_e-dot (DeviatoricRate), x = (v/3)(1, 1, 1) + dJ d(b) with
-    d(b) the unit deviatoric direction at the strain Lode angle b: DeviatoricRate then holds
-    exactly and z = (v, b); Isochoric fixes v = 0 exactly (z = (b,)). At rest with two
-    EqualStrain constraints, x = (v/3)(1, 1, 1), z = (v,) (or nothing under Isochoric).
-    Otherwise z = x. The constraints left are those z must satisfy (as many as unknowns)."""
+    When the phase prescribes J_e-dot (DeviatoricRate) and the step moves (dJ > 0),
+    x = (v/3)(1, 1, 1) + dJ d(b) with d(b) the unit deviatoric direction at the strain Lode
+    angle b: DeviatoricRate then holds exactly and z = (v, b); Isochoric fixes v = 0 exactly
+    (z = (b,)); on an axisymmetric state (`_axisymmetric`, index axi) d is fixed and so is
+    the Lode constraint: z = (v,) (or nothing under Isochoric). At rest with two EqualStrain
+    constraints, x = (v/3)(1, 1, 1), z = (v,) (or nothing under Isochoric). Otherwise z = x.
+    The constraints left (`rows`, for the compiled solver) are those z must satisfy (as many
+    as unknowns)."""
 
-    def __init__(self, cons, dJ: float):
+    def __init__(self, cons, moving: bool, axi: int | None):
         kinds = [type(c) for c in cons]
-        self.dJ = dJ
         self.fix_v = Isochoric in kinds
-        self.mode = ("dev" if dJ > 0.0 and DeviatoricRate in kinds else
-                     "iso" if dJ == 0.0 and kinds.count(EqualStrain) == 2 else "free")
-        drop = () if self.mode == "free" else (DeviatoricRate, EqualStrain, Isochoric)
-        self.cons = tuple(c for c in cons if not isinstance(c, drop))
-        n = {"dev": 2, "iso": 1, "free": 3}[self.mode] - (self.fix_v and self.mode != "free")
-        if len(self.cons) != n:
+        dev = moving and DeviatoricRate in kinds
+        self.mode = (ss.AXI if dev and axi is not None else ss.DEV if dev else
+                     ss.ISO if not moving and kinds.count(EqualStrain) == 2 else ss.FREE)
+        self.d = _AXI[axi][2] if self.mode == ss.AXI else np.zeros(3)
+        drop = {ss.FREE: (), ss.AXI: (DeviatoricRate, Isochoric, LodeAngle)}.get(
+            self.mode, (DeviatoricRate, EqualStrain, Isochoric))
+        kept = [c for c in cons if not isinstance(c, drop)]
+        n = {ss.DEV: 2, ss.AXI: 1, ss.ISO: 1, ss.FREE: 3}[self.mode] - (self.fix_v and self.mode != ss.FREE)
+        if len(kept) != n:
             raise ValueError(f"{len(cons)} constraints do not fix the strain increment: {cons}")
         self.n = n
+        self.rows = np.array([c.row() for c in kept], dtype=float).reshape(n, 4)
 
-    def x(self, z) -> np.ndarray:
-        if self.mode == "free":
-            return np.asarray(z, dtype=float)
-        v = 0.0 if self.fix_v else z[0]
-        x = np.full(3, v / 3.0)
-        if self.mode == "dev":
-            x += self.dJ * _dev_direction(z[-1])
-        return x
+    def spec(self, dJ: float) -> tuple:
+        """The unknowns' description for `step_solver` (its docstring)."""
+        return (self.mode, self.fix_v, dJ, self.d)
 
     def z(self, x) -> np.ndarray:
-        """The z whose x is closest to x (inverse of `x` on its range)."""
-        if self.mode == "free":
+        """The z whose x is closest to x (inverse of `x_of_z` on its range)."""
+        if self.mode == ss.FREE:
             return np.array(x, dtype=float)
         v = [] if self.fix_v else [float(np.sum(x))]
-        if self.mode == "iso":
+        if self.mode in (ss.ISO, ss.AXI):
             return np.array(v)
         d = np.asarray(x) - np.sum(x) / 3.0
         return np.array(v + [math.atan2(SQRT3 * (d[1] - d[2]), 2.0 * d[0] - d[1] - d[2])])
 
-    def steps(self, z, strain_scale: float) -> np.ndarray:
-        """Finite-difference steps per unknown (strains: relative to the step's strain scale;
-        angles: 1e-7 rad)."""
-        h = np.empty(self.n)
-        for i in range(self.n):
-            angle = self.mode == "dev" and i == self.n - 1
-            h[i] = 1e-7 if angle else 1e-7 * max(abs(z[i]), strain_scale)
-        return h
-
 
 class _Solver:
-    """Newton with backtracking on the constraints of a step, in the reduced unknowns of
-    `_Unknowns`, with the Jacobian reused between steps (Broyden updates); iterates outside
-    the model's domain (e.g. e <= e_rcp) count as failed trials and are backtracked. Falls
-    back to a bracketed secant (one unknown) or scipy's hybrid method."""
+    """Newton with backtracking on the constraints of a step (`step_solver.newton`, compiled),
+    in the reduced unknowns of `_Unknowns`, with the Jacobian reused between steps (Broyden
+    updates; a fresh one when dt changed by more than a factor 1.5); iterates outside the
+    model's domain (e.g. e <= e_rcp) count as failed trials and are backtracked. Falls back to
+    a bracketed secant (one unknown) or scipy's hybrid method."""
 
     def __init__(self, params: Params, stol: float):
         self.k = mdl.model_consts(params, stol=stol)
+        self.unknowns = {}  # (constraints, moving, axi) -> _Unknowns
         self.J = {}  # (mode, fix_v) -> (Jacobian, dt)
         self.n_jac = 0
         self.n_fallback = 0
         self.n_eval = 0
         self.tol = 1e-9
 
-    def _eval(self, st: mdl.State, x, dt, cons, ctx, taus):
-        """(kernel output, residuals), or (None, None) outside the model's domain."""
-        self.n_eval += 1
-        try:
-            out = mdl._step(self.k, st.sig_qs, st.chi, st.r_c, st.eps_pl, st.e, st.T, st.sig, np.diag(x), dt, taus)
-        except (ArithmeticError, ValueError, np.linalg.LinAlgError):
-            return None, None
-        s = np.diag(out[0] + out[7])
-        if not (out[9] and np.all(np.isfinite(s)) and math.isfinite(out[5])):  # qs_ok: back on f = 0
-            return None, None
-        return out, np.array([c(x, s, ctx) for c in cons])
-
-    def _jacobian(self, F, z, r, h):
-        J = np.empty((z.size, z.size))
-        for j in range(z.size):
-            zp = z.copy()
-            zp[j] += h[j]
-            rp = F(zp)[1]
-            if rp is None:
-                zp[j] -= 2.0 * h[j]
-                rp = F(zp)[1]
-                if rp is None:
-                    return None
-                J[:, j] = (rp - r) / -h[j]
-            else:
-                J[:, j] = (rp - r) / h[j]
-        self.n_jac += 1
-        return J
-
-    def solve(self, st: mdl.State, x0, dt, cons, ctx):
+    def solve(self, st: mdl.State, x0, dt: float, cons, dJ: float, strain_scale: float):
         """(x, kernel output, iterations, residual, fallback) or None if unsolved."""
-        u = _Unknowns(cons, ctx.dJ)
-        z = u.z(x0)
-        x0 = u.x(z)
-        out, r = self._eval(st, x0, dt, u.cons, ctx, pl._NO_TAUS)
-        if out is None:
+        key = (cons, dJ > 0.0, _axisymmetric(cons, st))
+        u = self.unknowns.get(key)
+        if u is None:
+            u = self.unknowns[key] = _Unknowns(*key)
+        us = u.spec(dJ)
+        axi = key[2]  # writable copies: one compiled signature for all calls
+        sv = (_symmetrised(st.sig_qs, axi), _symmetrised(st.chi, axi), st.r_c, _symmetrised(st.eps_pl, axi), st.e,
+              st.T, _symmetrised(st.sig, axi))
+        jkey = (u.mode, u.fix_v)
+        J, J_dt = self.J.get(jkey, (None, None))
+        fresh = J is None or abs(math.log(dt / J_dt)) > math.log(1.5)
+        if J is None:
+            J = np.zeros((u.n, u.n))
+        status, z, out, its, res, J, taus, n_eval, n_jac = ss.newton(
+            self.k, sv, us, u.rows, dt, strain_scale, u.z(x0), J, fresh, self.tol)
+        self.n_eval += n_eval
+        self.n_jac += n_jac
+        if status == ss.CONVERGED:
+            self.J[jkey] = (J, dt)
+            return ss.x_of_z(us, z), out, its, res, False
+        if status != ss.NOT_CONVERGED:
             return None
-        # the first evaluation's substeps, reused: a smooth residual (not those of a zero increment)
-        taus = out[8] if np.any(x0) else pl._NO_TAUS
+        self.J.pop(jkey, None)
 
         def F(z):
-            return self._eval(st, u.x(z), dt, u.cons, ctx, taus)
+            """(kernel output, residuals) at z, or (None, None) outside the model's domain."""
+            self.n_eval += 1
+            ok, r, out = ss.evaluate(self.k, sv, us, u.rows, dt, strain_scale, taus, z)
+            return (out, r) if ok else (None, None)
 
-        if u.n == 0:
-            return x0, out, 0, 0.0, False
-        h = u.steps(z, ctx.strain_scale)
-        key = (u.mode, u.fix_v)
-        J, J_dt = self.J.get(key, (None, None))
-        fresh = False
-        if J is None or abs(math.log(dt / J_dt)) > math.log(1.5):
-            J, fresh = self._jacobian(F, z, r, h), True
-            if J is None:
-                return None
-        for it in range(1, 25):
-            if np.max(np.abs(r)) <= self.tol:
-                self.J[key] = (J, dt)
-                return u.x(z), out, it - 1, float(np.max(np.abs(r))), False
-            try:
-                dz = np.linalg.solve(J, -r)
-            except np.linalg.LinAlgError:
-                dz = None
-            nr, lam, zn = float(np.linalg.norm(r)), 1.0, None
-            while dz is not None and lam > 1.0 / 64.0:
-                out_n, r_n = F(z + lam * dz)
-                if r_n is not None and np.linalg.norm(r_n) < (1.0 - 1e-4 * lam) * nr:
-                    zn = z + lam * dz
-                    break
-                lam *= 0.5
-            if zn is None:
-                if fresh:
-                    break
-                J, fresh = self._jacobian(F, z, r, h), True
-                if J is None:
-                    break
-                continue
-            sz = zn - z
-            J = J + np.outer(r_n - r - J @ sz, sz) / float(sz @ sz)  # Broyden
-            z, out, r, fresh = zn, out_n, r_n, False
-        self.J.pop(key, None)
-        return self._fallback(F, u, z if np.all(np.isfinite(z)) else u.z(x0))
+        z0 = z if np.all(np.isfinite(z)) else u.z(x0)
+        return self._fallback(F, u, us, z0, dJ)
 
-    def _fallback(self, F, u: _Unknowns, z0):
+    def _fallback(self, F, u: _Unknowns, us: tuple, z0, dJ: float):
         self.n_fallback += 1
         if u.n == 1:
-            z = self._bracketed(F, z0[0], u)
+            z = self._bracketed(F, z0[0], u, dJ)
         else:
             from scipy.optimize import root  # rare: only when Newton failed
 
@@ -452,12 +423,13 @@ class _Solver:
             z = root(G, z0, method="hybr", options={"xtol": 1e-13}).x
         if z is None:
             return None
-        out, r = F(np.atleast_1d(z))
+        z = np.atleast_1d(np.asarray(z, dtype=float))
+        out, r = F(z)
         if r is not None and np.max(np.abs(r)) <= 10.0 * self.tol:
-            return u.x(np.atleast_1d(z)), out, 0, float(np.max(np.abs(r))), True
+            return ss.x_of_z(us, z), out, 0, float(np.max(np.abs(r))), True
         return None
 
-    def _bracketed(self, F, z0: float, u: _Unknowns):
+    def _bracketed(self, F, z0: float, u: _Unknowns, dJ: float):
         """One unknown: bracket a sign change of the residual around z0 (steps growing by 2
         from the FD scale) and close it by the Illinois method; robust to the kink of the
         collisional law at e = e_c. None when no bracket is found."""
@@ -468,7 +440,7 @@ class _Solver:
         r0 = r(z0)
         if r0 is None:
             return None
-        step = u.steps(np.array([z0]), max(u.dJ, 1e-9))[0] * 10.0
+        step = ss.fd_steps(u.mode, np.array([z0]), max(dJ, 1e-9))[0] * 10.0
         a, ra, b, rb = z0, r0, None, None
         for _ in range(60):
             for zt in (z0 + step, z0 - step):
@@ -528,8 +500,8 @@ def _changes(a: mdl.State, b: mdl.State, dJ: float, J_e: float, T_floor: float, 
     """Ratios (change made by the step a -> b) / (allowed change). The quasi-static stress and
     r_c are weighed by the quasi-static share of the stress (at least lim.qs_share): once
     liquefied, their relative changes no longer matter to the response."""
-    n_qs, n = np.linalg.norm(a.sig_qs), np.linalg.norm(a.sig)
-    ds = np.linalg.norm(b.sig_qs - a.sig_qs) / max(n_qs, lim.qs_share * n)
+    n_qs, n = _norm(a.sig_qs), _norm(a.sig)
+    ds = _norm(b.sig_qs - a.sig_qs) / max(n_qs, lim.qs_share * n)
     w = min(1.0, n_qs / (lim.qs_share * n))
     return (
         dJ / (lim.dJ_max * refine),
@@ -541,9 +513,35 @@ def _changes(a: mdl.State, b: mdl.State, dJ: float, J_e: float, T_floor: float, 
     )
 
 
-def _J(eps) -> float:
-    d = np.diag(eps) - np.trace(eps) / 3.0
-    return float(np.linalg.norm(d))
+def _norm(a) -> float:
+    return math.sqrt(float(np.vdot(a, a)))
+
+
+def _J(x) -> float:
+    """Norm of the deviator of principal values x (3,)."""
+    m = (x[0] + x[1] + x[2]) / 3.0
+    return math.sqrt((x[0] - m) ** 2 + (x[1] - m) ** 2 + (x[2] - m) ** 2)
+
+
+class _Point(NamedTuple):
+    """A State's values without its checks, eps and D as principal values (3,): the run
+    loop's per-step record (the final one becomes a State)."""
+
+    t: float
+    eps: np.ndarray
+    sig_qs: np.ndarray
+    sig_col: np.ndarray
+    chi: np.ndarray
+    r_c: float
+    eps_pl: np.ndarray
+    e: float
+    T: float
+    f_r: float
+    D: np.ndarray
+
+    @property
+    def sig(self) -> np.ndarray:
+        return self.sig_qs + self.sig_col  # Eq. 1
 
 
 def run(params: Params, state: mdl.State, program: RateProgram, control: Control, *, Je_end: float = math.inf,
@@ -564,19 +562,23 @@ def run(params: Params, state: mdl.State, program: RateProgram, control: Control
     # first guess: deviatoric along the target Lode angle (x major)
     direction = np.array([math.cos(alpha_t), math.cos(alpha_t - 2 * math.pi / 3), math.cos(alpha_t + 2 * math.pi / 3)])
     direction *= math.sqrt(2.0 / 3.0)
-    x_prev, dJ_prev, v_rate = None, 0.0, 0.0
+    moved, v_rate = [], 0.0  # (x/dJ, dt) of the last two moving steps; volumetric rate [1/s]
     rate_max = max(r for _, r in program.knots)
     T_floor = (1e-3 * params.micro.d * max(rate_max, 1e-3)) ** 2
     knots = [k for k, _ in program.knots[1:]]
     span = min([b - a for a, b in zip([0.0] + knots, knots)] or [math.inf])
     dt = min(span * lim.knot_fraction * refine, 1e-4 * refine / max(rate_max, 1e-6))
     dt_min = 1e-4 * dt  # steps collapsing below this: the path is not integrable here, fail fast
-    states, recs = [state], []
+    states, recs = [state], []  # recs: (dt, dJ programmed, dJ achieved, iterations, residual, fallback)
     rejected = 0
     scale_strain = 1e-9
+    state = _Point(state.t, np.diag(state.eps).copy(), state.sig_qs, state.sig_col, state.chi, state.r_c,
+                   state.eps_pl, state.e, state.T, state.f_r, np.diag(state.D).copy())
+    states[0] = state
+    eps = state.eps
     while True:
         t = state.t - t0_state
-        J_e = _J(state.eps)
+        J_e = _J(eps)
         if J_e >= Je_end * (1.0 - 1e-9) or t >= t_end * (1.0 - 1e-12):
             break
         if len(recs) >= max_steps:
@@ -591,9 +593,9 @@ def run(params: Params, state: mdl.State, program: RateProgram, control: Control
         cons = control.moving if dJ > 0.0 else control.rest
         if dJ > 0.0:
             scale_strain = dJ
-        ctx = StepContext(dt, dJ, scale_strain)
-        if x_prev is not None and dJ_prev > 0.0 and dJ > 0.0:
-            x0 = x_prev * (dJ / dJ_prev)
+        if moved and dJ > 0.0:  # x/dJ extrapolated linearly in t from the last two steps' midpoints
+            (q0, dt0), (q1, dt1) = moved if len(moved) == 2 else (moved[0], moved[0])
+            x0 = (q1 + (q1 - q0) * (dt1 + dt) / (dt0 + dt1)) * dJ
         elif dJ > 0.0:
             x0 = direction * dJ
         else:  # at rest: the last step's volumetric rate
@@ -602,7 +604,7 @@ def run(params: Params, state: mdl.State, program: RateProgram, control: Control
                 not (math.isfinite(Je_end) and r_now > 0.0 and dt * r_now >= Je_end - J_e):
             raise RuntimeError(f"steps collapsed to dt = {dt:.2g} s at t = {t:g} s (J_e = {J_e:g}, e = {state.e:.5f}, "
                                f"r_c = {state.r_c:.3g} Pa)")
-        sol = solver.solve(state, x0, dt, cons, ctx)
+        sol = solver.solve(state, x0, dt, cons, dJ, scale_strain)
         if sol is None:
             rejected += 1
             dt *= 0.25
@@ -611,9 +613,9 @@ def run(params: Params, state: mdl.State, program: RateProgram, control: Control
             continue
         x, out, its, res, fb = sol
         s1, c1, rc1, p1, e1, T1, fr, sc = out[:8]
-        new = mdl.State(t=state.t + dt, eps=state.eps + np.diag(x), sig_qs=s1, sig_col=sc, chi=c1, r_c=rc1,
-                        eps_pl=p1, e=e1, T=T1, f_r=fr, D=np.diag(x) / dt)
-        ratios = _changes(state, new, float(np.linalg.norm(x - x.mean())), J_e, T_floor, lim, refine)
+        new = _Point(state.t + dt, None, s1, sc, c1, rc1, p1, e1, T1, fr, x / dt)
+        dJ_x = _J(x)
+        ratios = _changes(state, new, dJ_x, J_e, T_floor, lim, refine)
         ratio = max(ratios)
         if ratio > 2.0 and dt > 1e-14:
             if trace is not None:
@@ -621,24 +623,19 @@ def run(params: Params, state: mdl.State, program: RateProgram, control: Control
             rejected += 1
             dt *= max(0.5 / ratio, 0.1)
             continue
-        sig = np.diag(new.sig)
-        I1_t = control.moving[0].I1 if isinstance(control.moving[0], MeanStress) else None
-        js = float(np.linalg.norm(sig - sig.mean()))
-        alpha = math.atan2(SQRT3 * (sig[1] - sig[2]), 2 * sig[0] - sig[1] - sig[2])
-        recs.append((t, dt, float(np.linalg.norm(x - x.mean())) / dt, dJ / dt,
-                     abs(sig.sum() - I1_t) / I1_t if I1_t else math.nan,
-                     abs(alpha - alpha_t) / DEG if js > 1e-6 * abs(sig.sum()) else math.nan,
-                     float(np.trace(new.eps)), its, res, fb))
+        eps = eps + x
+        new = new._replace(eps=eps)
+        recs.append((dt, dJ, dJ_x, its, res, fb))
         states.append(new)
         if trace is not None:  # (t, dt, J_e, e, r_c, T, ratio, iterations, limiting change, substeps)
             trace.append((t, dt, J_e, new.e, new.r_c, new.T, ratio, its, int(np.argmax(ratios)), out[8].size))
         state = new
         v_rate = float(np.sum(x)) / dt
         if dJ > 0.0:
-            x_prev, dJ_prev = x, dJ
+            moved = (moved + [(x / dJ, dt)])[-2:]
         dt *= min(2.0, max(0.3, 0.9 / max(ratio, 1e-12)))
-    cols = list(zip(*recs)) if recs else [()] * 10
-    steps = Steps(*(np.array(c, dtype=float) for c in cols))
+    tb = table(params, states, t0_state)
+    steps = _steps(tb, recs, control, alpha_t)
     stats = {
         "steps": len(recs), "rejected": rejected, "newton_iterations": int(steps.iterations.sum()),
         "max_iterations": int(steps.iterations.max()) if recs else 0,
@@ -646,22 +643,35 @@ def run(params: Params, state: mdl.State, program: RateProgram, control: Control
         "jacobians": solver.n_jac, "fallbacks": solver.n_fallback, "evaluations": solver.n_eval,
         "wall_time": time.perf_counter() - wall,
     }
-    return Result(table=table(params, states, t0_state), final=state, loading=loading, steps=steps, stats=stats)
+    final = mdl.State(**{**state._asdict(), "eps": np.diag(state.eps), "D": np.diag(state.D)})
+    return Result(table=tb, final=final, loading=loading, steps=steps, stats=stats)
+
+
+def _steps(tb: dict, recs, control: Control, alpha_t: float) -> Steps:
+    """The per-step control record from a run's table and its `recs`."""
+    dt, dJ, dJ_x, its, res, fb = (np.array(c, dtype=float).reshape(-1) for c in (zip(*recs) if recs else [()] * 6))
+    I1_t = control.moving[0].I1 if isinstance(control.moving[0], MeanStress) else None
+    sx, sy, sz = (tb[c][1:] for c in ("sig_x", "sig_y", "sig_z"))
+    I1 = sx + sy + sz
+    alpha = np.arctan2(SQRT3 * (sy - sz), 2 * sx - sy - sz)
+    return Steps(t=tb["t"][:-1], dt=dt, Je_dot=dJ_x / dt, Je_dot_program=dJ / dt,
+                 I1_err=np.abs(I1 - I1_t) / I1_t if I1_t else np.full(dt.size, np.nan),
+                 alpha_err_deg=np.where(tb["J_s"][1:] > 1e-6 * np.abs(I1), np.abs(alpha - alpha_t) / DEG, np.nan),
+                 tr_eps=tb["eps_x"][1:] + tb["eps_y"][1:] + tb["eps_z"][1:], iterations=its, residual=res,
+                 fallback=fb)
 
 
 def table(params: Params, states, t0: float = 0.0) -> dict:
-    """The DESIGN-schema columns (model ones included) of a sequence of States."""
-    sig = np.array([np.diag(s.sig) for s in states])
-    sqs = np.array([np.diag(s.sig_qs) for s in states])
-    scol = np.array([np.diag(s.sig_col) for s in states])
-    eps = np.array([np.diag(s.eps) for s in states])
-    chi = np.array([np.diag(s.chi) for s in states])
+    """The DESIGN-schema columns (model ones included) of the run loop's _Points."""
+    sqs_t = np.array([s.sig_qs for s in states])
+    sqs, scol, chi = (np.array([getattr(s, n) for s in states])[:, [0, 1, 2], [0, 1, 2]] for n in ("sig_qs", "sig_col", "chi"))
+    eps, D = np.array([s.eps for s in states]), np.array([s.D for s in states])
+    sig = sqs + scol  # Eq. 1
     t = np.array([s.t for s in states]) - t0
     I1 = sig.sum(axis=1)
     dev = sig - I1[:, None] / 3.0
     J_s = np.linalg.norm(dev, axis=1)
     J_e = np.linalg.norm(eps - eps.mean(axis=1)[:, None], axis=1)
-    D = np.array([np.diag(s.D) for s in states])
     Je_dot = np.linalg.norm(D - D.mean(axis=1)[:, None], axis=1)
     alpha = np.degrees(np.arctan2(SQRT3 * (sig[:, 1] - sig[:, 2]), 2 * sig[:, 0] - sig[:, 1] - sig[:, 2]))
     rho = params.micro.rho_p
@@ -669,7 +679,7 @@ def table(params: Params, states, t0: float = 0.0) -> dict:
     T = np.array([s.T for s in states])
     E_f_k = 1.5 * rho * T / (1.0 + e)  # Eq. 7
     E_f_el = E_f_k * np.array([s.f_r for s in states])  # Eq. 8
-    E_qs_el = np.array([pl.elastic_energy(s.sig_qs, params) for s in states])
+    E_qs_el = pl.elastic_energy(sqs_t, params)
     cols = {
         "t": t, "eps_x": eps[:, 0], "eps_y": eps[:, 1], "eps_z": eps[:, 2],
         "sig_x": sig[:, 0], "sig_y": sig[:, 1], "sig_z": sig[:, 2],

@@ -34,7 +34,7 @@ from constitutive.params import Params
 
 
 #: the modules whose functions are compiled (directly or through jit_kernels)
-KERNEL_SOURCES = ("critical_state.py", "kinetic.py", "collisional.py", "plasticity.py", "model.py")
+KERNEL_SOURCES = ("critical_state.py", "kinetic.py", "collisional.py", "plasticity.py", "model.py", "step_solver.py")
 
 
 def _drop_stale_numba_cache() -> None:
@@ -682,13 +682,15 @@ def flow(sig, chi, r_c: float, e: float, params: Params) -> dict:
     return {"f": float(f), "m": m, "n": n, "h_chi": h_chi, "h_rc": float(h_lnrc) * float(r_c), "H": float(H)}
 
 
-def elastic_energy(sig, params: Params) -> float:
+def elastic_energy(sig, params: Params):
     """E_qs,el = (1/2) D_el : eps_el : eps_el = (1/2) sigma_qs : D_el^-1 : sigma_qs [J/m^3]
-    (Section 5.1.4; linear elasticity, so eps_el = D_el^-1 : sigma_qs)."""
+    (Section 5.1.4; linear elasticity, so eps_el = D_el^-1 : sigma_qs); a float for one
+    3x3 sigma_qs, an array for a stack (..., 3, 3)."""
     qs = params.quasi_static
     sig = _arr(sig)
-    tr = float(np.trace(sig))
-    return 0.5 * ((1.0 + qs.nu) * float(np.vdot(sig, sig)) - qs.nu * tr * tr) / qs.E
+    tr = np.trace(sig, axis1=-2, axis2=-1)
+    E = 0.5 * ((1.0 + qs.nu) * np.einsum("...ij,...ij->...", sig, sig) - qs.nu * tr * tr) / qs.E
+    return float(E) if E.ndim == 0 else E
 
 
 def D_el(params: Params) -> np.ndarray:
