@@ -97,9 +97,10 @@ class Preset:
 @dataclass(frozen=True)
 class Specimen:
     """Appendix A.1: prepared with friction prep_friction [-] compressed at prep_rate [1/s]
-    (stage II) under Cundall damping prep_damping [-] (every preparation stage; none while
-    shearing), consolidated to I1 [Pa]. prep_rate and prep_damping are the knobs that set e0
-    (faster or more damped = looser).
+    (stage II) to 15 kPa, held there by an isotropic servo whose rate is at most prep_hold_rate
+    [1/s] until static, under Cundall damping prep_damping [-] (every preparation stage; none
+    while shearing), consolidated to I1 [Pa]. prep_rate, prep_hold_rate and prep_damping are
+    the knobs that set e0 (dem/README.md records the trials).
 
     e0 [-] is the paper's initial void ratio: the DEM's target and the model's initial state.
     """
@@ -107,6 +108,7 @@ class Specimen:
     name: str
     prep_friction: float
     prep_rate: float
+    prep_hold_rate: float
     prep_damping: float
     I1: float
     e0: float
@@ -114,6 +116,7 @@ class Specimen:
     def __post_init__(self):
         _range(f"specimens.{self.name}.prep_friction", self.prep_friction, 0.0, 1.0)
         _range(f"specimens.{self.name}.prep_rate", self.prep_rate, 0.0, 1e3, lo_open=True)
+        _range(f"specimens.{self.name}.prep_hold_rate", self.prep_hold_rate, 0.0, 1e3, lo_open=True)
         _range(f"specimens.{self.name}.prep_damping", self.prep_damping, 0.0, 1.0, hi_open=True)
         _range(f"specimens.{self.name}.I1", self.I1, 0.0, 1e8, lo_open=True)
         _range(f"specimens.{self.name}.e0", self.e0, 0.3, 2.0)

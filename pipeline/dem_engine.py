@@ -80,6 +80,15 @@ def run_inputs(campaign: Campaign, preset: str, *, test: str | None = None, spec
                 scripts_sha256=scripts_hash(names=SPECIMEN_SCRIPTS))
 
 
+def stage2_key(campaign: Campaign, preset: str, specimen: str) -> str:
+    """Hash naming the end state of a specimen's stages I-II (prepare.py): its run inputs
+    without its name, final I1 and target e0, so specimens differing only in I1 share it."""
+    inputs = run_inputs(campaign, preset, specimen=specimen)
+    for key in ("name", "I1", "e0"):
+        inputs["specimen"].pop(key)
+    return inputs_hash(inputs)[:16]
+
+
 def inputs_hash(inputs: dict) -> str:
     """sha256 (hex) of the canonical JSON of run_inputs(...)."""
     return hashlib.sha256(json.dumps(inputs, sort_keys=True, separators=(",", ":")).encode()).hexdigest()

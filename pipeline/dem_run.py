@@ -22,6 +22,7 @@ import sys
 from pathlib import Path
 
 from pipeline.campaign import Campaign, Cooling, Heating, load_campaign
+from pipeline.dem_engine import stage2_key
 from pipeline.errors import UserError
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -72,6 +73,7 @@ def specimen_spec(campaign: Campaign, preset: str, name: str, lay: Layout) -> di
         "name": name, "preset": preset, "n_particles": p.n_particles, "seed": p.seed,
         "micro": dataclasses.asdict(campaign.micro), "dem": dataclasses.asdict(campaign.dem),
         "specimen": {k: v for k, v in dataclasses.asdict(s).items() if k != "name"},
+        "stage2": str(lay.work / "specimens" / "stage2" / f"{stage2_key(campaign, preset, name)}.yade.gz"),
         "out": {"state": str(lay.specimen(name, "yade.gz")),
                 "spherepack": str(lay.specimen(name, "spherepack.txt")),
                 "meta": str(lay.specimen(name, "json"))},

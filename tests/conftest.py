@@ -30,10 +30,6 @@ XFAIL = {
     "tests/test_driver.py::test_cooling_starts_from_the_heating_end_and_ends_at_rest": "T decays to 1.2e-5 m^2/s^2 "
         "(7.6e-4 of the heating's 1.6e-2) in the 2 ms rest, the test asks 1e-6; at rest L = d and, for e > e_c, "
         "Gamma ~ T^(3/2) decays T only algebraically: the test's bound is not yet justified; issue 2",
-    "tests/test_figures.py::test_every_figure_and_table_is_produced": "the fixture's model runs stop: a cooling "
-        "test exceeds the driver's 20000-step cap at t = 4.5 ms (RuntimeError), also with refine 0.5; issue 2",
-    "tests/test_figures.py::test_two_runs_give_the_same_report_and_figures": "same fixture as above: a cooling "
-        "test exceeds the driver's 20000-step cap; issue 2",
     "tests/test_calibrate.py::test_identifiability_fast_variant_on_the_real_model": "gamma comes back 1.2% off, "
         "theta_cc 0.04%, c_pc 0.6% (all within the 5% asked), but the yield-function stage's RMSE falls to 0.101 "
         "of its start (0.107 vs 1.061; same with max_nfev 20), the test asks < 0.1: the fit stalls short of the "

@@ -72,6 +72,8 @@ def _write(tmp_path, edit):
     (lambda d: d["dem"].update(servo_sample_every=3), "must be a multiple of dem.servo_sample_every (3)"),
     (lambda d: d["specimens"]["loose"].update(prep_damping=1.0), "specimens.loose.prep_damping = 1.0 is out of range"),
     (lambda d: d["specimens"]["dense"].pop("prep_damping"), "missing key 'prep_damping'"),
+    (lambda d: d["specimens"]["loose"].update(prep_hold_rate=0.0), "specimens.loose.prep_hold_rate = 0.0 is out of range"),
+    (lambda d: d["specimens"]["dense"].pop("prep_hold_rate"), "missing key 'prep_hold_rate'"),
 ])
 def test_bad_campaign_files_are_rejected_with_the_key(tmp_path, edit, message):
     path = _write(tmp_path, edit)

@@ -70,8 +70,30 @@ def test_specimen_is_static_at_its_pressure(work):
     assert meta["I1"] == pytest.approx(150e3, rel=2e-3)
     assert meta["unbalanced"] < 1e-5
     assert 0.6 < meta["e0"] < 0.8
+    spec = campaign(work).specimens["loose"]   # the protocol as run is recorded (dem/README.md)
+    assert (meta["protocol"]["prep_rate"], meta["protocol"]["prep_hold_rate"],
+            meta["protocol"]["prep_damping"], meta["prep_friction"]) == (
+        spec.prep_rate, spec.prep_hold_rate, spec.prep_damping, spec.prep_friction)
     assert meta["contact"]["kn"] == pytest.approx(750e6 * 0.5e-3, rel=1e-9)      # ERRATA A5
     assert meta["contact"]["ks"] == pytest.approx(0.3 * meta["contact"]["kn"], rel=1e-9)  # ERRATA A4
+
+
+def test_specimens_differing_in_I1_share_stage_II(work, tmp_path):
+    """loose_15kPa reuses loose's stage I-II state; that is the same as recomputing it."""
+    table(work, "H_0-10_1")
+    phasebench(work, "dem", "specimen", "loose_15kPa", "--preset", PRESET)
+    spec_dir = work / "work" / "dem" / PRESET / "specimens"
+    loose, shared = (json.loads((spec_dir / f"{n}.json").read_text()) for n in ("loose", "loose_15kPa"))
+    assert shared["stage_II_shared_from"] == "loose" and loose["stage_II_shared_from"] is None
+    assert shared["e_after_stage_II"] == loose["e_after_stage_II"]
+    assert {k: shared["steps"][k] for k in ("IIa", "IIb", "IIc")} == {k: loose["steps"][k] for k in ("IIa", "IIb", "IIc")}
+    assert shared["I1"] == pytest.approx(15e3, rel=2e-3)
+    assert shared["e0"] > loose["e0"]                     # less compressed in stage III
+    shutil.copy(work / "campaign.toml", tmp_path / "campaign.toml")
+    phasebench(tmp_path, "dem", "specimen", "loose_15kPa", "--preset", PRESET)
+    fresh = tmp_path / "work" / "dem" / PRESET / "specimens"
+    assert json.loads((fresh / "loose_15kPa.json").read_text())["stage_II_shared_from"] is None
+    assert (fresh / "loose_15kPa.spherepack.txt").read_bytes() == (spec_dir / "loose_15kPa.spherepack.txt").read_bytes()
 
 
 # ---------------------------------------------------------------- servo

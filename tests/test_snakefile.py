@@ -7,6 +7,7 @@ the YADE runs themselves are tested elsewhere; here only Snakemake's decisions a
 """
 from __future__ import annotations
 
+import dataclasses
 import importlib.util
 import json
 import os
@@ -131,6 +132,9 @@ def test_dag_has_every_test_in_order(campaign_copy):
         assert (f"stage:{t.name}", f"finalize:{t.name}") in e
         assert (f"finalize:{t.name}", "tables") in e
     assert ("stage:H_0-100_2", "stage:C_100-0_8") in e and ("specimen:dense", "stage:H_0-10_3") in e
+    # the loose specimens at other pressures wait for loose's stage I-II state (shared)
+    assert {u for u, d in e if d == "specimen:loose_15kPa"} == {"specimen:loose"}
+    assert not {u for u, d in e if d in ("specimen:loose", "specimen:dense")}
     assert ("tables", "all") in e
     # every output is a file under work/dem/tiny or data/dem/tiny; checkpoints are not outputs
     outputs = [f for j in jobs for f in j["output"]]
@@ -275,8 +279,6 @@ def test_campaign_status_says_what_failed_and_why(tmp_path):
 
 def test_specimen_stamp_ignores_the_servo_and_output_settings(tmp_path):
     """Editing triaxial.py/servo.py or the servo gain redoes the tests, never the specimens."""
-    import dataclasses
-
     c = load_campaign()
     spec = eng.run_inputs(c, PRESET, specimen="loose")
     test = eng.run_inputs(c, PRESET, test="H_0-10_1", scripts="a")
@@ -288,3 +290,14 @@ def test_specimen_stamp_ignores_the_servo_and_output_settings(tmp_path):
     c4 = dataclasses.replace(c, specimens=dict(c.specimens, loose=dataclasses.replace(c.specimens["loose"], prep_rate=2.0 * c.specimens["loose"].prep_rate)))
     assert eng.inputs_hash(eng.run_inputs(c4, PRESET, specimen="loose")) != eng.inputs_hash(spec)
     assert set(eng.SPECIMEN_SCRIPTS) <= {p.name for p in eng.SCRIPTS_DIR.glob("*.py")}
+
+
+def test_stage_II_is_shared_by_specimens_differing_only_in_I1():
+    c = load_campaign()
+    key = {n: eng.stage2_key(c, PRESET, n) for n in c.specimens}
+    assert key["loose"] == key["loose_15kPa"] == key["loose_50kPa"] == key["loose_500kPa"] != key["dense"]
+    faster = dataclasses.replace(c, specimens=dict(c.specimens, loose=dataclasses.replace(
+        c.specimens["loose"], prep_hold_rate=2.0 * c.specimens["loose"].prep_hold_rate)))
+    assert eng.stage2_key(faster, PRESET, "loose") != key["loose"]
+    other_preset = eng.stage2_key(c, "quick" if PRESET != "quick" else "tiny", "loose")
+    assert other_preset != key["loose"]

@@ -3,7 +3,8 @@
     yade -n -j1 -x prepare.py SPEC.json
 
 SPEC (written by pipeline/dem_run.py): name, preset, n_particles, seed, micro (Table 1),
-dem (campaign [dem]), specimen (prep_friction, I1, e0), out (state, spherepack, meta).
+dem (campaign [dem]), specimen (campaign [specimens.NAME]), stage2 (the shared stage I-II
+state), out (state, spherepack, meta).
 
 Protocol (Appendix A.1; tuning recorded in the metadata):
   I.   N equal spheres placed at random, without contact, at solid fraction dem.prep_nu0.
@@ -11,14 +12,21 @@ Protocol (Appendix A.1; tuning recorded in the metadata):
        dem.prep_fast_rate up to solid fraction dem.prep_nu_switch (still a gas), then isotropic
        compression at the constant rate specimen.prep_rate until the contact stress reaches
        I1 = dem.prep_I1 (15 kPa), then that stress is held (a proportional servo at
-       most specimen.prep_rate) until the unbalanced force ratio is below dem.unbalanced_tol.
-       specimen.prep_rate is the tuning knob for e0: the faster, the looser.
+       most specimen.prep_hold_rate) until the unbalanced force ratio is below
+       dem.unbalanced_tol. The packing first reaches 15 kPa carried dynamically and creeps
+       under the holding servo until static: prep_hold_rate sets how hard the servo pushes
+       it meanwhile, the tuning knob for e0 with prep_rate (dem/README.md).
   III. friction mu_p (0.35) on every contact, isotropic compression at dem.prep_strain_rate
        to the specimen's I1, wait again until unbalanced < tol, then velGrad = 0 and a last
        wait at rest, so that the saved state has no affine velocity field (YADE_NOTES).
 Cundall damping specimen.prep_damping during preparation only (quasi-static device; the
 more damped, the looser).
+Stages I-II depend on the stage I-II inputs only (not on the final I1): their end state is
+saved under SPEC["stage2"] (a path named by the hash of those inputs) and shared by every
+specimen with the same inputs (the loose ones at 15, 50, 150 and 500 kPa).
 """
+import fcntl
+import json
 import math
 import os
 import sys
@@ -36,19 +44,13 @@ SPEC = common.load_spec()
 MICRO, DEM, SPECIMEN, OUT = SPEC["micro"], SPEC["dem"], SPEC["specimen"], SPEC["out"]
 CLOCK = common.Clock()
 FLAGS = {"done": False}
-
-
-def stage_done():
-    """PeriTriaxController doneHook: stress reached and unbalanced below the tolerance."""
-    FLAGS["done"] = True
-    O.pause()
+V_SOLID = SPEC["n_particles"] * math.pi * MICRO["d"] ** 3 / 6.0  # [m^3], equal spheres
 
 
 def report(stage):
     contact, kinetic, total = measure.stresses()
-    vs = SPEC_CONST.v_solid
     common.progress(kind="specimen", stage=stage, step=O.iter, I1=float(total.trace()),
-                    e=O.cell.volume / vs - 1.0, Z=utils.avgNumInteractions(),
+                    e=O.cell.volume / V_SOLID - 1.0, Z=utils.avgNumInteractions(),
                     unbalanced=utils.unbalancedForce(), wall=CLOCK.elapsed())
 
 
@@ -91,43 +93,73 @@ HOLD = {}
 
 
 def solid_fraction():
-    return SPEC_CONST.v_solid / O.cell.volume
+    return V_SOLID / O.cell.volume
 
 
-# ---- stage I: a random cloud in a periodic cube
-n, d = SPEC["n_particles"], MICRO["d"]
-r = 0.5 * d
-side = (n * math.pi * d ** 3 / 6.0 / DEM["prep_nu0"]) ** (1.0 / 3.0)
-O.periodic = True
-O.cell.setBox(side, side, side)
-mat = O.materials.append(common.make_material(MICRO, DEM, SPECIMEN["prep_friction"]))
-sp = pack.SpherePack()
-placed = sp.makeCloud((0, 0, 0), (side, side, side), rMean=r, rRelFuzz=0.0, num=n,
-                      periodic=True, seed=SPEC["seed"])
-if placed != n:
-    raise RuntimeError("makeCloud placed %d of %d spheres" % (placed, n))
-sp.toSimulation(material=mat)
-common.set_rotations(DEM["rotations"])
-SPEC_CONST = measure.Specimen(MICRO["rho_p"], d, O.cell.trsf)
-common.build_engines(SPECIMEN["prep_damping"], [])
-dt = common.set_time_step(DEM)
-steps = {}
+def stages_I_II():
+    """Stages I and II; returns their step counts by stage and the void ratio after II."""
+    n, d = SPEC["n_particles"], MICRO["d"]
+    # ---- stage I: a random cloud in a periodic cube
+    side = (n * math.pi * d ** 3 / 6.0 / DEM["prep_nu0"]) ** (1.0 / 3.0)
+    O.periodic = True
+    O.cell.setBox(side, side, side)
+    mat = O.materials.append(common.make_material(MICRO, DEM, SPECIMEN["prep_friction"]))
+    sp = pack.SpherePack()
+    placed = sp.makeCloud((0, 0, 0), (side, side, side), rMean=0.5 * d, rRelFuzz=0.0, num=n,
+                          periodic=True, seed=SPEC["seed"])
+    if placed != n:
+        raise RuntimeError("makeCloud placed %d of %d spheres" % (placed, n))
+    sp.toSimulation(material=mat)
+    common.set_rotations(DEM["rotations"])
+    common.build_engines(SPECIMEN["prep_damping"], [])
+    dt = common.set_time_step(DEM)
+    steps = {}
 
-# ---- stage II a: fast damped compression of the gas (no stress yet)
-rate = DEM["prep_fast_rate"]
-O.cell.velGrad = Matrix3(-rate, 0, 0, 0, -rate, 0, 0, 0, -rate)
-steps["IIa"] = run_until("IIa", lambda: solid_fraction() >= DEM["prep_nu_switch"], 500,
-                         int(10.0 / rate / dt))
+    # ---- stage II a: fast damped compression of the gas (no stress yet)
+    rate = DEM["prep_fast_rate"]
+    O.cell.velGrad = Matrix3(-rate, 0, 0, 0, -rate, 0, 0, 0, -rate)
+    steps["IIa"] = run_until("IIa", lambda: solid_fraction() >= DEM["prep_nu_switch"], 500,
+                             int(10.0 / rate / dt))
 
-# ---- stage II b: constant-rate isotropic compression with the preparation friction until the
-# contact stress reaches I1 = 15 kPa, then (c) held there until static (unbalanced < tol)
-rate = SPECIMEN["prep_rate"]
-O.cell.velGrad = Matrix3(-rate, 0, 0, 0, -rate, 0, 0, 0, -rate)
-steps["IIb"] = run_until("IIb", lambda: -utils.getStress().trace() >= DEM["prep_I1"], 200,
-                         int(10.0 / rate / dt))
-hold(DEM["prep_I1"], SPECIMEN["prep_rate"])
-steps["IIc"] = run_until("IIc", lambda: FLAGS["done"], 2000, 20_000_000)
-e_II = O.cell.volume / SPEC_CONST.v_solid - 1.0
+    # ---- stage II b: constant-rate isotropic compression with the preparation friction until
+    # the contact stress reaches I1 = 15 kPa, then (c) held there until static (unbalanced < tol)
+    rate = SPECIMEN["prep_rate"]
+    O.cell.velGrad = Matrix3(-rate, 0, 0, 0, -rate, 0, 0, 0, -rate)
+    steps["IIb"] = run_until("IIb", lambda: -utils.getStress().trace() >= DEM["prep_I1"], 200,
+                             int(10.0 / rate / dt))
+    hold(DEM["prep_I1"], SPECIMEN["prep_hold_rate"])
+    steps["IIc"] = run_until("IIc", lambda: FLAGS["done"], 2000, 20_000_000)
+    return steps, O.cell.volume / V_SOLID - 1.0
+
+
+def shared_stage_II(path):
+    """Stages I-II, or their saved end state at `path` if a specimen with the same stage I-II
+    inputs made it (SPEC["stage2"]: the path is named by the hash of those inputs, so loading
+    it is the same as recomputing it, -j1). The state is saved and loaded again by its maker
+    too, so that every specimen continues from a loaded state (the same path, as triaxial.py's
+    checkpoints). A lock makes a second process wait for the first."""
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    with open(path + ".lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if os.path.exists(path):
+            O.load(path)
+            saved = json.loads(O.tags[STAGE2_TAG])
+            common.progress(kind="specimen", stage="II (shared)", step=O.iter, e=saved["e_II"],
+                            source=saved["made_by"], wall=CLOCK.elapsed())
+            return saved["steps"], saved["e_II"], saved["made_by"]
+        steps, e_II = stages_I_II()
+        O.tags[STAGE2_TAG] = json.dumps({"steps": steps, "e_II": e_II, "made_by": SPEC["name"]})
+        tmp = path + ".tmp.yade.gz"
+        O.save(tmp)
+        os.replace(tmp, path)
+        O.load(path)
+        return steps, e_II, None
+
+
+STAGE2_TAG = "phasebench_stage2"
+steps, e_II, stage2_source = shared_stage_II(SPEC["stage2"])
+dt = O.dt
+n = len(O.bodies)
 
 # ---- stage III: mu_p on every contact, compression at the low rate (A.1: 1e-2/s) to the
 # specimen's I1, then held there until static
@@ -148,7 +180,7 @@ steps["rest"] = run_until("rest", lambda: utils.unbalancedForce() < DEM["unbalan
 
 # ---- save: state, packing text, metadata
 contact, kinetic, total = measure.stresses()
-e0 = O.cell.volume / SPEC_CONST.v_solid - 1.0
+e0 = O.cell.volume / V_SOLID - 1.0
 phys = next(iter(O.interactions)).phys
 kn, ks, _ = common.contact_constants(MICRO, DEM)
 common.build_engines(0.0, [])
@@ -169,6 +201,7 @@ meta = {
     "I1_target": SPECIMEN["I1"], "Z": utils.avgNumInteractions(),
     "Z_nr": utils.avgNumInteractions(skipFree=True), "unbalanced": utils.unbalancedForce(),
     "cell_side": O.cell.hSize[0, 0], "dt": dt, "steps": steps, "wall_time": CLOCK.elapsed(),
+    "stage_II_shared_from": stage2_source,
     "contact": {"law": "ViscElMat/Law2_ScGeom_ViscElPhys_Basic", "kn": phys.kn, "ks": phys.ks,
                 "cn": phys.cn, "cs": phys.cs, "kn_expected": kn, "ks_expected": ks,
                 "note": "ERRATA A5: kn = E_p*R per contact (YADE: 2 E R per sphere in series); "
@@ -177,7 +210,8 @@ meta = {
                                            "prep_I1", "prep_strain_rate",
                                            "unbalanced_tol", "rotations",
                                            "dt_fraction", "kt_kn")},
-                     prep_rate=SPECIMEN["prep_rate"], prep_damping=SPECIMEN["prep_damping"]),
+                     prep_rate=SPECIMEN["prep_rate"], prep_hold_rate=SPECIMEN["prep_hold_rate"],
+                     prep_damping=SPECIMEN["prep_damping"]),
     "prep_friction": SPECIMEN["prep_friction"], "mu_p": MICRO["mu_p"],
     "yade_version": common.yade_version(), "script_version": common.SCRIPT_VERSION,
 }
