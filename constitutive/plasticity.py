@@ -62,6 +62,31 @@ def _drop_stale_numba_cache() -> None:
 
 _drop_stale_numba_cache()
 
+
+def _set_up_numba() -> None:
+    """numba's first use (its target's registries, whether a kernel is compiled or loaded from
+    the cache) imports scipy.linalg only to probe for BLAS (numba.np.arraymath._check_blas:
+    0.25 s of CPU, a quarter of a model run's process), for its np.dot-family kernels. No
+    kernel here uses BLAS or LAPACK (`_lin_solve` is hand-written), so numba is set up here
+    with that probe failing, as if scipy were absent (`import` of a None entry of sys.modules
+    raises ImportError without importing the parent package); the entry is removed at once,
+    so scipy.linalg stays importable (and numba's np.linalg too: it imports BLAS itself)."""
+    import sys
+    from numba.core.registry import cpu_target
+
+    probe = "scipy.linalg.cython_blas"
+    block = "scipy.linalg" not in sys.modules
+    if block:
+        sys.modules[probe] = None
+    try:
+        cpu_target.target_context.refresh()
+    finally:
+        if block and probe in sys.modules and sys.modules[probe] is None:
+            del sys.modules[probe]
+
+
+_set_up_numba()
+
 SQRT3 = math.sqrt(3.0)
 SQRT3_2 = math.sqrt(1.5)
 ETA_FACTOR = 3.0 * SQRT3_2  # eta = 3 sqrt(3/2) J_s / I1 (Eq. 24, ERRATA B10)
@@ -463,6 +488,33 @@ def _be_residual(k, y, sig_tr, chi_n, lnrc_n, e1, scale, dscale):
 
 
 @njit(cache=True)
+def _lin_solve(A, b):
+    """x with A x = b (Gaussian elimination with partial pivoting, as LAPACK's gesv, hand-written
+    so that no kernel needs LAPACK: see `_set_up_numba`); (False, x) when A is singular."""
+    n = b.size
+    M = A.copy()
+    x = b.copy()
+    for p in range(n):
+        q = p + np.argmax(np.abs(M[p:, p]))
+        if M[q, p] == 0.0:
+            return False, x
+        if q != p:
+            for j in range(n):
+                M[p, j], M[q, j] = M[q, j], M[p, j]
+            x[p], x[q] = x[q], x[p]
+        for i in range(p + 1, n):
+            f = M[i, p] / M[p, p]
+            for j in range(p, n):
+                M[i, j] -= f * M[p, j]
+            x[i] -= f * x[p]
+    for i in range(n - 1, -1, -1):
+        for j in range(i + 1, n):
+            x[i] -= M[i, j] * x[j]
+        x[i] /= M[i, i]
+    return True, x
+
+
+@njit(cache=True)
 def _implicit_step(k, sig, chi, lnrc, epl, e1, deps):
     """Plastic increment deps from a state on the surface by backward Euler (Newton on
     `_be_residual` with a forward-difference Jacobian and backtracking). For increments
@@ -495,7 +547,9 @@ def _implicit_step(k, sig, chi, lnrc, epl, e1, deps):
                 Rp = _be_residual(k, yp, sig_tr, chi, lnrc, e1, scale, dscale)
                 h = -h
             Jm[:, j] = (Rp - R) / h
-        dy = np.linalg.solve(Jm, -R)
+        solved, dy = _lin_solve(Jm, -R)
+        if not solved:
+            return sig, chi, lnrc, epl, False
         lam = 1.0
         for _ in range(30):
             yn = y + lam * dy

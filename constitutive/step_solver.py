@@ -27,6 +27,7 @@ import numpy as np
 from numba import njit
 
 from constitutive import model as mdl
+from constitutive import plasticity as pl
 
 STRESS, STRAIN_RATE, MEAN_STRESS, LODE, DEV_RATE, ISOCHORIC, EQUAL = range(7)
 FREE, DEV, AXI, ISO = range(4)
@@ -38,6 +39,7 @@ _SQRT3 = math.sqrt(3.0)
 _SQRT2_3 = math.sqrt(2.0 / 3.0)
 _TWO_PI_3 = 2.0 * math.pi / 3.0
 _step = mdl._step
+_lin_solve = pl._lin_solve
 
 
 @njit(cache=True)
@@ -126,32 +128,6 @@ def _matvec(A, v):
         for j in range(v.size):
             o[i] += A[i, j] * v[j]
     return o
-
-
-@njit(cache=True)
-def _lin_solve(A, b):
-    """x with A x = b (Gaussian elimination, partial pivoting); (False, x) when A is singular."""
-    n = b.size
-    M = A.copy()
-    x = b.copy()
-    for p in range(n):
-        q = p + np.argmax(np.abs(M[p:, p]))
-        if M[q, p] == 0.0:
-            return False, x
-        if q != p:
-            for j in range(n):
-                M[p, j], M[q, j] = M[q, j], M[p, j]
-            x[p], x[q] = x[q], x[p]
-        for i in range(p + 1, n):
-            f = M[i, p] / M[p, p]
-            for j in range(p, n):
-                M[i, j] -= f * M[p, j]
-            x[i] -= f * x[p]
-    for i in range(n - 1, -1, -1):
-        for j in range(i + 1, n):
-            x[i] -= M[i, j] * x[j]
-        x[i] /= M[i, i]
-    return True, x
 
 
 @njit(cache=True)

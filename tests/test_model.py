@@ -67,3 +67,26 @@ def test_small_initial_temperature_does_not_change_the_response():
         out.append(st)
     np.testing.assert_allclose(out[0].sig, out[1].sig, rtol=1e-5, atol=1e-9 * 50e3)  # measured: 1.05e-6
     assert out[0].T == pytest.approx(out[1].T, rel=1e-3)
+
+
+def test_a_model_process_never_imports_scipy_linalg():
+    """Start-up: numba's BLAS probe would import scipy.linalg (0.25 s of CPU per process) and so
+    would a kernel calling LAPACK (`plasticity._set_up_numba`, `plasticity._lin_solve`). A fresh
+    process running a heating test and a collapsed-cap backward-Euler step must not import it."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, numpy as np\n"
+        "from constitutive import driver as dr, plasticity as pl\n"
+        "from constitutive.params import Params\n"
+        "P = Params()\n"
+        "dr.run_heating(P, 0.727, 150e3, 30.0, 'drained', 10.0, 1e6, 0.01)\n"
+        "s, chi = np.diag([34.0, 19.8, 19.8]), np.diag([0.688, 0.5132, 0.5132])\n"
+        "chi /= np.linalg.norm(chi)\n"
+        "u = pl.update(s, chi, pl.r_c_through(s, chi, P), np.zeros((3, 3)), 0.69, np.diag([8e-3, -4e-3, -4e-3]), P)\n"
+        "assert u.taus[-1] == 2.0 and u.ok\n"
+        "print(sorted(m for m in sys.modules if m.startswith('scipy.linalg')))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]", out.stdout

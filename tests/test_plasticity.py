@@ -268,3 +268,34 @@ def test_substep_error_control_converges():
     assert err_fine < 1e-4 and err_fine < err_coarse
     assert res[2].taus.size > res[0].taus.size
     assert I2.shape == (3, 3)
+
+
+def test_lin_solve_is_gaussian_elimination_equal_to_lapack():
+    """`_lin_solve` (hand-written, so that no kernel needs LAPACK) agrees with numpy's LAPACK
+    solve to round-off on a pivoting-heavy 14x14 system (the backward-Euler step's size), and
+    reports a singular matrix instead of dividing by zero."""
+    rng = np.random.default_rng(7)
+    A = rng.normal(size=(14, 14)) * np.logspace(-6, 6, 14)[:, None]
+    b = rng.normal(size=14)
+    ok, x = pl._lin_solve(A, b)
+    assert ok
+    np.testing.assert_allclose(x, np.linalg.solve(A, b), rtol=1e-9, atol=0.0)
+    A[:, 3] = 2.0 * A[:, 5]
+    A[:, 3] = A[:, 5] = 0.0
+    assert not pl._lin_solve(A, b)[0]
+
+
+def test_collapsed_cap_takes_the_backward_euler_step_and_stays_on_the_surface():
+    """A strain increment spanning far more than the elastic range (|D_el : deps| > COLLAPSED_RATIO
+    |sigma|: the liquefied material's collapsed cap, here a state like H_0-100_2's end, with
+    sigma and r_c scaled up together, which leaves f unchanged) is one backward-Euler step
+    (taus ends with 2), which ends on f = 0."""
+    chi = np.diag([0.688, 0.5132, 0.5132])
+    chi /= np.linalg.norm(chi)
+    sig = np.diag([34.0, 19.8, 19.8])
+    r_c = pl.r_c_through(sig, chi, P)
+    deps = np.diag([2.0, -1.0, -1.0]) * 4e-3
+    assert np.linalg.norm(pl._el(K, deps)) > pl.COLLAPSED_RATIO * np.linalg.norm(sig)
+    u = pl.update(sig, chi, r_c, np.zeros((3, 3)), 0.69, deps, P)
+    assert u.ok and u.plastic and u.taus[-1] == 2.0
+    assert abs(pl.yield_function(u.sig, u.chi, u.r_c, P)) <= 10.0 * K.ftol
