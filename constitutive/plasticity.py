@@ -577,6 +577,13 @@ STIFF_RATIO = 10.0
 #: elastic ranges), backward Euler for the whole plastic part at once (explicit substeps would
 #: need ~COLLAPSED_RATIO of them and, reused with a perturbed deps, are not a smooth function of it)
 COLLAPSED_RATIO = 1e3
+#: |ds2 - ds1| > STIFF_RHO |ds1| on an accepted substep (modified Euler's corrector against its
+#: predictor, ~ h |lambda| along the fastest mode of the rate equations): the substeps are held
+#: at the explicit scheme's stability limit by a stiff mode, not by the accuracy of the path
+#: (e.g. the Lode-angle mode of sigma_qs near critical state away from 0 and 60 deg, relaxing
+#: within ~1e-5 strain); the rest of the path is then one backward-Euler step (L-stable), and
+#: explicit substeps go on if that fails
+STIFF_RHO = 1.0
 
 
 @njit(cache=True)
@@ -590,8 +597,8 @@ def _update(k, sig, chi, rc, epl, e, deps, taus, s_floor):
     substeps (error control with k.stol), else reused as given, so that the update is a
     smooth function of deps (a driver's Newton iterations reuse the first evaluation's).
     When the adaptive substeps would exceed MAX_EXPLICIT_SUBSTEPS (a cap collapsed to a
-    size far below E |deps|), the rest of the path is one backward-Euler step (`_implicit_step`),
-    marked in taus by a final value 2.
+    size far below E |deps|) or are stiffness-bound (STIFF_RHO), the rest of the path is one
+    backward-Euler step (`_implicit_step`), marked in taus by a final value 2.
     Returns (sig, chi, rc, epl, e, taus_used, plastic, ok). e follows Eq. 3 exactly:
     1 + e = (1 + e_n) exp(-tr deps_partial) along the path.
     """
@@ -607,6 +614,7 @@ def _update(k, sig, chi, rc, epl, e, deps, taus, s_floor):
     lnrc = math.log(rc)
     tau, dtau, nsub, nacc, ok, rejected = 0.0, 1.0, 0, 0, True, False
     force_implicit = adaptive and _norm(_el(k, deps)) > COLLAPSED_RATIO * _norm(sig)
+    stiff_bound, stiff_switch, many = False, adaptive, False  # STIFF_RHO; stiff_switch: not yet failed
     while tau < 1.0 - 1e-14:
         if adaptive:
             # after MAX_EXPLICIT_SUBSTEPS, backward Euler for the rest when it is stiff (large
@@ -614,17 +622,21 @@ def _update(k, sig, chi, rc, epl, e, deps, taus, s_floor):
             # what this call wrote (never read ahead of nacc)
             many = nacc >= MAX_EXPLICIT_SUBSTEPS or nsub >= 4 * MAX_EXPLICIT_SUBSTEPS
             stalled = (1.0 - tau) > 4 * MAX_EXPLICIT_SUBSTEPS * dtau  # substeps shrinking onto a singular point
-            implicit = force_implicit or (many and (stiff or stalled or nacc >= 64 * MAX_EXPLICIT_SUBSTEPS))
+            implicit = force_implicit or stiff_bound or (many and (stiff or stalled or nacc >= 64 * MAX_EXPLICIT_SUBSTEPS))
         elif nacc >= used.size:
             break
         else:
             implicit = force_implicit or used[nacc] > 1.5
         if implicit:  # backward Euler for the rest of the path
+            dT = (1.0 - tau) * (1.0 - a_el)
+            s1, c1, l1, p1, good = _implicit_step(k, sig, chi, lnrc, epl, one_e * math.exp(-tr) - 1.0,
+                                                  _lin(dT, deps, 0.0, deps))
+            if not good and stiff_bound and not force_implicit and not many:
+                stiff_bound, stiff_switch = False, False  # explicit substeps after all
+                continue
+            sig, chi, lnrc, epl = s1, c1, l1, p1
             used[nacc] = 2.0
             nacc += 1
-            dT = (1.0 - tau) * (1.0 - a_el)
-            sig, chi, lnrc, epl, good = _implicit_step(k, sig, chi, lnrc, epl, one_e * math.exp(-tr) - 1.0,
-                                                       _lin(dT, deps, 0.0, deps))
             ok = ok and good
             tau = 1.0
             break
@@ -665,6 +677,7 @@ def _update(k, sig, chi, rc, epl, e, deps, taus, s_floor):
         ok = ok and good
         dtau *= min(0.9 * math.sqrt(k.stol / max(err, 1e-300)), 1.0 if rejected else 2.0)
         rejected = False
+        stiff_bound = stiff_switch and _norm(_lin(1.0, ds2, -1.0, ds1)) > STIFF_RHO * _norm(ds1)
     ok = ok and tau >= 1.0 - 1e-12
     return sig, chi, math.exp(lnrc), epl, one_e * math.exp(-tr) - 1.0, used[:nacc], True, ok
 

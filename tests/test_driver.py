@@ -132,3 +132,28 @@ def test_a_heating_test_is_deterministic_across_fresh_processes(tmp_path):
                        check=True, capture_output=True, cwd=Path(__file__).resolve().parent.parent)
         outs.append(out.read_bytes())
     assert outs[0] == outs[1]
+
+
+_PAIRS = {0.0: ("y", "z"), 60.0: ("x", "y")}  # the principal components equal by symmetry
+
+
+@pytest.mark.parametrize("lode_deg", [0.0, 60.0])
+def test_axisymmetric_steps_keep_the_symmetry_and_agree_with_the_general_solve(lode_deg, monkeypatch):
+    """At Lode 0 (y = z) and 60 deg (x = y) the driver solves along the fixed axisymmetric
+    strain direction (`driver._axisymmetric`): the pair of principal components stays equal to
+    round-off in the total, quasi-static and collisional stress and in chi, and the run agrees
+    with the general two-unknown solve (v, b; forced here) within the solver's tolerance
+    (1e-9 on the residuals). Up to J_e = 0.05: further on, the general solve drifts off the
+    symmetric path (its asymmetric mode is unstable: 3e-5 in J_s by J_e = 0.2, with fallbacks)."""
+    i, j = _PAIRS[lode_deg]
+    axi = dr.run_heating(P, 0.727, 150e3, lode_deg, "drained", 10.0, 1e6, 0.05)
+    tb = axi.table
+    for col in ("sig_", "sigqs_", "sigcol_"):
+        assert np.max(np.abs(tb[col + i] - tb[col + j]) / tb["I1"]) < 1e-13, col
+    assert np.max(np.abs(tb[f"chi_{i}{i}"] - tb[f"chi_{j}{j}"])) < 1e-13
+    monkeypatch.setattr(dr, "_axisymmetric", lambda cons, st: None)
+    gen = dr.run_heating(P, 0.727, 150e3, lode_deg, "drained", 10.0, 1e6, 0.05)
+    assert gen.stats["fallbacks"] == 0
+    assert np.max(np.abs(gen.table["sig_" + i] - gen.table["sig_" + j]) / gen.table["I1"]) > 1e-13  # really general
+    assert gen.table["J_s"][-1] == pytest.approx(tb["J_s"][-1], rel=1e-8)
+    assert gen.table["e"][-1] == pytest.approx(tb["e"][-1], abs=1e-10)
