@@ -70,31 +70,130 @@ def test_constant_volume_heating_keeps_the_volume():
     assert np.all(np.abs(res.table["e"] - 0.727) < 1e-6 * 1.727)
 
 
+def _rest_decay_slope(params, e, T):
+    """d(T^(-1/2))/dt at rest of the model's Eq. 4, from Eqs. 5-8 and 11 directly: with D = 0
+    (J_e-dot = 0, so L = d) dE_f/dt = -Gamma = -rho_p F4 T^(3/2) / d, hence
+    d(T^(-1/2))/dt = rho_p F4 / (2 d dE_f/dT), E_f = (3/2) rho_p T (1 + f_r) / (1+e). For
+    T^(1/2) << (5 sqrt(pi)/24) sqrt(E_p/rho_p)/G (f_r -> 0, F4 -> f4) it is the constant
+    f4 (1+e) / (3 d) of Haff's law, T = (3 d / (f4 (1+e)))^2 / (t - t0)^2 [1/(m/s) per s]."""
+    from constitutive import kinetic as kin
+
+    mic, colp = params.micro, params.collisional
+    e_c = colp.e_cc  # Lode angle 0 (Eq. 12)
+
+    def E_f(T_):
+        return 1.5 * mic.rho_p * T_ * (1.0 + kin.f_r(e, T_, e_c, mic, colp)) / (1.0 + e)
+
+    h = 1e-6 * T
+    dEf_dT = (E_f(T + h) - E_f(T - h)) / (2.0 * h)
+    return mic.rho_p * kin.F_coeffs(e, T, e_c, mic, colp)[3] / (2.0 * mic.d * dEf_dT)
+
+
 def test_cooling_starts_from_the_heating_end_and_ends_at_rest():
+    """From the end of a 100/s heating, Eq. 38 down to rest in 1e-4 s, then 2 ms at rest.
+
+    At rest the agitation does not vanish exponentially: for e > e_c (here e = 0.713 > 0.69)
+    Eq. 4 with D = 0 is dE_f/dt = -Gamma ~ T^(3/2) (Eq. 5 with L = d), a homogeneous cooling
+    granular gas: T^(-1/2) grows linearly in t (Haff's law, T ~ (t - t0)^-2), at the rate
+    `_rest_decay_slope` (0.8% below the rigid f4 (1+e)/(3d) here, f_r ~ 2e-3). T therefore falls only to
+    ~7.6e-4 of the heating's T in 2 ms (an earlier bound of 1e-6 needed ~0.1 s of rest).
+    Checked: J_e-dot = 0 and T strictly falling at rest; T^(-1/2) linear over the second
+    half of the rest (Haff's law) and its slope the model's: the driver's backward Euler in T
+    underestimates it at first order in the step (measured -6.5%, -3.3% at half the steps:
+    2 u_n^2/((u_n + du)(2 u_n + du)) per step, u = T^(-1/2), du/u ~ dT_rel/2 of the step
+    limits), so the Richardson extrapolation of the two runs must give the exact slope
+    within the second-order remainder (~ 0.065^2 < 0.5%; measured 0.1%)."""
     heat = dr.run_heating(P, 0.727, 150e3, 0.0, "drained", 100.0, 1e6, 0.02)
-    cool = dr.run_cooling(P, heat, 1e6, 0.002)
-    _check_control(cool)
-    tb = cool.table
-    assert tb["t"][0] == 0.0 and tb["t"][-1] == pytest.approx(1e-4 + 0.002)
-    np.testing.assert_allclose(tb["eps_x"][0], heat.table["eps_x"][-1])
-    assert tb["Je_dot"][-1] == 0.0
-    assert tb["T"][-1] < 1e-6 * heat.table["T"][-1]  # agitation decayed
-    assert np.nanmax(cool.steps.I1_err) < 1e-3
+    t1, rest = 1e-4, 0.002
+    slopes = []
+    for refine in (1.0, 0.5):
+        cool = dr.run_cooling(P, heat, 1e6, rest, refine=refine)
+        _check_control(cool)
+        tb = cool.table
+        t, T, e = tb["t"], tb["T"], tb["e"]
+        assert t[0] == 0.0 and t[-1] == pytest.approx(t1 + rest)
+        np.testing.assert_allclose(tb["eps_x"][0], heat.table["eps_x"][-1])
+        assert np.nanmax(cool.steps.I1_err) < 1e-3
+        at_rest = t >= t1 * (1.0 + 1e-9)
+        assert np.all(tb["Je_dot"][at_rest] < 1e-12 * 100.0)  # round-off of the isotropic increments
+        assert tb["Je_dot"][-1] == 0.0
+        assert np.all(np.diff(T[t >= t1 * (1.0 - 1e-9)]) < 0.0)
+        assert np.all(e[at_rest] > P.collisional.e_cc)  # the kinetic branch of Eq. 11
+        late = t >= t1 + 0.5 * rest
+        u = T[late] ** -0.5
+        fit = np.polyfit(t[late], u, 1)
+        assert np.max(np.abs(np.polyval(fit, t[late]) - u)) < 1e-3 * u.max()  # measured 6e-4, 2.5e-4
+        exact = np.mean([_rest_decay_slope(P, ei, Ti) for ei, Ti in zip(e[late], T[late])])
+        slopes.append(fit[0] / exact)
+    assert slopes[0] < slopes[1] < 1.0  # backward Euler lags, less with smaller steps
+    assert (1.0 - slopes[0]) / (1.0 - slopes[1]) == pytest.approx(2.0, rel=0.15)  # first order
+    assert 2.0 * slopes[1] - slopes[0] == pytest.approx(1.0, abs=5e-3)
+
+
+def _lateral_step(st, dex, dt, k, guess):
+    """The model's pure step with deps = diag(dex, y, z), y and z solved in the test (Newton,
+    forward-difference 2x2 Jacobian) so that sigma_y = sigma_z = 50 kPa at the step's end."""
+    def res(yz):
+        s = mdl.step_info(P, st, np.diag([dex, yz[0], yz[1]]), dt, consts=k)[0]
+        return np.array([s.sig[1, 1] - 50e3, s.sig[2, 2] - 50e3]), s
+
+    yz = np.array(guess, dtype=float)
+    for _ in range(30):
+        r, s = res(yz)
+        if np.max(np.abs(r)) < 1e-9 * 50e3:
+            return s
+        h = 1e-6 * abs(dex)
+        jac = np.column_stack([(res(yz + h * np.eye(2)[j])[0] - r) / h for j in range(2)])
+        yz = yz - np.linalg.solve(jac, r)
+    raise AssertionError("lateral stresses not solved")
 
 
 def test_component_control_triaxial():
-    """Strain-controlled x, stress-controlled y and z (the classical triaxial test)."""
-    st = mdl.initial_state(P, 0.727, 150e3)
-    rate = 1.0
+    """Strain-controlled x at 1/s, stress-controlled y and z at 50 kPa (the classical triaxial
+    test) from the isotropic 50 kPa state of the loose specimen (e0 = 0.727).
+
+    sigma_x is the model's, not a bound's (an earlier `> 60 kPa` had no basis: the model
+    gives 58.7 kPa at eps_x = 0.005, the loose specimen compacting while it hardens towards
+    critical state). Checked independently of the driver's solver: (1) the model's pure step,
+    with the lateral strains solved here for sigma_y = sigma_z = 50 kPa, over the driver's
+    own eps_x increments and at a tighter substep tolerance (1e-6), gives the driver's sigma_x
+    within the driver's quasi-static error control, stol |sigma| = 1e-4 x 86.6 kPa (measured
+    2.6 Pa); (2) the step's initial tangent d sigma_x/d eps_x (increment 1e-10) is Eq. 13's
+    D_qs with d sigma_y = d sigma_z = 0, 1/(D_qs^-1)_xxxx = 236.8 MPa, within the secant's
+    curvature (3e-4 at 1e-10; the response softens within ~1e-6 of strain: the flow rule's
+    vertex regularisation at the isotropic start); (3) sigma_x rises monotonically, stays
+    above sigma_y and below the critical state, q/p < M_cs(0) (Eq. 36), i.e. < 84.2 kPa."""
+    from constitutive import critical_state as cs
+    from constitutive import plasticity as pl
+
+    st0 = mdl.initial_state(P, 0.727, 150e3)
+    rate, stol = 1.0, 1e-4
     ctl = dr.Control((dr.StrainRate(0, rate), dr.StressComponent(1, 50e3, 50e3), dr.StressComponent(2, 50e3, 50e3)),
                      (dr.StrainRate(0, 0.0), dr.StressComponent(1, 50e3, 50e3), dr.StressComponent(2, 50e3, 50e3)))
     prog = dr.RateProgram(((0.0, rate),))  # only used to size the steps here
-    res = dr.run(P, st, prog, ctl, t_end=0.005)
-    tb = res.table
+    tb = dr.run(P, st0, prog, ctl, t_end=0.005, stol=stol).table
     np.testing.assert_allclose(tb["sig_y"], 50e3, rtol=1e-6)
     np.testing.assert_allclose(tb["sig_z"], 50e3, rtol=1e-6)
     np.testing.assert_allclose(tb["eps_x"], rate * tb["t"], rtol=1e-9, atol=1e-15)
-    assert tb["sig_x"][-1] > 60e3
+
+    k = mdl.model_consts(P, stol=1e-6)  # (1) the same path by the pure step
+    st, sx = st0, [st0.sig[0, 0]]
+    for i in range(1, len(tb["t"])):
+        d = {c: tb[c][i] - tb[c][i - 1] for c in ("t", "eps_x", "eps_y", "eps_z")}
+        st = _lateral_step(st, d["eps_x"], d["t"], k, (d["eps_y"], d["eps_z"]))
+        sx.append(st.sig[0, 0])
+    assert np.max(np.abs(np.array(sx) - tb["sig_x"])) < stol * np.linalg.norm(st0.sig)
+
+    dex = 1e-10  # (2) the initial tangent, Eq. 13
+    s = _lateral_step(st0, dex, dex / rate, mdl.model_consts(P), (0.0, 0.0))
+    Dq = pl.D_qs(st0.sig_qs, st0.chi, st0.r_c, st0.e, P)
+    C = np.array([[Dq[i, i, j, j] for j in range(3)] for i in range(3)])
+    assert (s.sig[0, 0] - 50e3) / dex == pytest.approx(1.0 / np.linalg.inv(C)[0, 0], rel=1e-3)
+
+    sig_x = tb["sig_x"]  # (3)
+    assert np.all(np.diff(sig_x) > 0.0) and np.all(sig_x[1:] > tb["sig_y"][1:])
+    q, p = sig_x - tb["sig_y"], (sig_x + 2.0 * tb["sig_y"]) / 3.0
+    assert np.all(q / p < cs.M_cs(0.0, P.quasi_static.gamma))
 
 
 def test_table_has_the_design_schema():
