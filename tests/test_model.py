@@ -58,15 +58,37 @@ def test_temperature_relaxes_to_the_collisional_steady_state():
 
 
 def test_small_initial_temperature_does_not_change_the_response():
-    """T0 = 0 is safe: a small T0 gives the same stresses after a few steps."""
-    out = []
-    for T0 in (0.0, 1e-10):
-        st = mdl.initial_state(P, 0.727, 150e3, T0=T0)
-        for _ in range(30):
-            st = mdl.step(P, st, 1e-5 * DEV, 1e-6)
-        out.append(st)
-    np.testing.assert_allclose(out[0].sig, out[1].sig, rtol=1e-5, atol=1e-9 * 50e3)  # measured: 1.05e-6
-    assert out[0].T == pytest.approx(out[1].T, rel=1e-3)
+    """T0 = 0 is safe, and what a T0 > 0 changes is the physics of Eq. 4, not an artefact.
+
+    While T << T_ss (here T ~ 3e-8 against T_ss = 1.3e-4 m^2/s^2 at e = 0.727, 10/s) Eq. 4
+    reads (3/2) rho_p nu dT/dt = 2 rho_p d f_shear T^(1/2) Je_dot^2 (Eqs. 7, 9, 11 rigid:
+    f_r ~ 1e-4; Gamma ~ T^2 with L ~ T^-1/2 is ~(T/T_ss)^(3/2) of it): T^(1/2) grows at the
+    constant rate a/2 = (2/3) d f_shear (1+e) Je_dot^2, whatever T. So T0 shifts T^(1/2) by a
+    conserved offset (T = 0 is an unstable, non-Lipschitz equilibrium) until T nears T_ss:
+    with T0 = 1e-10 (T0^(1/2) = 1e-5 m/s, 5% of T^(1/2) after 30 steps) T is 5.3% larger
+    after 30 steps, as it must be. The backward-Euler step of that law, s' = (h a +
+    ((h a)^2 + 4 s^2)^(1/2))/2, must reproduce the model's T^(1/2) at every step from any
+    T0 (within f_r ~ 1e-4); it maps T0^(1/2) << h a to h a + T0/(h a): a T0 that small
+    (1e-16 here) leaves T unchanged (7.5e-8 relative). The stresses do not depend on T0
+    (sigma_col << sigma_qs)."""
+    from constitutive import kinetic as kin
+
+    e0, Je_dot, dt, n = 0.727, 10.0, 1e-6, 30
+    kc = kin.kinetic_consts(P.micro, P.collisional)
+    a = 4.0 / 3.0 * P.micro.d * kin.f_all(e0, P.collisional.e_cc, kc)[1] * (1.0 + e0) * Je_dot**2
+    out, law = {}, {}
+    for T0 in (0.0, 1e-16, 1e-10):
+        st = mdl.initial_state(P, e0, 150e3, T0=T0)
+        s = math.sqrt(T0)
+        for _ in range(n):
+            st = mdl.step(P, st, Je_dot * dt * DEV, dt)  # isochoric: e stays e0
+            s = 0.5 * (dt * a + math.sqrt((dt * a) ** 2 + 4.0 * s * s))
+            assert math.sqrt(st.T) == pytest.approx(s, rel=3e-4)  # f_r-order terms; measured <= 1e-4
+        out[T0], law[T0] = st, s * s
+    for T0 in (1e-16, 1e-10):
+        np.testing.assert_allclose(out[T0].sig, out[0.0].sig, rtol=1e-5, atol=1e-9 * 50e3)  # measured 2e-7
+    assert out[1e-16].T == pytest.approx(out[0.0].T, rel=1e-6)
+    assert out[1e-10].T / out[0.0].T == pytest.approx(law[1e-10] / law[0.0], rel=1e-4)  # the law's 5.3%
 
 
 def test_a_model_process_never_imports_scipy_linalg():
