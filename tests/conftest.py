@@ -8,8 +8,6 @@ run because they do not terminate in reasonable time. Nothing else is marked.
 import pytest
 
 XFAIL = {
-    "tests/test_model.py::test_small_initial_temperature_does_not_change_the_response": "small-T0 check off "
-        "by 2e-5 to 5% after the backward-Euler change in T; issue 2",
     "tests/test_paper_model_claims.py::test_slow_test_stays_quasi_static": "H_0-10_1: r_c falls 25.5% (peak "
         "163.7 kPa -> 122.0 kPa at J_e = 1), the test asks < 10% ('marginal'); it tracks the quasi-static share "
         "of I1 (0.73 at the end; ERRATA C: about a quarter collisional at 10/s), which passes (> 0.5); issue 2",
@@ -25,17 +23,14 @@ XFAIL = {
         "arrests end at rest, but the faster one (C_100-0_7, 1e6 s^-2) ends with eta = 0.174, the slower "
         "(C_100-0_8, 1e4 s^-2) with 0.169 (Fig. 19 says smaller for the faster); the slow arrest shears on to "
         "J_e = 1.5 (vs 1.005) and compacts more (e 0.659 vs 0.670); not yet traced; issue 2",
-    "tests/test_driver.py::test_component_control_triaxial": "sig_x reaches 58.7 kPa at eps_x = 0.005, the test "
-        "asks > 60 kPa; not yet traced (the test never ran unmarked before); issue 2",
-    "tests/test_driver.py::test_cooling_starts_from_the_heating_end_and_ends_at_rest": "T decays to 1.2e-5 m^2/s^2 "
-        "(7.6e-4 of the heating's 1.6e-2) in the 2 ms rest, the test asks 1e-6; at rest L = d and, for e > e_c, "
-        "Gamma ~ T^(3/2) decays T only algebraically: the test's bound is not yet justified; issue 2",
     "tests/test_calibrate.py::test_identifiability_fast_variant_on_the_real_model": "gamma comes back 1.2% off, "
         "theta_cc 0.04%, c_pc 0.6% (all within the 5% asked), but the yield-function stage's RMSE falls to 0.101 "
         "of its start (0.107 vs 1.061; same with max_nfev 20), the test asks < 0.1: the fit stalls short of the "
         "truth it was generated with; not traced; issue 5",
-    "tests/test_plasticity.py::test_substep_error_control_converges": "substep cap forces the first-order "
-                                                                      "implicit step at tight tolerance; issue 2",
+    "tests/test_plasticity.py::test_substep_error_control_converges": "the error grows as stol tightens: the "
+        "64-substep cap's 'stalled' test fires on tight stol and the backward-Euler remainder is not "
+        "error-controlled (5e-5 path: 7.9e-3 at stol 1e-6 vs 2.5e-6 at 1e-5; capped 5e-3 path: 0.65 vs 0.019); "
+        "issue 2",
 }
 SKIP = {}
 
