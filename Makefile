@@ -12,6 +12,7 @@ help: ## list the targets
 	@grep -E '^[a-z]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-10s %s\n", $$1, $$2}'
 
 setup: $(STAMP) /usr/bin/yade ## install YADE (Debian) and the package into .venv (idempotent)
+	@$(PY) -m constitutive.aot_build  # the model's ahead-of-time kernels (a no-op when current)
 
 /usr/bin/yade:
 	@if [ "$$(id -u)" = 0 ]; then SUDO=; else SUDO=sudo; fi; \

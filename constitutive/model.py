@@ -25,12 +25,12 @@ from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
 
 from constitutive import collisional as col
 from constitutive import critical_state as cs
 from constitutive import kinetic as kin
 from constitutive import plasticity as pl
+from constitutive.jit import njit
 from constitutive.params import Params
 
 _K = col.jit_kernels(njit(cache=True))  # the collisional and kinetic kernels, compiled

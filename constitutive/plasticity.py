@@ -20,72 +20,14 @@ ln r_c is integrated (Eq. 31 is linear in r_c), chi is renormalised to unit norm
 from __future__ import annotations
 
 import functools
-import hashlib
 import math
-from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
 
 from constitutive import critical_state as cs
+from constitutive.jit import KERNEL_SOURCES, njit  # noqa: F401 (KERNEL_SOURCES: re-exported)
 from constitutive.params import Params
-
-
-
-#: the modules whose functions are compiled (directly or through jit_kernels)
-KERNEL_SOURCES = ("critical_state.py", "kinetic.py", "collisional.py", "plasticity.py", "model.py", "step_solver.py")
-
-
-def _drop_stale_numba_cache() -> None:
-    """numba's on-disk cache of a kernel is keyed to its own file only: a kernel calling a
-    kernel of another file keeps the old machine code when only the callee's file changes.
-    Drop every cached kernel of this package when any of the sources kernels are compiled from
-    changed (KERNEL_SOURCES; the driver, parameters and tensors are plain Python)."""
-    here = Path(__file__).resolve().parent
-    digest = hashlib.sha256(b"".join((here / n).read_bytes() for n in KERNEL_SOURCES)).hexdigest()
-    cache = here / "__pycache__"
-    stamp = cache / "numba_sources.sha256"
-    try:
-        if stamp.read_text() == digest:
-            return
-    except OSError:
-        pass
-    try:
-        cache.mkdir(exist_ok=True)
-        for f in list(cache.glob("*.nbi")) + list(cache.glob("*.nbc")):
-            f.unlink(missing_ok=True)
-        stamp.write_text(digest)
-    except OSError:
-        pass  # read-only checkout: numba then compiles in memory
-
-
-_drop_stale_numba_cache()
-
-
-def _set_up_numba() -> None:
-    """numba's first use (its target's registries, whether a kernel is compiled or loaded from
-    the cache) imports scipy.linalg only to probe for BLAS (numba.np.arraymath._check_blas:
-    0.25 s of CPU, a quarter of a model run's process), for its np.dot-family kernels. No
-    kernel here uses BLAS or LAPACK (`_lin_solve` is hand-written), so numba is set up here
-    with that probe failing, as if scipy were absent (`import` of a None entry of sys.modules
-    raises ImportError without importing the parent package); the entry is removed at once,
-    so scipy.linalg stays importable (and numba's np.linalg too: it imports BLAS itself)."""
-    import sys
-    from numba.core.registry import cpu_target
-
-    probe = "scipy.linalg.cython_blas"
-    block = "scipy.linalg" not in sys.modules
-    if block:
-        sys.modules[probe] = None
-    try:
-        cpu_target.target_context.refresh()
-    finally:
-        if block and probe in sys.modules and sys.modules[probe] is None:
-            del sys.modules[probe]
-
-
-_set_up_numba()
 
 SQRT3 = math.sqrt(3.0)
 SQRT3_2 = math.sqrt(1.5)
@@ -490,7 +432,7 @@ def _be_residual(k, y, sig_tr, chi_n, lnrc_n, e1, scale, dscale):
 @njit(cache=True)
 def _lin_solve(A, b):
     """x with A x = b (Gaussian elimination with partial pivoting, as LAPACK's gesv, hand-written
-    so that no kernel needs LAPACK: see `_set_up_numba`); (False, x) when A is singular."""
+    so that no kernel needs LAPACK: see `jit._set_up_numba`); (False, x) when A is singular."""
     n = b.size
     M = A.copy()
     x = b.copy()

@@ -24,10 +24,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
 from constitutive import model as mdl
 from constitutive import plasticity as pl
+from constitutive.jit import njit
 
 STRESS, STRAIN_RATE, MEAN_STRESS, LODE, DEV_RATE, ISOCHORIC, EQUAL = range(7)
 FREE, DEV, AXI, ISO = range(4)

@@ -1,0 +1,119 @@
+"""The ahead-of-time kernels (constitutive.jit, constitutive.aot_build): the same table as numba's
+JIT, no numba in a model process, and a stale or foreign module never used."""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+
+RUN = (
+    "import sys\n"
+    "from pipeline.cli import main\n"
+    "sys.argv = ['phasebench', 'model', 'run', 'H_0-10_1', '--out', sys.argv[1]]\n"
+    "try:\n"
+    "    main()\n"
+    "except SystemExit as e:\n"
+    "    assert not e.code, e.code\n"
+    "import constitutive.jit as j\n"
+    "print(j._AOT is not None, 'numba' in sys.modules)\n"
+)
+
+
+def _run(code: str, *args, jit: bool):
+    env = dict(os.environ, PHASEBENCH_JIT="1" if jit else "0")
+    return subprocess.run([sys.executable, "-c", code, *map(str, args)], capture_output=True, text=True, env=env,
+                          cwd=ROOT)
+
+
+def test_aot_and_jit_give_the_same_table(tmp_path):
+    """H_0-10_1 by `phasebench model run` with the AOT module (built first if missing or stale,
+    as `make setup` does; numba never imported) and with numba's JIT: byte-identical CSV."""
+    pytest.importorskip("numba.pycc")
+    build = subprocess.run([sys.executable, "-m", "constitutive.aot_build"], capture_output=True, text=True, cwd=ROOT)
+    assert build.returncode == 0, build.stderr
+    out = {}
+    for jit in (False, True):
+        p = _run(RUN, tmp_path / f"jit{jit}.csv", jit=jit)
+        assert p.returncode == 0, p.stderr
+        out[jit] = p.stdout.split()
+    assert out[False] == ["True", "False"]  # the AOT module used, numba not imported
+    assert out[True] == ["False", "True"]
+    assert (tmp_path / "jitFalse.csv").read_bytes() == (tmp_path / "jitTrue.csv").read_bytes()
+
+
+FAKE = (
+    "import sys, types, constitutive\n"
+    "def digest():\n"
+    "    import constitutive.jit as j\n"
+    "    return {words}\n"
+    "def _fake(*args):\n"
+    "    raise RuntimeError('fake AOT module called')\n"
+    "m = types.ModuleType('constitutive._aot_kernels')\n"
+    "m.digest = digest\n"
+    "for n in ('step_solver__newton', 'step_solver__evaluate', 'step_solver__x_of_z', 'step_solver__fd_steps',\n"
+    "          'plasticity___yield', 'collisional__point_kc', 'kinetic__g2_kc'):\n"
+    "    setattr(m, n, _fake)\n"
+    "sys.modules[m.__name__] = m\n"
+)
+
+
+def _fake(current: bool) -> str:
+    """Code installing a fake AOT module (every entry raises) whose digest is current or not."""
+    return FAKE.format(words="j.digest_words(j.aot_digest())" if current else "(0, 0, 0, 0)")
+
+
+SHORT = (
+    "from constitutive import driver as dr, jit\n"
+    "from constitutive.params import Params\n"
+    "r = dr.run_heating(Params(), 0.727, 150e3, 30.0, 'drained', 10.0, 1e6, 0.01)\n"
+    "print(jit._AOT is not None, repr(float(r.table['J_s'][-1])), repr(float(r.table['e'][-1])))\n"
+)
+
+
+def test_a_stale_aot_module_falls_back_to_jit():
+    """A module whose digest is not the sources' is ignored (one line on stderr): the run is
+    numba's, with the same result as this process (AOT or JIT); with the digest current the
+    same module is called (so the digest is what decides)."""
+    from constitutive import driver as dr
+    from constitutive.params import Params
+
+    r = dr.run_heating(Params(), 0.727, 150e3, 30.0, "drained", 10.0, 1e6, 0.01)
+    p = _run(_fake(current=False) + SHORT, jit=False)
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.split() == ["False", repr(float(r.table["J_s"][-1])), repr(float(r.table["e"][-1]))]
+    assert "stale" in p.stderr and len(p.stderr.strip().splitlines()) == 1
+    p = _run(_fake(current=True) + SHORT, jit=False)
+    assert p.returncode != 0 and "fake AOT module called" in p.stderr
+
+
+def test_arguments_of_other_types_take_the_jit_path():
+    """With a current module, an entry called with arguments the module was not compiled for
+    (here a read-only array) runs numba's kernel instead, with the JIT value; with the exported
+    types the module is called."""
+    code = _fake(current=True) + (
+        "import numpy as np\n"
+        "from constitutive import plasticity as pl, step_solver as ss, jit\n"
+        "from constitutive.params import Params\n"
+        "assert jit._AOT is not None\n"
+        "try:\n"
+        "    ss.x_of_z((ss.ISO, False, 0.0, np.zeros(3)), np.ones(1))\n"
+        "    print('not-called')\n"
+        "except RuntimeError:\n"
+        "    print('called')\n"
+        "s, chi = np.diag([3.0, 2.0, 2.0]), np.eye(3) / 3 ** 0.5\n"
+        "s.flags.writeable = False\n"
+        "print(repr(pl._yield(pl.qs_consts(Params()), s, chi, 4.0)), 'numba' in sys.modules)\n"
+    )
+    p = _run(code, jit=False)
+    assert p.returncode == 0, p.stderr
+    from constitutive import plasticity as pl
+    from constitutive.params import Params
+
+    want = pl._yield(pl.qs_consts(Params()), np.diag([3.0, 2.0, 2.0]), np.eye(3) / 3 ** 0.5, 4.0)
+    assert p.stdout.split() == ["called", repr(want), "True"]
