@@ -41,6 +41,14 @@ def ordered_columns(names) -> list[str]:
     return schema + [c for c in names if c not in schema]
 
 
+def _cells(a: np.ndarray) -> list[str]:
+    """The CSV fields of a float column: repr of each value (shortest round-trip), "nan" for
+    a non-finite one."""
+    if np.isfinite(a).all():
+        return list(map(float.__repr__, a.tolist()))
+    return [float.__repr__(x) if f else "nan" for x, f in zip(a.tolist(), np.isfinite(a).tolist())]
+
+
 def write_table(path: str | os.PathLike, columns: dict, meta: dict) -> None:
     """Write the table as CSV and `meta` as JSON beside it (same stem), each atomically.
 
@@ -53,10 +61,9 @@ def write_table(path: str | os.PathLike, columns: dict, meta: dict) -> None:
     if len(n) != 1:
         raise ValueError(f"columns of unequal length: {dict(zip(names, map(len, arrays)))}")
     buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    w.writerow(names)
-    for row in zip(*arrays):
-        w.writerow([repr(float(x)) if np.isfinite(x) else "nan" for x in row])
+    csv.writer(buf, lineterminator="\n").writerow(names)
+    cells = [_cells(a) for a in arrays]  # the rows' fields need no quoting: ',' joins them as csv would
+    buf.writelines(",".join(row) + "\n" for row in zip(*cells))
     meta = dict(meta, columns=names, rows=n.pop())
     atomic_write(path.with_suffix(".json"), json.dumps(meta, indent=2, sort_keys=True, default=str) + "\n")
     atomic_write(path, buf.getvalue())
