@@ -1,8 +1,11 @@
 """Time of every Table 4 heating test with the model: in-process (driver only) and as a whole
-process (`phasebench model run`, imports and compiled-kernel loading included), as wall time
-and as CPU time (user + sys: the figure to judge by on a machine shared with other runs)."""
+process (`phasebench model run`, imports and compiled-kernel loading included) with the
+ahead-of-time kernels (constitutive.aot_build; when current) and with numba's JIT
+(PHASEBENCH_JIT=1), as wall time and as CPU time (user + sys: the figure to judge by on a
+machine shared with other runs)."""
 from __future__ import annotations
 
+import os
 import resource
 import subprocess
 import sys
@@ -30,8 +33,12 @@ def main() -> int:
     t0 = time.perf_counter()
     run_test(camp.test("H_0-10_1"), params)  # compile / load the kernels once
     print(f"first run (kernel load or compile included): {time.perf_counter() - t0:.2f} s")
+    from constitutive import jit
+
     exe = Path(sys.executable).parent / "phasebench"
-    print(f"{'test':14s} {'steps':>6s} {'evals':>6s} {'fb':>4s} {'driver wall/cpu [s]':>20s} {'process wall/cpu [s]':>21s}")
+    print(f"AOT kernels: {'current' if jit._AOT is not None else 'missing or stale (both process columns JIT)'}")
+    print(f"{'test':14s} {'steps':>6s} {'evals':>6s} {'fb':>4s} {'driver wall/cpu [s]':>20s}"
+          f" {'AOT process wall/cpu':>21s} {'JIT process wall/cpu':>21s}")
     with tempfile.TemporaryDirectory() as tmp:
         for name in TABLE4:
             t0, c0 = time.perf_counter(), time.process_time()
@@ -41,12 +48,14 @@ def main() -> int:
                 print(f"{name:14s} failed after {time.perf_counter() - t0:.2f} s: {exc}", flush=True)
                 continue
             t_drv, c_drv = time.perf_counter() - t0, time.process_time() - c0
-            t0, c0 = time.perf_counter(), _children_cpu()
-            subprocess.run([str(exe), "model", "run", name, "--out", f"{tmp}/{name}.csv"], check=True,
-                           capture_output=True)
-            t_proc, c_proc = time.perf_counter() - t0, _children_cpu() - c0
+            proc = []
+            for flag in ("0", "1"):
+                t0, c0 = time.perf_counter(), _children_cpu()
+                subprocess.run([str(exe), "model", "run", name, "--out", f"{tmp}/{name}.csv"], check=True,
+                               capture_output=True, env=dict(os.environ, PHASEBENCH_JIT=flag))
+                proc.append(f"{time.perf_counter() - t0:10.2f} /{_children_cpu() - c0:9.2f}")
             print(f"{name:14s} {res.stats['steps']:6d} {res.stats['evaluations']:6d} {res.stats['fallbacks']:4d}"
-                  f" {t_drv:9.2f} /{c_drv:9.2f} {t_proc:10.2f} /{c_proc:9.2f}", flush=True)
+                  f" {t_drv:9.2f} /{c_drv:9.2f} {proc[0]} {proc[1]}", flush=True)
     return 0
 
 
