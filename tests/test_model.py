@@ -93,7 +93,7 @@ def test_small_initial_temperature_does_not_change_the_response():
 
 def test_a_model_process_never_imports_scipy_linalg():
     """Start-up: numba's BLAS probe would import scipy.linalg (0.25 s of CPU per process) and so
-    would a kernel calling LAPACK (`plasticity._set_up_numba`, `plasticity._lin_solve`). A fresh
+    would a kernel calling LAPACK (`jit._set_up_numba`, `plasticity._lin_solve`). A fresh
     process running a heating test and a collapsed-cap backward-Euler step must not import it."""
     import subprocess
     import sys
