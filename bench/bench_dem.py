@@ -21,6 +21,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from pipeline import dem_run  # noqa: E402
 from pipeline.campaign import Cooling, load_campaign  # noqa: E402
+from pipeline.dem_engine import stage2_key  # noqa: E402
 
 
 def timed(campaign, preset, test, steps, lay):
@@ -56,9 +57,12 @@ def main(argv=None):
     b = timed(campaign, a.preset, a.test, a.steps, lay)
     spec_meta = json.loads(lay.specimen(test.specimen.name, "json").read_text())
     steps = campaign_steps(campaign, spec_meta["dt"])
-    spec_steps = sum(spec_meta["steps"].values())
-    n_specimens = len({t.specimen.name for t in campaign.tests.values()})
-    total = sum(steps.values()) + n_specimens * spec_steps
+    stage2_steps = sum(v for k, v in spec_meta["steps"].items() if k.startswith("II") and not k.startswith("III"))
+    stage3_steps = sum(spec_meta["steps"].values()) - stage2_steps
+    names = {t.specimen.name for t in campaign.tests.values() if not isinstance(t, Cooling)}
+    n_specimens = len(names)
+    n_stage2 = len({stage2_key(campaign, a.preset, n) for n in names})  # shared stages I-II
+    total = sum(steps.values()) + n_stage2 * stage2_steps + n_specimens * stage3_steps
     hours = total / b["steps_per_s"] / 2 / 3600
     row_ms = 1e3 * b["rows_s"] / max(b["rows"], 1)
     print(f"preset {a.preset}: {b['n_particles']} spheres, test {a.test}, {a.steps} steps "
@@ -68,7 +72,8 @@ def main(argv=None):
     print(f"  overhead                  {100 * b['overhead']:8.1f} %  (servo {b['servo_s']:.2f} s, "
           f"{b['rows']} rows x {row_ms:.1f} ms; limit 15% at 5000 spheres)")
     print(f"  campaign: {len(steps)} tests, {sum(steps.values()):.3g} test steps (upper bound: heating to Je_end) "
-          f"+ {n_specimens} specimens x {spec_steps:.3g} steps")
+          f"+ {n_specimens} specimens ({n_stage2} stage I-II of {stage2_steps:.3g} steps, shared; "
+          f"stage III {stage3_steps:.3g} steps each)")
     print(f"  projected wall time on 2 cores: {hours:.1f} h (at the servo rate; perfect packing of jobs)")
     return 0
 
