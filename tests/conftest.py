@@ -8,21 +8,28 @@ run because they do not terminate in reasonable time. Nothing else is marked.
 import pytest
 
 XFAIL = {
-    "tests/test_paper_model_claims.py::test_slow_test_stays_quasi_static": "H_0-10_1: r_c falls 25.5% (peak "
-        "163.7 kPa -> 122.0 kPa at J_e = 1), the test asks < 10% ('marginal'); it tracks the quasi-static share "
-        "of I1 (0.73 at the end; ERRATA C: about a quarter collisional at 10/s), which passes (> 0.5); issue 2",
-    "tests/test_paper_model_claims.py::test_low_pressure_behaves_like_the_fast_test": "H_0-10_10 (15 kPa): at "
-        "J_e = 1 the quasi-static share of I1 is 13.9% and r_c 15.7% of its peak, both still falling; the inertial "
-        "number there is 0.0072, just below ERRATA C's fluidisation onset ~0.008: liquefaction needs more than "
-        "J_e = 1 (Je_end is campaign data) or a slightly different e_cc; issue 2",
+    "tests/test_paper_model_claims.py::test_slow_test_stays_quasi_static":
+        "H_0-10_1: r_c falls 25.5% (the test asks < 10%, 'marginal'): at critical state r_c is proportional "
+        "to the quasi-static pressure (r_c/I1_qs 1.12 at the peak and at the end), so the drop is the "
+        "quasi-static share of I1 falling 0.975 -> 0.733 (ERRATA C: about a quarter collisional at 10/s); "
+        "marginal only with e_cc >= 0.72 (96.8%), outside ERRATA A1's estimate; issue 2",
+    "tests/test_paper_model_claims.py::test_low_pressure_behaves_like_the_fast_test":
+        "H_0-10_10 (15 kPa): its steady state at I = 0.0072 is liquefied (at J_e = 3 the quasi-static share "
+        "is 0.005, r_c 0.6% of its peak) but the collapse is slow: e stays just above e_c (Psi ~ 5e-4) and d "
+        "ln r_c/dJ_e ~ -xi_psi Psi/B_p ~ -1.7 (1.87 measured), so it needs J_e ~ 2.7, not 1; or e_cc >= 0.72; "
+        "issue 2",
     "tests/test_paper_model_claims.py::test_constant_volume_peak_before_collapse_and_rate_independence_before_it":
-        "constant volume: r_c peaks (86.98 kPa, +0.43% over its start) at J_e = 1.13e-4, the J_s peak (5.25 kPa) "
-        "follows at J_e = 1.28e-4 with r_c 0.01% below its peak: the two peaks nearly coincide instead of r_c "
-        "still growing at the J_s peak; the collapse and the rate independence before it hold; issue 2",
-    "tests/test_paper_model_claims.py::test_cooling_ends_at_rest_and_faster_arrest_smaller_stress_ratio": "both "
-        "arrests end at rest, but the faster one (C_100-0_7, 1e6 s^-2) ends with eta = 0.174, the slower "
-        "(C_100-0_8, 1e4 s^-2) with 0.169 (Fig. 19 says smaller for the faster); the slow arrest shears on to "
-        "J_e = 1.5 (vs 1.005) and compacts more (e 0.659 vs 0.670); not yet traced; issue 2",
+        "constant volume: the J_s peak is the top of the Eq. 15 surface (eta 0.213 from beta, gamma; run "
+        "0.212), while r_c stops growing at eta 0.194 (Eqs. 31-33; run 0.196), so r_c peaks first (J_e "
+        "1.13e-4 vs 1.28e-4); the paper's order needs Psi >= 0.065 (e_cc <= 0.662, outside ERRATA A1); the "
+        "printed B7/B8 readings are worse; issue 2",
+    "tests/test_paper_model_claims.py::test_cooling_ends_at_rest_and_faster_arrest_smaller_stress_ratio":
+        "at rest sigma_qs ends at the cap tip, so eta is the obliquity of chi (C_100-0_7 0.1738 vs eta(chi) "
+        "0.1755); chi keeps turning while the material is fluid (Eqs. 25-26 driven by the plastic strain of "
+        "the vanished skeleton, r_c ~ 0.1 Pa; Eq. 28 at the regularised tip), more in the slow arrest (chi_xx "
+        "0.688 -> 0.605), so the slow one ends lower (0.169 vs 0.174); the paper assumes the back stress "
+        "'freezed' in the collisional regime (Sections 1 and 5.2): with chi frozen while r_c << 1 kPa the "
+        "order is the paper's (0.254 < 0.337); that reading is not implemented yet; issue 2",
     "tests/test_calibrate.py::test_identifiability_fast_variant_on_the_real_model": "gamma comes back 1.2% off, "
         "theta_cc 0.04%, c_pc 0.6% (all within the 5% asked), but the yield-function stage's RMSE falls to 0.101 "
         "of its start (0.107 vs 1.061; same with max_nfev 20), the test asks < 0.1: the fit stalls short of the "
