@@ -66,7 +66,7 @@ def after_ramp(cols, test):
 def test_specimen_is_static_at_its_pressure(work):
     table(work, "H_0-10_1")
     meta = json.loads((work / "work" / "dem" / PRESET / "specimens" / "loose.json").read_text())
-    assert meta["n_particles"] == 300
+    assert meta["n_particles"] == 500
     assert meta["I1"] == pytest.approx(150e3, rel=2e-3)
     assert meta["unbalanced"] < 1e-5
     assert 0.6 < meta["e0"] < 0.8

@@ -221,7 +221,7 @@ def test_inputs_cover_code_definition_and_source_but_not_tags(tmp_path):
     cool = eng.run_inputs(c, PRESET, test="C_100-0_7", scripts=h0)
     assert cool["test"]["source"]["Je_dot_f"] == 100.0              # the heating it starts from
     assert "groups" not in cool["test"] and "groups" not in cool["test"]["source"]
-    assert cool["preset"]["n_particles"] == 300 and cool["scripts_sha256"] == h0
+    assert cool["preset"]["n_particles"] == 500 and cool["scripts_sha256"] == h0
     assert eng.inputs_hash(cool) != eng.inputs_hash(eng.run_inputs(c, PRESET, test="C_100-0_8", scripts=h0))
 
 
