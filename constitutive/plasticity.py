@@ -14,7 +14,8 @@ alpha = 0 and pi/3 (computed by critical_state; tests check the equality at any 
 
 Stress update (`update`): elastic trial, intersection with f = 0 (Illinois method), then
 explicit modified-Euler substepping of the rate equations (Eqs. 13, 25, 31) with local
-error control, and after every substep a consistent return to f = 0 (Sloan et al. 2001).
+error control, and after every substep a consistent return to f = 0 (Sloan et al. 2001);
+stiff, stalled or collapsed-cap paths go on by backward Euler under step-doubling error control.
 ln r_c is integrated (Eq. 31 is linear in r_c), chi is renormalised to unit norm.
 """
 from __future__ import annotations
@@ -457,75 +458,193 @@ def _lin_solve(A, b):
 
 
 @njit(cache=True)
-def _implicit_step(k, sig, chi, lnrc, epl, e1, deps):
+def _be_jacobian(k, y, R, sig_tr, chi_n, lnrc_n, e1, scale, dscale):
+    """Forward-difference Jacobian of `_be_residual` at y (R its value there); a column whose
+    forward point is outside the domain is taken backwards."""
+    Jm = np.empty((14, 14))
+    for j in range(14):
+        yp = y.copy()
+        h = 1e-7 * max(1.0, abs(y[j]))
+        yp[j] += h
+        Rp = _be_residual(k, yp, sig_tr, chi_n, lnrc_n, e1, scale, dscale)
+        if not math.isfinite(Rp[0]):
+            yp[j] -= 2.0 * h
+            Rp = _be_residual(k, yp, sig_tr, chi_n, lnrc_n, e1, scale, dscale)
+            h = -h
+        Jm[:, j] = (Rp - R) / h
+    return Jm
+
+
+#: residual reduction per Newton iteration of `_implicit_step` below which its Jacobian is reused
+CHORD_RATIO = 0.1
+
+
+@njit(cache=True)
+def _implicit_step(k, sig, chi, lnrc, epl, e1, deps, guess, J0):
     """Plastic increment deps from a state on the surface by backward Euler (Newton on
-    `_be_residual` with a forward-difference Jacobian and backtracking). For increments
-    that are large against the elastic range (E |deps| >> |sigma|: the collapsed cap of a
-    liquefied material), where explicit substeps would have to be ~|sigma|/E."""
+    `_be_residual` with a forward-difference Jacobian, reused while it contracts by
+    CHORD_RATIO, and backtracking). For increments that are large against the elastic range
+    (E |deps| >> |sigma|: the collapsed cap of a liquefied material), where explicit substeps
+    would have to be ~|sigma|/E, and for stiff rate equations (STIFF_RHO). guess: starting
+    unknowns y of `_be_residual` (empty: the start state, dLambda rigid-plastic); J0: a
+    Jacobian to start the chord steps with (empty: none).
+    Returns (sig, chi, lnrc, epl, converged, y, the last Jacobian)."""
     sig_tr = _lin(1.0, sig, 1.0, _el(k, deps))
     scale = _norm(sig) + _norm(_el(k, deps))
     dscale = _norm(deps)
-    y = np.empty(14)
-    rc = math.exp(lnrc)
-    _pack(_lin(1.0 / rc, sig, 0.0, sig), y, 0)
-    _pack(chi, y, 6)
-    y[12] = lnrc
-    y[13] = 1.0 / SQRT3_2  # rigid-plastic guess: dLambda |n_dev| ~ |deps|
-    R = _be_residual(k, y, sig_tr, chi, lnrc, e1, scale, dscale)
+    R = np.empty(14)
+    if guess.size:
+        y = guess.copy()
+        R = _be_residual(k, y, sig_tr, chi, lnrc, e1, scale, dscale)
+    if not (guess.size and math.isfinite(R[0])):
+        y = np.empty(14)
+        _pack(_lin(1.0 / math.exp(lnrc), sig, 0.0, sig), y, 0)
+        _pack(chi, y, 6)
+        y[12] = lnrc
+        y[13] = 1.0 / SQRT3_2  # rigid-plastic guess: dLambda |n_dev| ~ |deps|
+        R = _be_residual(k, y, sig_tr, chi, lnrc, e1, scale, dscale)
     if not math.isfinite(R[0]):
-        return sig, chi, lnrc, epl, False
-    Jm = np.empty((14, 14))
+        return sig, chi, lnrc, epl, False, y, J0
+    Jm = J0 if J0.size else np.empty((14, 14))
+    have_J, fresh, nr_prev = J0.size > 0, False, 0.0
     for it in range(60):
         nr = math.sqrt(np.sum(R * R))
         if nr <= 1e-11:
             break
-        for j in range(14):
-            yp = y.copy()
-            h = 1e-7 * max(1.0, abs(y[j]))
-            yp[j] += h
-            Rp = _be_residual(k, yp, sig_tr, chi, lnrc, e1, scale, dscale)
-            if not math.isfinite(Rp[0]):
-                yp[j] -= 2.0 * h
-                Rp = _be_residual(k, yp, sig_tr, chi, lnrc, e1, scale, dscale)
-                h = -h
-            Jm[:, j] = (Rp - R) / h
+        # a fresh Jacobian unless the one at hand still contracted by CHORD_RATIO (chord steps)
+        if not have_J or (it > 0 and nr > CHORD_RATIO * nr_prev):
+            Jm, have_J, fresh = _be_jacobian(k, y, R, sig_tr, chi, lnrc, e1, scale, dscale), True, True
+        nr_prev = nr
         solved, dy = _lin_solve(Jm, -R)
-        if not solved:
-            return sig, chi, lnrc, epl, False
-        lam = 1.0
-        for _ in range(30):
+        if not solved and fresh:
+            return sig, chi, lnrc, epl, False, y, Jm
+        lam, accepted = 1.0, False
+        for _ in range(30 if fresh else int(solved)):  # an old Jacobian: refreshed rather than backtracked
             yn = y + lam * dy
             Rn = _be_residual(k, yn, sig_tr, chi, lnrc, e1, scale, dscale)
-            if math.isfinite(Rn[0]) and math.sqrt(np.sum(Rn * Rn)) < (1.0 - 1e-4 * lam) * nr:
+            accepted = math.isfinite(Rn[0]) and math.sqrt(np.sum(Rn * Rn)) < (1.0 - 1e-4 * lam) * nr
+            if accepted:
                 break
             lam *= 0.5
-        y, R = yn, Rn
+        if not (accepted or fresh):
+            have_J = False
+            continue
+        y, R, fresh = yn, Rn, False
         if not math.isfinite(R[0]):
-            return sig, chi, lnrc, epl, False
+            return sig, chi, lnrc, epl, False, y, Jm
     ok = math.sqrt(np.sum(R * R)) <= 1e-9
     lnrc1 = y[12]
     sig1 = _lin(math.exp(lnrc1), _unpack(y, 0), 0.0, sig)
     chi1 = _normalise(_unpack(y, 6))
     f, m, n, h_chi, h_lnrc, H = _flow(k, sig1, chi1, math.exp(lnrc1), e1)
-    return sig1, chi1, lnrc1, _lin(1.0, epl, y[13] * dscale, n), ok
+    return sig1, chi1, lnrc1, _lin(1.0, epl, y[13] * dscale, n), ok, y, Jm
 
 
-#: substeps beyond which `_update` finishes the path with one backward-Euler step when the
-#: increment is stiff (|D_el : deps| > STIFF_RATIO |sigma|) or the substeps stall (the rest of
-#: the path would need more than 4 times as many), or in any case after 64 times as many
+#: accepted explicit substeps beyond which `_update` finishes the path by backward Euler when the
+#: increment is stiff (|D_el : deps| > STIFF_RATIO |sigma|) or the substeps stall (the proposed
+#: substep below STALL_RATIO times the largest accepted one: shrinking onto a singular point),
+#: or in any case after 64 times as many
 MAX_EXPLICIT_SUBSTEPS = 64
 STIFF_RATIO = 10.0
+STALL_RATIO = 1e-3
 #: |D_el : deps| > COLLAPSED_RATIO |sigma|: a collapsed cap (the path spans more than this many
-#: elastic ranges), backward Euler for the whole plastic part at once (explicit substeps would
-#: need ~COLLAPSED_RATIO of them and, reused with a perturbed deps, are not a smooth function of it)
+#: elastic ranges), backward Euler for the whole plastic part (explicit substeps would need
+#: ~COLLAPSED_RATIO of them and, reused with a perturbed deps, are not a smooth function of it)
 COLLAPSED_RATIO = 1e3
 #: |ds2 - ds1| > STIFF_RHO |ds1| on an accepted substep (modified Euler's corrector against its
 #: predictor, ~ h |lambda| along the fastest mode of the rate equations): the substeps are held
 #: at the explicit scheme's stability limit by a stiff mode, not by the accuracy of the path
 #: (e.g. the Lode-angle mode of sigma_qs near critical state away from 0 and 60 deg, relaxing
-#: within ~1e-5 strain); the rest of the path is then one backward-Euler step (L-stable), and
-#: explicit substeps go on if that fails
+#: within ~1e-5 strain); the rest of the path is then backward Euler (L-stable), and explicit
+#: substeps go on if that fails
 STIFF_RHO = 1.0
+#: smallest piece of the path (fraction of its plastic part) the substeps are refined to
+MIN_PIECE = 1e-12
+
+
+@njit(cache=True)
+def _implicit_piece(k, sig, chi, lnrc, epl, one_e, tr, a_el, deps, t0, t1, chain):
+    """Backward-Euler step over the plastic path's fractions [t0, t1] (e at t1, Eq. 3).
+    chain (y0, y1, l, J): the unknowns of `_be_residual` at the start and end of the piece
+    just before, of length l (0: none, or not backward Euler), and its last Jacobian; Newton
+    starts from their linear extrapolation with that Jacobian, a rule that a replay of the
+    substeps repeats exactly.
+    Returns (sig, chi, lnrc, epl, converged, chain of this piece)."""
+    l = t1 - t0
+    y0 = np.empty(14)
+    _pack(_lin(1.0 / math.exp(lnrc), sig, 0.0, sig), y0, 0)
+    _pack(chi, y0, 6)
+    y0[12], y0[13] = lnrc, 0.0
+    guess, J0 = np.empty(0), np.empty((0, 14))
+    if chain[2] > 0.0:
+        guess = chain[1] + (l / chain[2]) * (chain[1] - chain[0])
+        guess[13] = chain[1][13]
+        J0 = chain[3].copy()
+    e1 = one_e * math.exp(-(a_el + t1 * (1.0 - a_el)) * tr) - 1.0
+    s1, c1, l1, p1, good, y1, J1 = _implicit_step(k, sig, chi, lnrc, epl, e1, _lin(l * (1.0 - a_el), deps, 0.0, deps),
+                                                  guess, J0)
+    return s1, c1, l1, p1, good, (y0, y1, l, J1)
+
+
+@njit(cache=True)
+def _record(used, nacc, v):
+    """used with v at index nacc (grown when full)."""
+    if nacc >= used.size:
+        used = np.concatenate((used, np.empty(used.size)))
+    used[nacc] = v
+    return used
+
+
+@njit(cache=True)
+def _implicit_rest(k, sig, chi, lnrc, epl, one_e, tr, a_el, deps, tau, s_floor, used, nacc, fall_back, chain):
+    """Backward Euler from tau to the end of the plastic path with local error control: a
+    piece h is one step against two half steps, accepted (the two half steps) when their
+    difference is within k.stol (stress relative to max(|sigma|, s_floor), ln r_c, chi), else
+    shrunk (halved when that suffices: the first half step is then the next whole one); the
+    next piece grows with sqrt(stol/err) (BE's local error ~ h^2). Half-step ends t are
+    recorded in used as 3 - t (in [2, 3); the path's end is 2). A failed solve shrinks the
+    piece, or returns at once when fall_back (the caller goes on with explicit substeps); so
+    do pieces that stall (below STALL_RATIO times the largest accepted one).
+    chain: as in `_implicit_piece`. Returns (sig, chi, lnrc, epl, used, nacc, tau, finished, chain)."""
+    h, grow, tA, h_max = 1.0 - tau, 2.0, -1.0, 0.0
+    while tau < 1.0 - 1e-14:
+        if h < STALL_RATIO * h_max:  # pieces shrinking onto a singular point
+            return sig, chi, lnrc, epl, used, nacc, tau, False, chain
+        v1 = 2.0 if h >= 1.0 - tau else 3.0 - (tau + h)
+        t1 = 3.0 - v1
+        vm = 3.0 - (tau + 0.5 * (t1 - tau))
+        tm = 3.0 - vm
+        if t1 != tA:  # else: A is the last attempt's first half step
+            sA, cA, lA, pA, gA, _ = _implicit_piece(k, sig, chi, lnrc, epl, one_e, tr, a_el, deps, tau, t1, chain)
+        good = gA
+        if good:
+            sB, cB, lB, pB, good, chB = _implicit_piece(k, sig, chi, lnrc, epl, one_e, tr, a_el, deps, tau, tm, chain)
+        if good:
+            sC, cC, lC, pC, good, chC = _implicit_piece(k, sB, cB, lB, pB, one_e, tr, a_el, deps, tm, t1, chB)
+        err = 0.0
+        if good:
+            err = max(_norm(_lin(1.0, sA, -1.0, sC)) / max(_norm(sC), s_floor), abs(lA - lC),
+                      _norm(_lin(1.0, cA, -1.0, cC)))
+        if not good and (fall_back or t1 - tau <= MIN_PIECE):
+            return sig, chi, lnrc, epl, used, nacc, tau, False, chain
+        if not good or (err > k.stol and t1 - tau > MIN_PIECE):
+            f = 0.25 if not good else max(0.9 * math.sqrt(k.stol / err), 0.1)
+            tA = -1.0
+            if good and f >= 0.5:
+                f, tA = 0.5, tm
+                sA, cA, lA, pA = sB, cB, lB, pB
+            h = (t1 - tau) * f
+            grow = 1.0
+            continue
+        sig, chi, lnrc, epl, chain = sC, cC, lC, pC, chC
+        used = _record(used, nacc, vm)
+        used = _record(used, nacc + 1, v1)
+        nacc += 2
+        h_max = max(h_max, t1 - tau)
+        h = (t1 - tau) * min(0.9 * math.sqrt(k.stol / max(err, 1e-300)), grow)
+        grow, tA = 2.0, -1.0
+        tau = t1
+    return sig, chi, lnrc, epl, used, nacc, 1.0, True, chain
 
 
 @njit(cache=True)
@@ -538,9 +657,10 @@ def _update(k, sig, chi, rc, epl, e, deps, taus, s_floor):
     taus: substep ends as fractions of the plastic part of the path; empty for adaptive
     substeps (error control with k.stol), else reused as given, so that the update is a
     smooth function of deps (a driver's Newton iterations reuse the first evaluation's).
-    When the adaptive substeps would exceed MAX_EXPLICIT_SUBSTEPS (a cap collapsed to a
-    size far below E |deps|) or are stiffness-bound (STIFF_RHO), the rest of the path is one
-    backward-Euler step (`_implicit_step`), marked in taus by a final value 2.
+    When the adaptive substeps would exceed MAX_EXPLICIT_SUBSTEPS on a stiff increment or
+    stall, or are stiffness-bound (STIFF_RHO), or the cap has collapsed (COLLAPSED_RATIO),
+    the rest of the path is error-controlled backward Euler (`_implicit_rest`), its substep
+    ends t marked in taus as 3 - t (the final one 2).
     Returns (sig, chi, rc, epl, e, taus_used, plastic, ok). e follows Eq. 3 exactly:
     1 + e = (1 + e_n) exp(-tr deps_partial) along the path.
     """
@@ -554,34 +674,40 @@ def _update(k, sig, chi, rc, epl, e, deps, taus, s_floor):
     used = np.empty(64 * MAX_EXPLICIT_SUBSTEPS + 1) if adaptive else taus.copy()
     stiff = _norm(_el(k, deps)) > STIFF_RATIO * _norm(sig)
     lnrc = math.log(rc)
-    tau, dtau, nsub, nacc, ok, rejected = 0.0, 1.0, 0, 0, True, False
+    tau, dtau, dtau_max, nsub, nacc, ok, rejected = 0.0, 1.0, 0.0, 0, 0, True, False
     force_implicit = adaptive and _norm(_el(k, deps)) > COLLAPSED_RATIO * _norm(sig)
     stiff_bound, stiff_switch, many = False, adaptive, False  # STIFF_RHO; stiff_switch: not yet failed
+    chain = (np.zeros(14), np.zeros(14), 0.0, np.zeros((14, 14)))  # the last backward-Euler piece (`_implicit_piece`)
     while tau < 1.0 - 1e-14:
         if adaptive:
             # after MAX_EXPLICIT_SUBSTEPS, backward Euler for the rest when it is stiff (large
-            # against the elastic range), in any case after 64 times as many; `used` holds only
-            # what this call wrote (never read ahead of nacc)
+            # against the elastic range) or the substeps stall, in any case after 64 times as
+            # many; `used` holds only what this call wrote (never read ahead of nacc)
             many = nacc >= MAX_EXPLICIT_SUBSTEPS or nsub >= 4 * MAX_EXPLICIT_SUBSTEPS
-            stalled = (1.0 - tau) > 4 * MAX_EXPLICIT_SUBSTEPS * dtau  # substeps shrinking onto a singular point
+            stalled = dtau < STALL_RATIO * dtau_max
             implicit = force_implicit or stiff_bound or (many and (stiff or stalled or nacc >= 64 * MAX_EXPLICIT_SUBSTEPS))
         elif nacc >= used.size:
             break
         else:
             implicit = force_implicit or used[nacc] > 1.5
-        if implicit:  # backward Euler for the rest of the path
-            dT = (1.0 - tau) * (1.0 - a_el)
-            s1, c1, l1, p1, good = _implicit_step(k, sig, chi, lnrc, epl, one_e * math.exp(-tr) - 1.0,
-                                                  _lin(dT, deps, 0.0, deps))
-            if not good and stiff_bound and not force_implicit and not many:
+        if implicit and adaptive:
+            fall_back = stiff_bound and not force_implicit and not many
+            sig, chi, lnrc, epl, used, nacc, tau, done, chain = _implicit_rest(
+                k, sig, chi, lnrc, epl, one_e, tr, a_el, deps, tau, s_floor, used, nacc, fall_back, chain)
+            if done:
+                break
+            if fall_back:
                 stiff_bound, stiff_switch = False, False  # explicit substeps after all
                 continue
-            sig, chi, lnrc, epl = s1, c1, l1, p1
-            used[nacc] = 2.0
+        if implicit:  # replayed backward-Euler substep, or the failed error-controlled one's rest
+            t1 = 3.0 - used[nacc] if not adaptive and used[nacc] > 1.5 else 1.0
+            sig, chi, lnrc, epl, good, chain = _implicit_piece(k, sig, chi, lnrc, epl, one_e, tr, a_el, deps, tau, t1,
+                                                               chain)
+            used = _record(used, nacc, 3.0 - t1)
             nacc += 1
             ok = ok and good
-            tau = 1.0
-            break
+            tau = t1
+            continue
         dtau = min(dtau, 1.0 - tau) if adaptive else used[nacc] - tau
         T0 = a_el + tau * (1.0 - a_el)
         dT = dtau * (1.0 - a_el)
@@ -603,9 +729,12 @@ def _update(k, sig, chi, rc, epl, e, deps, taus, s_floor):
         s_new = _lin(1.0, sig, 0.5, _lin(1.0, ds1, 1.0, ds2))
         err = max(0.5 * _norm(_lin(1.0, ds2, -1.0, ds1)) / max(_norm(s_new), s_floor), 0.5 * abs(dl2 - dl1),
                   0.5 * _norm(_lin(1.0, dc2, -1.0, dc1)))
-        if adaptive and err > k.stol and dtau > 1e-12:
+        if adaptive and err > k.stol and dtau > MIN_PIECE:
             dtau *= max(0.9 * math.sqrt(k.stol / err), 0.1)
             rejected = True
+            continue
+        if stiff_switch and _norm(_lin(1.0, ds2, -1.0, ds1)) > STIFF_RHO * _norm(ds1):
+            stiff_bound = True  # backward Euler from here, this substep included
             continue
         sig = s_new
         chi = _normalise(_lin(1.0, chi, 0.5, _lin(1.0, dc1, 1.0, dc2)))
@@ -613,13 +742,14 @@ def _update(k, sig, chi, rc, epl, e, deps, taus, s_floor):
         epl = _lin(1.0, epl, 0.5, _lin(1.0, dp1, 1.0, dp2))
         tau += dtau
         if adaptive:
-            used[nacc] = tau
+            used = _record(used, nacc, tau)
         nacc += 1
+        dtau_max = max(dtau_max, dtau)
+        chain = (chain[0], chain[1], 0.0, chain[3])
         sig, chi, lnrc, epl, good = _return_to_surface(k, sig, chi, lnrc, epl, e1)
         ok = ok and good
         dtau *= min(0.9 * math.sqrt(k.stol / max(err, 1e-300)), 1.0 if rejected else 2.0)
         rejected = False
-        stiff_bound = stiff_switch and _norm(_lin(1.0, ds2, -1.0, ds1)) > STIFF_RHO * _norm(ds1)
     ok = ok and tau >= 1.0 - 1e-12
     return sig, chi, math.exp(lnrc), epl, one_e * math.exp(-tr) - 1.0, used[:nacc], True, ok
 
