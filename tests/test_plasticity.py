@@ -302,6 +302,28 @@ def test_substep_error_control_converges():
             assert np.all(np.diff(errs) < 0.0) and np.all(errs < np.array(stols)), (amp, errs, finish)
 
 
+def test_backward_euler_pieces_are_error_controlled_and_replay_exactly():
+    """The capped 5e-3 path of the test above at stol 1e-4 goes on by backward Euler in
+    error-controlled pieces (their ends t recorded as 3 - t in [2, 3), the last 2), more of
+    them at a tighter stol; replaying the recorded substeps (as a driver's Newton iterations
+    do) gives the adaptive result to round-off, since both start each piece's Newton solve
+    by the same rule."""
+    sig = np.eye(3) * 50e3
+    rc = pl.r_c_through(sig, CHI0, P)
+    deps = 5e-3 * np.diag([2.0, -1.0, -1.0]) / math.sqrt(6.0)
+    n_be = []
+    for s in (1e-3, 1e-4):
+        k = pl.qs_consts(P, stol=s)
+        u = pl.update(sig, CHI0, rc, np.zeros((3, 3)), 0.727, deps, P, consts=k)
+        be = u.taus[u.taus > 1.5]
+        assert u.ok and u.taus[-1] == 2.0 and np.all(be < 3.0) and np.all(np.diff(3.0 - be) > 0.0)
+        n_be.append(be.size)
+        v = pl.update(sig, CHI0, rc, np.zeros((3, 3)), 0.727, deps, P, consts=k, taus=u.taus)
+        assert np.linalg.norm(v.sig - u.sig) <= 1e-13 * np.linalg.norm(u.sig)
+        assert v.r_c == pytest.approx(u.r_c, rel=1e-13)
+    assert 10 < n_be[0] < n_be[1]
+
+
 def test_lin_solve_is_gaussian_elimination_equal_to_lapack():
     """`_lin_solve` (hand-written, so that no kernel needs LAPACK) agrees with numpy's LAPACK
     solve to round-off on a pivoting-heavy 14x14 system (the backward-Euler step's size), and
