@@ -132,7 +132,7 @@ def test_D_el_is_isotropic_linear_elasticity():
 
 @pytest.mark.parametrize("seed", range(6))
 @pytest.mark.xfail(reason="robustness gap: random 2e-4 increments with shear and dilation from anisotropic "
-                          "states drive the cap to its apex; the backward-Euler fallback then fails (seeds 1-5)",
+                          "states drive the cap to its apex; the backward-Euler fallback then fails (seeds 1, 2, 3, 5)",
                    strict=False)
 def test_plastic_step_ends_on_the_yield_surface(seed):
     rng = np.random.default_rng(seed)
