@@ -34,10 +34,6 @@ XFAIL = {
         "theta_cc 0.04%, c_pc 0.6% (all within the 5% asked), but the yield-function stage's RMSE falls to 0.101 "
         "of its start (0.107 vs 1.061; same with max_nfev 20), the test asks < 0.1: the fit stalls short of the "
         "truth it was generated with; not traced; issue 5",
-    "tests/test_plasticity.py::test_substep_error_control_converges": "the error grows as stol tightens: the "
-        "64-substep cap's 'stalled' test fires on tight stol and the backward-Euler remainder is not "
-        "error-controlled (5e-5 path: 7.9e-3 at stol 1e-6 vs 2.5e-6 at 1e-5; capped 5e-3 path: 0.65 vs 0.019); "
-        "issue 2",
 }
 SKIP = {}
 
