@@ -560,6 +560,13 @@ COLLAPSED_RATIO = 1e3
 STIFF_RHO = 1.0
 #: smallest piece of the path (fraction of its plastic part) the substeps are refined to
 MIN_PIECE = 1e-12
+#: the apex of the yield surface: a dilating path slides the stress down the surface to its
+#: vertex at the origin (Eq. 15: r = r_c exp(-g(t)/A) -> 0 as the obliquity term g(t) grows),
+#: where substeps crawl on the surface's curvature. A path heading for the vertex
+#: (chi : D_el : deps < 0) whose stress has come within r = sigma : chi < APEX_RATIO r_c of it,
+#: on the scale of the surface, ends there (`_apex_rest`; the tests' paths run at
+#: r/r_c ~ 0.1-1: on the cap or near the critical state line)
+APEX_RATIO = 1e-5
 
 
 @njit(cache=True)
@@ -587,6 +594,27 @@ def _implicit_piece(k, sig, chi, lnrc, epl, one_e, tr, a_el, deps, t0, t1, chain
 
 
 @njit(cache=True)
+def _at_apex(k, sig, chi, lnrc, deps):
+    """Whether sigma is at the apex of the yield surface and deps heads for it (APEX_RATIO)."""
+    return _ddot(sig, chi) < APEX_RATIO * math.exp(lnrc) and _ddot(chi, _el(k, deps)) < 0.0
+
+
+@njit(cache=True)
+def _apex_rest(k, sig, chi, lnrc, epl, one_e, tr, a_el, deps, tau):
+    """The plastic path from tau to its end at the apex: the skeleton carries (almost) no
+    load, the rest of deps is plastic strain, r_c follows Eq. 31 (ERRATA B7) along it with
+    xi (Eq. 32) at the apex state, sigma scales with r_c (f is homogeneous of degree 0 in
+    (sigma, r_c): it stays on f = 0), and chi stays (at the vertex the direction of s* is
+    not set by the path). Returns (sig, chi, lnrc, epl)."""
+    dp = _lin((1.0 - tau) * (1.0 - a_el), deps, 0.0, deps)
+    c3, psi, phi = _state_fns(k, sig, one_e * math.exp(-(a_el + tau * (1.0 - a_el)) * tr) - 1.0)
+    pc = _ddot(dp, chi)
+    xi = _lode_lin(k.xi_0, k.xi_60, c3) - k.xi_psi * psi
+    dln = (SQRT3 * pc + xi * _norm(_lin(1.0, dp, -pc, chi))) / k.B_p
+    return _lin(math.exp(dln), sig, 0.0, sig), chi, lnrc + dln, _lin(1.0, epl, 1.0, dp)
+
+
+@njit(cache=True)
 def _record(used, nacc, v):
     """used with v at index nacc (grown when full)."""
     if nacc >= used.size:
@@ -604,11 +632,12 @@ def _implicit_rest(k, sig, chi, lnrc, epl, one_e, tr, a_el, deps, tau, s_floor, 
     next piece grows with sqrt(stol/err) (BE's local error ~ h^2). Half-step ends t are
     recorded in used as 3 - t (in [2, 3); the path's end is 2). A failed solve shrinks the
     piece, or returns at once when fall_back (the caller goes on with explicit substeps); so
-    do pieces that stall (below STALL_RATIO times the largest accepted one).
+    do pieces that stall (below STALL_RATIO times the largest accepted one) and a path at the
+    apex (`_at_apex`).
     chain: as in `_implicit_piece`. Returns (sig, chi, lnrc, epl, used, nacc, tau, finished, chain)."""
     h, grow, tA, h_max = 1.0 - tau, 2.0, -1.0, 0.0
     while tau < 1.0 - 1e-14:
-        if h < STALL_RATIO * h_max:  # pieces shrinking onto a singular point
+        if h < STALL_RATIO * h_max or _at_apex(k, sig, chi, lnrc, deps):  # pieces shrinking onto a singular point
             return sig, chi, lnrc, epl, used, nacc, tau, False, chain
         v1 = 2.0 if h >= 1.0 - tau else 3.0 - (tau + h)
         t1 = 3.0 - v1
@@ -660,7 +689,8 @@ def _update(k, sig, chi, rc, epl, e, deps, taus, s_floor):
     When the adaptive substeps would exceed MAX_EXPLICIT_SUBSTEPS on a stiff increment or
     stall, or are stiffness-bound (STIFF_RHO), or the cap has collapsed (COLLAPSED_RATIO),
     the rest of the path is error-controlled backward Euler (`_implicit_rest`), its substep
-    ends t marked in taus as 3 - t (the final one 2).
+    ends t marked in taus as 3 - t (the final one 2). A path that reaches the apex of the
+    surface (`_at_apex`) at t ends there (`_apex_rest`), marked as 4 - t.
     Returns (sig, chi, rc, epl, e, taus_used, plastic, ok). e follows Eq. 3 exactly:
     1 + e = (1 + e_n) exp(-tr deps_partial) along the path.
     """
@@ -679,6 +709,12 @@ def _update(k, sig, chi, rc, epl, e, deps, taus, s_floor):
     stiff_bound, stiff_switch, many = False, adaptive, False  # STIFF_RHO; stiff_switch: not yet failed
     chain = (np.zeros(14), np.zeros(14), 0.0, np.zeros((14, 14)))  # the last backward-Euler piece (`_implicit_piece`)
     while tau < 1.0 - 1e-14:
+        if _at_apex(k, sig, chi, lnrc, deps) if adaptive else nacc < used.size and used[nacc] > 3.0:
+            sig, chi, lnrc, epl = _apex_rest(k, sig, chi, lnrc, epl, one_e, tr, a_el, deps, tau)
+            used = _record(used, nacc, 4.0 - tau) if adaptive else used
+            nacc += 1
+            tau = 1.0
+            break
         if adaptive:
             # after MAX_EXPLICIT_SUBSTEPS, backward Euler for the rest when it is stiff (large
             # against the elastic range) or the substeps stall, in any case after 64 times as
@@ -698,6 +734,8 @@ def _update(k, sig, chi, rc, epl, e, deps, taus, s_floor):
                 break
             if fall_back:
                 stiff_bound, stiff_switch = False, False  # explicit substeps after all
+                continue
+            if _at_apex(k, sig, chi, lnrc, deps):
                 continue
         if implicit:  # replayed backward-Euler substep, or the failed error-controlled one's rest
             t1 = 3.0 - used[nacc] if not adaptive and used[nacc] > 1.5 else 1.0

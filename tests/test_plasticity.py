@@ -130,11 +130,8 @@ def test_D_el_is_isotropic_linear_elasticity():
     assert pl.elastic_energy(s, P) == pytest.approx(0.5 * float(np.vdot(s, eps)), rel=1e-12)
 
 
-@pytest.mark.parametrize("seed", range(6))
-@pytest.mark.xfail(reason="robustness gap: random 2e-4 increments with shear and dilation from anisotropic "
-                          "states drive the cap to its apex; the backward-Euler fallback then fails (seeds 1, 2, 3, 5)",
-                   strict=False)
-def test_plastic_step_ends_on_the_yield_surface(seed):
+def _random_loading(seed):
+    """A state on the surface (`_on_surface`) and a random 2e-4 strain increment that loads it."""
     rng = np.random.default_rng(seed)
     sig, chi, rc = _on_surface(seed)
     m = pl.yield_gradients(sig, chi, rc, P)[1]
@@ -142,10 +139,43 @@ def test_plastic_step_ends_on_the_yield_surface(seed):
     deps = 0.5 * (deps + deps.T)
     if np.vdot(np.tensordot(pl.D_el(P), deps, 2), m) < 0:
         deps = -deps  # loading
+    return sig, chi, rc, deps
+
+
+#: seeds of `_random_loading` whose dilation slides the stress down to the apex of the surface
+APEX_SEEDS = (1, 2, 3, 5, 6, 11)
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_plastic_step_ends_on_the_yield_surface(seed):
+    sig, chi, rc, deps = _random_loading(seed)
     out = pl.update(sig, chi, rc, np.zeros((3, 3)), 0.7, deps, P)
     assert out.plastic and out.ok
     assert abs(pl.yield_function(out.sig, out.chi, out.r_c, P)) <= 1e-9
     assert np.linalg.norm(out.chi) == pytest.approx(1.0, abs=1e-12)
+    assert bool(np.any(out.taus > 3.0)) == (seed in APEX_SEEDS)  # ended at the apex (`_apex_rest`)
+
+
+@pytest.mark.parametrize("seed", APEX_SEEDS)
+def test_a_path_to_the_apex_agrees_with_the_same_path_in_pieces(seed):
+    """The stress slides down to the vertex (r < APEX_RATIO r_c: the skeleton has shed 98.7%
+    of its load or more in these cases) and the rest of the strain is plastic; one update agrees with 100
+    updates of deps/100, which reach the vertex in a different piece: r_c within 1e-3,
+    eps_pl within 1e-4; the recorded substeps replay it."""
+    sig, chi, rc, deps = _random_loading(seed)
+    one = pl.update(sig, chi, rc, np.zeros((3, 3)), 0.7, deps, P)
+    s, c, r, ep, e = sig, chi, rc, np.zeros((3, 3)), 0.7
+    for _ in range(100):
+        o = pl.update(s, c, r, ep, e, deps / 100, P)
+        assert o.ok
+        s, c, r, ep, e = o.sig, o.chi, o.r_c, o.eps_pl, o.e
+    for end, r_c in ((one.sig, one.r_c), (s, r)):
+        assert np.vdot(end, one.chi) < pl.APEX_RATIO * r_c and np.linalg.norm(end) < 0.013 * np.linalg.norm(sig)
+    assert one.r_c == pytest.approx(r, rel=1e-3)
+    np.testing.assert_allclose(one.eps_pl, ep, rtol=0, atol=1e-4 * np.linalg.norm(ep))
+    again = pl.update(sig, chi, rc, np.zeros((3, 3)), 0.7, deps, P, taus=one.taus)
+    assert again.ok and again.r_c == pytest.approx(one.r_c, rel=1e-12)
+    np.testing.assert_allclose(again.sig, one.sig, rtol=1e-9, atol=1e-12 * np.linalg.norm(sig))
 
 
 def test_update_from_inside_finds_the_crossing():
