@@ -4,7 +4,8 @@
 dt)` is pure and returns the state after the strain increment deps [-] (3x3, compression
 positive) applied at the constant rate D = deps/dt over dt [s]:
 
-- quasi-static part: `plasticity` (Eqs. 13-33, Eqs. 25 and 31 integrated with substepping);
+- quasi-static part: `plasticity` (Eqs. 13-33, Eqs. 25 and 31 integrated with substepping),
+  Eq. 25's rate weighted by the quasi-static share of the mean stress (`_chi_weight`);
 - void ratio: Eq. 3 integrated exactly, 1 + e = (1 + e_n) exp(-tr deps);
 - fluctuating energy: Eq. 4 by backward Euler (the collisional part is stiff: T relaxes in
   ~1e-5 s while a test lasts 1e-2 to 1e-1 s), E_f(e, T) - E_f,n = dt (sigma_col : D - Gamma),
@@ -198,12 +199,29 @@ def _solve_T(kc, e1, T0, Ef0, dt, D, Je_dot, ec, g2):
 
 
 @njit(cache=True)
+def _chi_weight(sig_qs, sig):
+    """The weight w of Eq. 25's rate (`plasticity._flow`): the quasi-static share of the mean
+    stress, tr(sigma_qs)/tr(sigma), clipped to [0, 1] (1 where tr(sigma) <= 0).
+
+    Our reading of the paper's Sections 1 and 5.2 (not an ERRATA item): "when solid to fluid
+    phase transition occurs ... the second invariant of the back-stress is assumed not to
+    evolve"; kinetic theories have no anisotropy, so "in the collisional regime the model back
+    stress tensor is 'freezed'". w = 1 in the quasi-static regime, -> 0 in the collisional one,
+    with no new parameter."""
+    tr = _tr(sig)
+    if not tr > 0.0:
+        return 1.0
+    return min(1.0, max(0.0, _tr(sig_qs) / tr))
+
+
+@njit(cache=True)
 def _step(k, sig_qs, chi, rc, epl, e, T, sig_prev, deps, dt, taus):
-    """One step (see the module docstring); taus as in `plasticity._update`. Returns
+    """One step (see the module docstring); taus as in `plasticity._update`; chi's rate
+    weighted by `_chi_weight` at the start of the step. Returns
     (sig_qs, chi, r_c, eps_pl, e, T, f_r, sig_col, taus_used, qs_ok, T_iterations)."""
     kq, kc, s_floor_rel = k
     s1, c1, rc1, p1, e1, taus, plastic, ok = _update(kq, sig_qs, chi, rc, epl, e, deps, taus,
-                                                     s_floor_rel * _norm(sig_prev))
+                                                     s_floor_rel * _norm(sig_prev), _chi_weight(sig_qs, sig_prev))
     D = _lin(1.0 / dt, deps, 0.0, deps)
     Dd = _dev(D)
     Je_dot = _norm(Dd)

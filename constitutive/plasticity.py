@@ -17,6 +17,8 @@ explicit modified-Euler substepping of the rate equations (Eqs. 13, 25, 31) with
 error control, and after every substep a consistent return to f = 0 (Sloan et al. 2001);
 stiff, stalled or collapsed-cap paths go on by backward Euler under step-doubling error control.
 ln r_c is integrated (Eq. 31 is linear in r_c), chi is renormalised to unit norm.
+Eq. 25's rate is weighted by w in [0, 1] (`_flow`): the back stress is frozen in the collisional
+regime (our reading of Sections 1 and 5.2, not an ERRATA item; the weight: `model._chi_weight`).
 """
 from __future__ import annotations
 
@@ -258,9 +260,13 @@ def _state_fns(k, sig, e):
 
 
 @njit(cache=True)
-def _flow(k, sig, chi, rc, e):
+def _flow(k, sig, chi, rc, e, w):
     """Everything the rate equations need at one state.
 
+    w in [0, 1]: the weight of the kinematic hardening, h_chi = w x Eq. 25's rate (1 in the
+    quasi-static regime, 0 in the collisional one: the back stress is frozen where kinetic
+    theory, which has no anisotropy, carries the stress; our reading of Sections 1 and 5.2,
+    not an ERRATA item; see `model._chi_weight`).
     Returns (f, m = df/dsigma, n (Eq. 20), h_chi = d chi/d Lambda (Eqs. 25-30),
     h_lnrc = d ln r_c/d Lambda (Eqs. 31-33), H (Eq. 14)).
     """
@@ -288,7 +294,8 @@ def _flow(k, sig, chi, rc, e):
     # beyond, so that r_c-dot = 0 at critical state still), the limit being the average of the
     # two sides, chi_hat = cos(theta_hat) I/sqrt(3)
     chi_hat = _iso(_lin(math.sin(th) * _unit_scale(nd, k.tip), d, 0.0, d), math.cos(th) / SQRT3)
-    h_chi = _lin(cp * n_norm, chi_hat, -cp * n_norm * _ddot(chi, chi_hat), chi)  # Eqs. 25-26
+    wc = w * cp * n_norm  # Eqs. 25-26, weighted by w (chi frozen in the collisional regime)
+    h_chi = _lin(wc, chi_hat, -wc * _ddot(chi, chi_hat), chi)
     # Eqs. 31-33 (ERRATA B7: sqrt(3) on the pseudo-volumetric term; B9: ':' contractions)
     nc = _ddot(n, chi)
     xi = _lode_lin(k.xi_0, k.xi_60, c3) - k.xi_psi * psi  # Eq. 32 with Eq. 33
@@ -298,11 +305,11 @@ def _flow(k, sig, chi, rc, e):
 
 
 @njit(cache=True)
-def _plastic_rates(k, sig, chi, lnrc, e, deps):
+def _plastic_rates(k, sig, chi, lnrc, e, deps, w):
     """Forward-Euler increments over a strain increment deps on the yield surface:
-    dLambda = m:D:deps / (m:D:n + H) (consistency, Eqs. 13-14), >= 0; returns
+    dLambda = m:D:deps / (m:D:n + H) (consistency, Eqs. 13-14), >= 0 (w: see `_flow`); returns
     (dsig, dchi, dlnrc, deps_pl, dLambda)."""
-    f, m, n, h_chi, h_lnrc, H = _flow(k, sig, chi, math.exp(lnrc), e)
+    f, m, n, h_chi, h_lnrc, H = _flow(k, sig, chi, math.exp(lnrc), e, w)
     Dm = _el(k, m)
     num = _ddot(Dm, deps)
     den = _ddot(Dm, n) + H
@@ -316,13 +323,13 @@ def _normalise(chi):
 
 
 @njit(cache=True)
-def _return_to_surface(k, sig, chi, lnrc, epl, e):
+def _return_to_surface(k, sig, chi, lnrc, epl, e, w):
     """Consistent correction of the drift off f = 0 (Sloan et al. 2001): move along D:n
     and the hardening rates by dLambda = f/(m:D:n + H); normal correction if that fails."""
     for _ in range(20):
         if abs(_yield(k, sig, chi, math.exp(lnrc))) <= k.ftol:  # on f = 0 and on the closed surface
             return sig, chi, lnrc, epl, True
-        f, m, n, h_chi, h_lnrc, H = _flow(k, sig, chi, math.exp(lnrc), e)
+        f, m, n, h_chi, h_lnrc, H = _flow(k, sig, chi, math.exp(lnrc), e, w)
         if not math.isfinite(f):
             break
         Dn = _el(k, n)
@@ -404,7 +411,7 @@ def _unpack(v, off):
 
 
 @njit(cache=True)
-def _be_residual(k, y, sig_tr, chi_n, lnrc_n, e1, scale, dscale):
+def _be_residual(k, y, sig_tr, chi_n, lnrc_n, e1, scale, dscale, w):
     """Backward-Euler residual over one plastic increment, unknowns y = (sigma/r_c (6),
     chi (6), ln r_c, dLambda/dscale): sigma = sigma_tr - dLambda D:n, chi and ln r_c
     advanced by dLambda times their rates, all at the end state, and f = 0 there."""
@@ -421,7 +428,7 @@ def _be_residual(k, y, sig_tr, chi_n, lnrc_n, e1, scale, dscale):
     if not math.isfinite(_yield(k, sig, chi, rc)):
         R[:] = np.inf
         return R
-    f, m, n, h_chi, h_lnrc, H = _flow(k, sig, chi, rc, e1)
+    f, m, n, h_chi, h_lnrc, H = _flow(k, sig, chi, rc, e1, w)
     dl = y[13] * dscale
     _pack(_lin(1.0 / scale, _lin(1.0, sig, -1.0, sig_tr), dl / scale, _el(k, n)), R, 0)
     _pack(_lin(1.0, chi, -1.0, _normalise(_lin(1.0, chi_n, dl, h_chi))), R, 6)
@@ -458,7 +465,7 @@ def _lin_solve(A, b):
 
 
 @njit(cache=True)
-def _be_jacobian(k, y, R, sig_tr, chi_n, lnrc_n, e1, scale, dscale):
+def _be_jacobian(k, y, R, sig_tr, chi_n, lnrc_n, e1, scale, dscale, w):
     """Forward-difference Jacobian of `_be_residual` at y (R its value there); a column whose
     forward point is outside the domain is taken backwards."""
     Jm = np.empty((14, 14))
@@ -466,10 +473,10 @@ def _be_jacobian(k, y, R, sig_tr, chi_n, lnrc_n, e1, scale, dscale):
         yp = y.copy()
         h = 1e-7 * max(1.0, abs(y[j]))
         yp[j] += h
-        Rp = _be_residual(k, yp, sig_tr, chi_n, lnrc_n, e1, scale, dscale)
+        Rp = _be_residual(k, yp, sig_tr, chi_n, lnrc_n, e1, scale, dscale, w)
         if not math.isfinite(Rp[0]):
             yp[j] -= 2.0 * h
-            Rp = _be_residual(k, yp, sig_tr, chi_n, lnrc_n, e1, scale, dscale)
+            Rp = _be_residual(k, yp, sig_tr, chi_n, lnrc_n, e1, scale, dscale, w)
             h = -h
         Jm[:, j] = (Rp - R) / h
     return Jm
@@ -480,7 +487,7 @@ CHORD_RATIO = 0.1
 
 
 @njit(cache=True)
-def _implicit_step(k, sig, chi, lnrc, epl, e1, deps, guess, J0):
+def _implicit_step(k, sig, chi, lnrc, epl, e1, deps, guess, J0, w):
     """Plastic increment deps from a state on the surface by backward Euler (Newton on
     `_be_residual` with a forward-difference Jacobian, reused while it contracts by
     CHORD_RATIO, and backtracking). For increments that are large against the elastic range
@@ -495,14 +502,14 @@ def _implicit_step(k, sig, chi, lnrc, epl, e1, deps, guess, J0):
     R = np.empty(14)
     if guess.size:
         y = guess.copy()
-        R = _be_residual(k, y, sig_tr, chi, lnrc, e1, scale, dscale)
+        R = _be_residual(k, y, sig_tr, chi, lnrc, e1, scale, dscale, w)
     if not (guess.size and math.isfinite(R[0])):
         y = np.empty(14)
         _pack(_lin(1.0 / math.exp(lnrc), sig, 0.0, sig), y, 0)
         _pack(chi, y, 6)
         y[12] = lnrc
         y[13] = 1.0 / SQRT3_2  # rigid-plastic guess: dLambda |n_dev| ~ |deps|
-        R = _be_residual(k, y, sig_tr, chi, lnrc, e1, scale, dscale)
+        R = _be_residual(k, y, sig_tr, chi, lnrc, e1, scale, dscale, w)
     if not math.isfinite(R[0]):
         return sig, chi, lnrc, epl, False, y, J0
     Jm = J0 if J0.size else np.empty((14, 14))
@@ -513,7 +520,7 @@ def _implicit_step(k, sig, chi, lnrc, epl, e1, deps, guess, J0):
             break
         # a fresh Jacobian unless the one at hand still contracted by CHORD_RATIO (chord steps)
         if not have_J or (it > 0 and nr > CHORD_RATIO * nr_prev):
-            Jm, have_J, fresh = _be_jacobian(k, y, R, sig_tr, chi, lnrc, e1, scale, dscale), True, True
+            Jm, have_J, fresh = _be_jacobian(k, y, R, sig_tr, chi, lnrc, e1, scale, dscale, w), True, True
         nr_prev = nr
         solved, dy = _lin_solve(Jm, -R)
         if not solved and fresh:
@@ -521,7 +528,7 @@ def _implicit_step(k, sig, chi, lnrc, epl, e1, deps, guess, J0):
         lam, accepted = 1.0, False
         for _ in range(30 if fresh else int(solved)):  # an old Jacobian: refreshed rather than backtracked
             yn = y + lam * dy
-            Rn = _be_residual(k, yn, sig_tr, chi, lnrc, e1, scale, dscale)
+            Rn = _be_residual(k, yn, sig_tr, chi, lnrc, e1, scale, dscale, w)
             accepted = math.isfinite(Rn[0]) and math.sqrt(np.sum(Rn * Rn)) < (1.0 - 1e-4 * lam) * nr
             if accepted:
                 break
@@ -536,7 +543,7 @@ def _implicit_step(k, sig, chi, lnrc, epl, e1, deps, guess, J0):
     lnrc1 = y[12]
     sig1 = _lin(math.exp(lnrc1), _unpack(y, 0), 0.0, sig)
     chi1 = _normalise(_unpack(y, 6))
-    f, m, n, h_chi, h_lnrc, H = _flow(k, sig1, chi1, math.exp(lnrc1), e1)
+    f, m, n, h_chi, h_lnrc, H = _flow(k, sig1, chi1, math.exp(lnrc1), e1, w)
     return sig1, chi1, lnrc1, _lin(1.0, epl, y[13] * dscale, n), ok, y, Jm
 
 
@@ -563,7 +570,7 @@ MIN_PIECE = 1e-12
 
 
 @njit(cache=True)
-def _implicit_piece(k, sig, chi, lnrc, epl, one_e, tr, a_el, deps, t0, t1, chain):
+def _implicit_piece(k, sig, chi, lnrc, epl, one_e, tr, a_el, deps, t0, t1, chain, w):
     """Backward-Euler step over the plastic path's fractions [t0, t1] (e at t1, Eq. 3).
     chain (y0, y1, l, J): the unknowns of `_be_residual` at the start and end of the piece
     just before, of length l (0: none, or not backward Euler), and its last Jacobian; Newton
@@ -582,7 +589,7 @@ def _implicit_piece(k, sig, chi, lnrc, epl, one_e, tr, a_el, deps, t0, t1, chain
         J0 = chain[3].copy()
     e1 = one_e * math.exp(-(a_el + t1 * (1.0 - a_el)) * tr) - 1.0
     s1, c1, l1, p1, good, y1, J1 = _implicit_step(k, sig, chi, lnrc, epl, e1, _lin(l * (1.0 - a_el), deps, 0.0, deps),
-                                                  guess, J0)
+                                                  guess, J0, w)
     return s1, c1, l1, p1, good, (y0, y1, l, J1)
 
 
@@ -596,7 +603,7 @@ def _record(used, nacc, v):
 
 
 @njit(cache=True)
-def _implicit_rest(k, sig, chi, lnrc, epl, one_e, tr, a_el, deps, tau, s_floor, used, nacc, fall_back, chain):
+def _implicit_rest(k, sig, chi, lnrc, epl, one_e, tr, a_el, deps, tau, s_floor, used, nacc, fall_back, chain, w):
     """Backward Euler from tau to the end of the plastic path with local error control: a
     piece h is one step against two half steps, accepted (the two half steps) when their
     difference is within k.stol (stress relative to max(|sigma|, s_floor), ln r_c, chi), else
@@ -615,12 +622,13 @@ def _implicit_rest(k, sig, chi, lnrc, epl, one_e, tr, a_el, deps, tau, s_floor, 
         vm = 3.0 - (tau + 0.5 * (t1 - tau))
         tm = 3.0 - vm
         if t1 != tA:  # else: A is the last attempt's first half step
-            sA, cA, lA, pA, gA, _ = _implicit_piece(k, sig, chi, lnrc, epl, one_e, tr, a_el, deps, tau, t1, chain)
+            sA, cA, lA, pA, gA, _ = _implicit_piece(k, sig, chi, lnrc, epl, one_e, tr, a_el, deps, tau, t1, chain, w)
         good = gA
         if good:
-            sB, cB, lB, pB, good, chB = _implicit_piece(k, sig, chi, lnrc, epl, one_e, tr, a_el, deps, tau, tm, chain)
+            sB, cB, lB, pB, good, chB = _implicit_piece(k, sig, chi, lnrc, epl, one_e, tr, a_el, deps, tau, tm, chain,
+                                                        w)
         if good:
-            sC, cC, lC, pC, good, chC = _implicit_piece(k, sB, cB, lB, pB, one_e, tr, a_el, deps, tm, t1, chB)
+            sC, cC, lC, pC, good, chC = _implicit_piece(k, sB, cB, lB, pB, one_e, tr, a_el, deps, tm, t1, chB, w)
         err = 0.0
         if good:
             err = max(_norm(_lin(1.0, sA, -1.0, sC)) / max(_norm(sC), s_floor), abs(lA - lC),
@@ -648,9 +656,10 @@ def _implicit_rest(k, sig, chi, lnrc, epl, one_e, tr, a_el, deps, tau, s_floor, 
 
 
 @njit(cache=True)
-def _update(k, sig, chi, rc, epl, e, deps, taus, s_floor):
+def _update(k, sig, chi, rc, epl, e, deps, taus, s_floor, w):
     """Quasi-static update for a straight strain path deps from (sig, chi, rc, epl, e).
 
+    w in [0, 1]: the weight of chi's rate (`_flow`), constant over the path.
     s_floor [Pa]: the local stress error is measured relative to max(|sigma|, s_floor)
     (a driver passes a fraction of the total stress: the quasi-static part need not be
     resolved more finely than its share of the total).
@@ -693,7 +702,7 @@ def _update(k, sig, chi, rc, epl, e, deps, taus, s_floor):
         if implicit and adaptive:
             fall_back = stiff_bound and not force_implicit and not many
             sig, chi, lnrc, epl, used, nacc, tau, done, chain = _implicit_rest(
-                k, sig, chi, lnrc, epl, one_e, tr, a_el, deps, tau, s_floor, used, nacc, fall_back, chain)
+                k, sig, chi, lnrc, epl, one_e, tr, a_el, deps, tau, s_floor, used, nacc, fall_back, chain, w)
             if done:
                 break
             if fall_back:
@@ -702,7 +711,7 @@ def _update(k, sig, chi, rc, epl, e, deps, taus, s_floor):
         if implicit:  # replayed backward-Euler substep, or the failed error-controlled one's rest
             t1 = 3.0 - used[nacc] if not adaptive and used[nacc] > 1.5 else 1.0
             sig, chi, lnrc, epl, good, chain = _implicit_piece(k, sig, chi, lnrc, epl, one_e, tr, a_el, deps, tau, t1,
-                                                               chain)
+                                                               chain, w)
             used = _record(used, nacc, 3.0 - t1)
             nacc += 1
             ok = ok and good
@@ -714,7 +723,7 @@ def _update(k, sig, chi, rc, epl, e, deps, taus, s_floor):
         de = _lin(dT, deps, 0.0, deps)
         e0 = one_e * math.exp(-T0 * tr) - 1.0
         e1 = one_e * math.exp(-(T0 + dT) * tr) - 1.0
-        ds1, dc1, dl1, dp1, _ = _plastic_rates(k, sig, chi, lnrc, e0, de)
+        ds1, dc1, dl1, dp1, _ = _plastic_rates(k, sig, chi, lnrc, e0, de, w)
         s_pred, c_pred = _lin(1.0, sig, 1.0, ds1), _normalise(_lin(1.0, chi, 1.0, dc1))
         nsub += 1
         if not math.isfinite(_yield(k, s_pred, c_pred, math.exp(lnrc + dl1))):
@@ -725,7 +734,7 @@ def _update(k, sig, chi, rc, epl, e, deps, taus, s_floor):
             else:
                 force_implicit = True
             continue
-        ds2, dc2, dl2, dp2, _ = _plastic_rates(k, s_pred, c_pred, lnrc + dl1, e1, de)
+        ds2, dc2, dl2, dp2, _ = _plastic_rates(k, s_pred, c_pred, lnrc + dl1, e1, de, w)
         s_new = _lin(1.0, sig, 0.5, _lin(1.0, ds1, 1.0, ds2))
         err = max(0.5 * _norm(_lin(1.0, ds2, -1.0, ds1)) / max(_norm(s_new), s_floor), 0.5 * abs(dl2 - dl1),
                   0.5 * _norm(_lin(1.0, dc2, -1.0, dc1)))
@@ -746,7 +755,7 @@ def _update(k, sig, chi, rc, epl, e, deps, taus, s_floor):
         nacc += 1
         dtau_max = max(dtau_max, dtau)
         chain = (chain[0], chain[1], 0.0, chain[3])
-        sig, chi, lnrc, epl, good = _return_to_surface(k, sig, chi, lnrc, epl, e1)
+        sig, chi, lnrc, epl, good = _return_to_surface(k, sig, chi, lnrc, epl, e1, w)
         ok = ok and good
         dtau *= min(0.9 * math.sqrt(k.stol / max(err, 1e-300)), 1.0 if rejected else 2.0)
         rejected = False
@@ -755,9 +764,9 @@ def _update(k, sig, chi, rc, epl, e, deps, taus, s_floor):
 
 
 @njit(cache=True)
-def _tangent(k, sig, chi, rc, e):
-    """D_qs (Eq. 13) at a state on the yield surface as a 3x3x3x3 array."""
-    f, m, n, h_chi, h_lnrc, H = _flow(k, sig, chi, rc, e)
+def _tangent(k, sig, chi, rc, e, w):
+    """D_qs (Eq. 13) at a state on the yield surface as a 3x3x3x3 array (w: see `_flow`)."""
+    f, m, n, h_chi, h_lnrc, H = _flow(k, sig, chi, rc, e, w)
     Dn = _el(k, n)
     Dm = _el(k, m)
     den = _ddot(m, Dn) + H
@@ -779,6 +788,14 @@ def _tangent(k, sig, chi, rc, e):
 
 def _arr(a) -> np.ndarray:
     return np.ascontiguousarray(a, dtype=float)
+
+
+def _weight(w) -> float:
+    """w as a float in [0, 1] (ValueError otherwise)."""
+    w = float(w)
+    if not 0.0 <= w <= 1.0:
+        raise ValueError(f"w = {w!r} must be in [0, 1]")
+    return w
 
 
 def yield_function(sig, chi, r_c: float, params: Params) -> float:
@@ -814,10 +831,11 @@ def dilatancy(sig, e: float, params: Params) -> float:
     return k.delta_1 * psi + k.b8_sign * k.delta_2 * phi
 
 
-def flow(sig, chi, r_c: float, e: float, params: Params) -> dict:
-    """At a state: f, m = df/dsigma, n (Eq. 20), h_chi = dchi/dLambda (Eq. 25),
-    h_rc = dr_c/dLambda [Pa] (Eq. 31) and H (Eq. 14), per unit plastic multiplier."""
-    f, m, n, h_chi, h_lnrc, H = _flow(qs_consts(params), _arr(sig), _arr(chi), float(r_c), float(e))
+def flow(sig, chi, r_c: float, e: float, params: Params, w: float = 1.0) -> dict:
+    """At a state: f, m = df/dsigma, n (Eq. 20), h_chi = dchi/dLambda (Eq. 25, times the
+    weight w in [0, 1] of `_flow`; 1: the quasi-static regime), h_rc = dr_c/dLambda [Pa]
+    (Eq. 31) and H (Eq. 14), per unit plastic multiplier."""
+    f, m, n, h_chi, h_lnrc, H = _flow(qs_consts(params), _arr(sig), _arr(chi), float(r_c), float(e), _weight(w))
     return {"f": float(f), "m": m, "n": n, "h_chi": h_chi, "h_rc": float(h_lnrc) * float(r_c), "H": float(H)}
 
 
@@ -839,9 +857,10 @@ def D_el(params: Params) -> np.ndarray:
     return k.lam * IXI + 2.0 * k.mu * I4_SYM
 
 
-def D_qs(sig, chi, r_c: float, e: float, params: Params) -> np.ndarray:
-    """Elastoplastic tangent D_qs (Eq. 13) at a state on the yield surface, 3x3x3x3 [Pa]."""
-    return _tangent(qs_consts(params), _arr(sig), _arr(chi), float(r_c), float(e))
+def D_qs(sig, chi, r_c: float, e: float, params: Params, w: float = 1.0) -> np.ndarray:
+    """Elastoplastic tangent D_qs (Eq. 13) at a state on the yield surface, 3x3x3x3 [Pa]
+    (w: the weight of chi's rate, as in `flow`)."""
+    return _tangent(qs_consts(params), _arr(sig), _arr(chi), float(r_c), float(e), _weight(w))
 
 
 class QSUpdate(NamedTuple):
@@ -865,10 +884,12 @@ _NO_TAUS = np.empty(0)
 
 
 def update(sig, chi, r_c: float, eps_pl, e: float, deps, params: Params, consts: QSConsts | None = None,
-           taus=None, s_floor: float = 0.0) -> QSUpdate:
+           taus=None, s_floor: float = 0.0, w: float = 1.0) -> QSUpdate:
     """Quasi-static state after the strain increment deps (straight path; Eqs. 3, 13-33).
-    taus: substep ends to reuse, None for adaptive substeps; s_floor [Pa] (see `_update`)."""
+    taus: substep ends to reuse, None for adaptive substeps; s_floor [Pa], w (the weight of
+    chi's rate, 1: the quasi-static regime): see `_update`."""
     k = consts if consts is not None else qs_consts(params)
     t = _NO_TAUS if taus is None else _arr(taus)
-    out = _update(k, _arr(sig), _arr(chi), float(r_c), _arr(eps_pl), float(e), _arr(deps), t, float(s_floor))
+    out = _update(k, _arr(sig), _arr(chi), float(r_c), _arr(eps_pl), float(e), _arr(deps), t, float(s_floor),
+                  _weight(w))
     return QSUpdate(*out)

@@ -227,7 +227,7 @@ def test_dilatancy_sign_ERRATA_B8():
     assert pl.dilatancy(loose, 0.727, P) > 0.0
     assert pl.dilatancy(_stress(150e3, 0.55, 0.0), 0.657, P) < 0.0
     printed = pl.qs_consts(P, b8_sign=1.0)
-    fl = pl._flow(printed, loose, CHI0, pl.r_c_through(loose, CHI0, P), 0.727)
+    fl = pl._flow(printed, loose, CHI0, pl.r_c_through(loose, CHI0, P), 0.727, 1.0)
     assert np.trace(fl[2]) < 0.0  # the printed sign dilates the loose specimen at eta ~ 0
 
 

@@ -1,0 +1,81 @@
+"""The back stress frozen in the collisional regime: our reading (paper Sections 1, 5.2: back
+stress frozen in the collisional regime; not an ERRATA item).
+
+Section 1: "when solid to fluid phase transition occurs ... the second invariant of the
+back-stress is assumed not to evolve"; Section 5.2 (Fig. 16): kinetic theories have no
+anisotropy, so "in the collisional regime the model back stress tensor is 'freezed'". We weight
+Eq. 25's rate by w = tr(sigma_qs)/tr(sigma) at the start of the step (`model._chi_weight`):
+1 in the quasi-static regime, -> 0 in the collisional one. Applying Eqs. 25-26 everywhere (w = 1)
+fails these tests; the driver-level consequence, Fig. 19's order at rest, is
+tests/test_paper_model_claims.py::test_cooling_ends_at_rest_and_faster_arrest_smaller_stress_ratio."""
+
+import math
+
+import numpy as np
+import pytest
+
+from constitutive import model as mdl
+from constitutive import plasticity as pl
+from constitutive.params import Params
+from constitutive.tensors import principal_from_invariants
+
+P = Params()
+CHI0 = np.eye(3) / math.sqrt(3.0)
+DEPS = np.diag([2e-4, -1e-4, -1e-4])  # isochoric compression [-], plastic from the states below
+
+
+def _sheared(I1=150e3, eta=0.3):
+    """sigma_qs at stress ratio eta (compression, alpha = 0) on the surface of chi = I/sqrt(3)."""
+    sig = np.diag(principal_from_invariants(I1, eta * I1 / (3.0 * math.sqrt(1.5)), 0.0))
+    return sig, pl.r_c_through(sig, CHI0, P)
+
+
+def test_h_chi_is_w_times_Eq25_and_the_rest_of_the_flow_is_unchanged():
+    """h_chi(w) = w h_chi(1) (Eq. 25 weighted); n and h_rc do not depend on w; H (Eq. 14) only
+    through its kinematic term df/dchi : h_chi."""
+    sig, rc = _sheared()
+    one = pl.flow(sig, CHI0, rc, 0.70, P)
+    assert np.linalg.norm(one["h_chi"]) > 0.1  # Eq. 25 turns chi here
+    dchi = pl.yield_gradients(sig, CHI0, rc, P)[2]
+    for w in (0.0, 0.3):
+        fl = pl.flow(sig, CHI0, rc, 0.70, P, w=w)
+        np.testing.assert_allclose(fl["h_chi"], w * one["h_chi"], rtol=0, atol=1e-15)
+        np.testing.assert_array_equal(fl["n"], one["n"])
+        assert fl["h_rc"] == one["h_rc"]
+        assert fl["H"] == pytest.approx(one["H"] + (1.0 - w) * float(np.vdot(dchi, one["h_chi"])), rel=1e-12)
+    with pytest.raises(ValueError):
+        pl.flow(sig, CHI0, rc, 0.70, P, w=1.5)
+
+
+def test_update_with_w_0_keeps_chi_over_a_plastic_increment_w_1_turns_it():
+    """Over the same plastic increment chi stays put with w = 0 (while sigma_qs and r_c still
+    harden, f = 0 at the end) and turns with w = 1 (Eqs. 25-26 as printed)."""
+    sig, rc = _sheared()
+    frozen = pl.update(sig, CHI0, rc, np.zeros((3, 3)), 0.70, DEPS, P, w=0.0)
+    free = pl.update(sig, CHI0, rc, np.zeros((3, 3)), 0.70, DEPS, P, w=1.0)
+    assert frozen.plastic and frozen.ok and free.plastic and free.ok
+    assert np.linalg.norm(frozen.chi - CHI0) < 1e-14
+    assert np.linalg.norm(free.chi - CHI0) > 1e-5
+    assert frozen.r_c != rc and abs(pl.yield_function(frozen.sig, frozen.chi, frozen.r_c, P)) < 1e-9
+
+
+def test_chi_weight_is_the_quasi_static_share_of_the_mean_stress():
+    sig_qs = np.diag([3.0, 2.0, 1.0]) * 1e3
+    assert mdl._chi_weight(sig_qs, sig_qs) == 1.0
+    assert mdl._chi_weight(sig_qs, sig_qs + 2e3 * np.eye(3)) == pytest.approx(6.0 / 12.0, rel=1e-15)
+    assert mdl._chi_weight(sig_qs, 0.5 * sig_qs) == 1.0  # clipped
+    assert mdl._chi_weight(-sig_qs, sig_qs) == 0.0
+
+
+def test_model_step_in_a_collisional_state_barely_moves_chi():
+    """A model step from a state whose mean stress is 99 % collisional (w = 0.01) turns chi by
+    about 1 % of what Eqs. 25-26 alone (w = 1) turn it over the same quasi-static increment."""
+    sig, rc = _sheared()
+    p_col = 99.0 * np.trace(sig) / 3.0
+    st = mdl.State(t=0.0, eps=np.zeros((3, 3)), sig_qs=sig, sig_col=p_col * np.eye(3), chi=CHI0, r_c=rc,
+                   eps_pl=np.zeros((3, 3)), e=0.70, T=1e-3, f_r=0.5)
+    assert mdl._chi_weight(st.sig_qs, st.sig) == pytest.approx(0.01, rel=1e-12)
+    new = mdl.step(P, st, DEPS, 1e-5)
+    free = pl.update(sig, CHI0, rc, np.zeros((3, 3)), 0.70, DEPS, P, w=1.0)
+    turn, turn_free = np.linalg.norm(new.chi - CHI0), np.linalg.norm(free.chi - CHI0)
+    assert turn == pytest.approx(0.01 * turn_free, rel=0.05)
