@@ -23,13 +23,6 @@ XFAIL = {
         "0.212), while r_c stops growing at eta 0.194 (Eqs. 31-33; run 0.196), so r_c peaks first (J_e "
         "1.13e-4 vs 1.28e-4); the paper's order needs Psi >= 0.065 (e_cc <= 0.662, outside ERRATA A1); the "
         "printed B7/B8 readings are worse; issue 2",
-    "tests/test_paper_model_claims.py::test_cooling_ends_at_rest_and_faster_arrest_smaller_stress_ratio":
-        "at rest sigma_qs ends at the cap tip, so eta is the obliquity of chi (C_100-0_7 0.1738 vs eta(chi) "
-        "0.1755); chi keeps turning while the material is fluid (Eqs. 25-26 driven by the plastic strain of "
-        "the vanished skeleton, r_c ~ 0.1 Pa; Eq. 28 at the regularised tip), more in the slow arrest (chi_xx "
-        "0.688 -> 0.605), so the slow one ends lower (0.169 vs 0.174); the paper assumes the back stress "
-        "'freezed' in the collisional regime (Sections 1 and 5.2): with chi frozen while r_c << 1 kPa the "
-        "order is the paper's (0.254 < 0.337); that reading is not implemented yet; issue 2",
     "tests/test_calibrate.py::test_identifiability_fast_variant_on_the_real_model": "gamma comes back 1.2% off, "
         "theta_cc 0.04%, c_pc 0.6% (all within the 5% asked), but the yield-function stage's RMSE falls to 0.101 "
         "of its start (0.107 vs 1.061; same with max_nfev 20), the test asks < 0.1: the fit stalls short of the "

@@ -106,7 +106,7 @@ def test_cooling_ends_at_rest_and_faster_arrest_smaller_stress_ratio():
     res = {n: run(n) for n in ("C_100-0_7", "C_100-0_8", "C_10-0_6")}
     for n, r in res.items():
         tb = r.table
-        assert tb["Je_dot"][-1] == 0.0
+        assert tb["Je_dot"][-1] <= 1e-12 * tb["Je_dot"][0]  # Eq. 38's 0, to round-off of the strain solve
         assert tb["E_kf"][-1] < 1e-6 * max(tb["E_kf"].max(), 1e-300), n
     assert res["C_100-0_7"].table["eta"][-1] < res["C_100-0_8"].table["eta"][-1]
 
