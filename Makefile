@@ -37,8 +37,11 @@ data/calibration/$(PRESET).toml: $(wildcard data/dem/$(PRESET)/*.csv) $(wildcard
 
 # The calibration tests of Section 4 first (and what they need), then the rest of the DAG.
 DEM_FIRST ?= H_0-10_1 H_0-10_5
-dem: setup ## regenerate the DEM reference data of PRESET (default paper) on JOBS cores
-	$(VENV)/bin/snakemake -s dem/Snakefile --cores $(JOBS) --config preset=$(PRESET) --keep-going \
+# JOBS YADE runs at a time; one more core slot for the cheap jobs (finalize, tables), which
+# would otherwise wait hours for a YADE run to end before its table lands in data/
+dem: setup ## regenerate the DEM reference data of PRESET (default paper) with JOBS YADE runs at a time
+	$(VENV)/bin/snakemake -s dem/Snakefile --cores $$(( $(JOBS) + 1 )) --resources yade=$(JOBS) \
+	  --config preset=$(PRESET) --keep-going \
 	  --prioritize $(foreach t,$(DEM_FIRST),data/dem/$(PRESET)/$(t).csv) $(DEM_ARGS)
 
 calibrate: setup ## fit the model to the DEM of PRESET (Section 4)

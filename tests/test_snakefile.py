@@ -143,6 +143,22 @@ def test_dag_has_every_test_in_order(campaign_copy):
     assert {"data/dem/tiny/steady.csv", "data/dem/tiny/phase_diagram.csv"} <= set(outputs)
 
 
+def test_only_yade_jobs_hold_a_yade_slot(campaign_copy):
+    """`make dem` gives snakemake JOBS + 1 cores and JOBS yade slots: the YADE jobs (specimen,
+    stage) each hold one, so the cheap finalize and tables jobs always find a core free and a
+    table lands in data/ as soon as its run ends."""
+    work, path, _ = campaign_copy
+    res = snakemake(work, path, "-n", "--cores", "3", "--resources", "yade=2")
+    assert res.returncode == 0, res.stderr + res.stdout
+    held = {}
+    for block in re.split(r"\n(?=\[[^\]]+\]\n(?:local)?rule )", res.stdout)[1:]:
+        rule = re.search(r"rule (\w+):", block).group(1)
+        held.setdefault(rule, set()).add(bool(re.search(r"resources: .*\byade=1\b", block)))
+    assert held["specimen"] == held["stage"] == {True}
+    assert held["finalize"] == held["tables"] == {False}
+    assert "yade=$(JOBS)" in (ROOT / "Makefile").read_text()
+
+
 def test_unchanged_skips_changed_reruns_with_its_descendants(campaign_copy):
     work, path, edit = campaign_copy
     execute(work, dry_run(work, path))
