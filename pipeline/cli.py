@@ -7,10 +7,15 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
-from constitutive.params import ParamsError
-from pipeline.errors import UserError
+# One BLAS thread, set before numpy loads: the work is single-threaded small-matrix code (and
+# YADE runs beside it), so OpenBLAS's idle threads only spin: ~5% of a model run's CPU
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+from constitutive.params import ParamsError  # noqa: E402
+from pipeline.errors import UserError  # noqa: E402
 
 # command -> module whose main(args) does the work (imported only when used)
 _COMMANDS = {

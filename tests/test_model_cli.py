@@ -77,3 +77,19 @@ def test_unreadable_parameter_file(tmp_path, capsys):
     assert main(["model", "run", "H_0-10_1", "--params", str(bad), "--out", str(out)]) == 2
     assert len(capsys.readouterr().err.strip().splitlines()) == 1
     assert not out.exists()
+
+
+def test_the_command_loads_numpy_with_one_blas_thread():
+    """OpenBLAS's idle threads spin (~5% of a model run's CPU, and a core YADE could use): the
+    front door sets OPENBLAS_NUM_THREADS=1 before numpy loads, unless the caller set it."""
+    import os
+    import subprocess
+    import sys
+
+    code = "import pipeline.cli, numpy, os; print(os.environ['OPENBLAS_NUM_THREADS'])"
+    env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "1"
+    out = subprocess.run([sys.executable, "-c", code], env={**env, "OPENBLAS_NUM_THREADS": "2"}, capture_output=True,
+                         text=True, check=True)
+    assert out.stdout.strip() == "2"
