@@ -28,10 +28,6 @@ XFAIL = {
         "prep_friction 0.3 the packing creeps under the holding servo until static (unbalanced < 1e-5, "
         "Appendix A.1) to 0.711-0.719 at 15 kPa in every variant tried (rates, damping, hold rates 0.1-10/s, "
         "rotations blocked; table in dem/README.md); issue 3",
-    "tests/test_calibrate.py::test_identifiability_fast_variant_on_the_real_model": "gamma comes back 1.2% off, "
-        "theta_cc 0.04%, c_pc 0.6% (all within the 5% asked), but the yield-function stage's RMSE falls to 0.101 "
-        "of its start (0.107 vs 1.061; same with max_nfev 20), the test asks < 0.1: the fit stalls short of the "
-        "truth it was generated with; not traced; issue 5",
 }
 SKIP = {}
 

@@ -172,16 +172,20 @@ def test_cli_bad_input_exits_2_with_one_line_and_writes_nothing(tmp_path, monkey
 
 def test_identifiability_fast_variant_on_the_real_model():
     """Synthetic data: the model with Table 3 stands in for the DEM. Three parameters of two
-    stages (Section 4 steps 3 and 2, on the first part of the compression test) start 25-40%
-    off; every one the procedure calls identifiable must come back within 5%. The full variant
-    (all 13, every stage, joint refinement) is bench/bench_identifiability.py."""
+    stages (Section 4 steps 2 and 3, in the paper's order, on the first part of the compression
+    test) start 25-40% off; every one the procedure calls identifiable must come back within 5%.
+    Each stage is fitted with the later stages' parameters still at their start: the chi stage
+    (gamma still 30% off) gives c_pc 4.8% low, the J_s stage then gamma within 0.1%. In the
+    reverse order the J_s stage, with theta_cc and c_pc still off, stops at gamma +1.2% and
+    only 10% of its start RMSE. The full variant (all 13, every stage, joint refinement) is
+    bench/bench_identifiability.py."""
     data = repo_spec(n_points=16)
     data["settings"]["max_nfev"] = 10
     data["stages"] = [
-        {"name": "yield function", "params": ["gamma"],
-         "curves": [{"test": "H_0-10_1", "column": "J_s", "Je": [0.0, 0.4]}]},
         {"name": "kinematic hardening", "params": ["theta_cc", "c_pc"],
          "curves": [{"test": "H_0-10_1", "column": "chi_xx", "Je": [0.0, 0.3]}]},
+        {"name": "yield function", "params": ["gamma"],
+         "curves": [{"test": "H_0-10_1", "column": "J_s", "Je": [0.0, 0.4]}]},
     ]
     data["joint"]["enabled"] = False
     true = dataclasses.asdict(QuasiStatic())
