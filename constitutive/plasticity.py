@@ -573,9 +573,12 @@ MIN_PIECE = 1e-12
 #: vertex at the origin (Eq. 15: r = r_c exp(-g(t)/A) -> 0 as the obliquity term g(t) grows),
 #: where substeps crawl on the surface's curvature. A path heading for the vertex
 #: (chi : D_el : deps < 0) whose stress has come within r = sigma : chi < APEX_RATIO r_c of it,
-#: on the scale of the surface, ends there (`_apex_rest`; the tests' paths run at
-#: r/r_c ~ 0.1-1: on the cap or near the critical state line)
+#: on the scale of the surface, and has shed its load, |sigma| < APEX_SHED max(|sigma_0|,
+#: |D_el : deps|), ends there (`_apex_rest`; the tests' paths run at r/r_c ~ 0.1-1: on the cap
+#: or near the critical state line; a surface elongated enough to hold r/r_c < APEX_RATIO at
+#: full load is followed, not cut)
 APEX_RATIO = 1e-5
+APEX_SHED = 0.05
 
 
 @njit(cache=True)
@@ -603,9 +606,11 @@ def _implicit_piece(k, sig, chi, lnrc, epl, one_e, tr, a_el, deps, t0, t1, chain
 
 
 @njit(cache=True)
-def _at_apex(k, sig, chi, lnrc, deps):
-    """Whether sigma is at the apex of the yield surface and deps heads for it (APEX_RATIO)."""
-    return _ddot(sig, chi) < APEX_RATIO * math.exp(lnrc) and _ddot(chi, _el(k, deps)) < 0.0
+def _at_apex(k, sig, chi, lnrc, deps, s_ref):
+    """Whether sigma is at the apex of the yield surface and deps heads for it (APEX_RATIO,
+    APEX_SHED; s_ref = max(|sigma_0|, |D_el : deps|) [Pa] of the path)."""
+    return (_ddot(sig, chi) < APEX_RATIO * math.exp(lnrc) and _norm(sig) < APEX_SHED * s_ref
+            and _ddot(chi, _el(k, deps)) < 0.0)
 
 
 @njit(cache=True)
@@ -633,7 +638,8 @@ def _record(used, nacc, v):
 
 
 @njit(cache=True)
-def _implicit_rest(k, sig, chi, lnrc, epl, one_e, tr, a_el, deps, tau, s_floor, used, nacc, fall_back, chain, w):
+def _implicit_rest(k, sig, chi, lnrc, epl, one_e, tr, a_el, deps, tau, s_floor, used, nacc, fall_back, chain, w,
+                   s_ref):
     """Backward Euler from tau to the end of the plastic path with local error control: a
     piece h is one step against two half steps, accepted (the two half steps) when their
     difference is within k.stol (stress relative to max(|sigma|, s_floor), ln r_c, chi), else
@@ -643,10 +649,11 @@ def _implicit_rest(k, sig, chi, lnrc, epl, one_e, tr, a_el, deps, tau, s_floor, 
     piece, or returns at once when fall_back (the caller goes on with explicit substeps); so
     do pieces that stall (below STALL_RATIO times the largest accepted one) and a path at the
     apex (`_at_apex`).
-    chain: as in `_implicit_piece`. Returns (sig, chi, lnrc, epl, used, nacc, tau, finished, chain)."""
+    chain: as in `_implicit_piece`; s_ref [Pa]: as in `_at_apex`.
+    Returns (sig, chi, lnrc, epl, used, nacc, tau, finished, chain)."""
     h, grow, tA, h_max = 1.0 - tau, 2.0, -1.0, 0.0
     while tau < 1.0 - 1e-14:
-        if h < STALL_RATIO * h_max or _at_apex(k, sig, chi, lnrc, deps):  # pieces shrinking onto a singular point
+        if h < STALL_RATIO * h_max or _at_apex(k, sig, chi, lnrc, deps, s_ref):  # pieces shrinking onto a singular point
             return sig, chi, lnrc, epl, used, nacc, tau, False, chain
         v1 = 2.0 if h >= 1.0 - tau else 3.0 - (tau + h)
         t1 = 3.0 - v1
@@ -714,13 +721,14 @@ def _update(k, sig, chi, rc, epl, e, deps, taus, s_floor, w):
     adaptive = taus.size == 0
     used = np.empty(64 * MAX_EXPLICIT_SUBSTEPS + 1) if adaptive else taus.copy()
     stiff = _norm(_el(k, deps)) > STIFF_RATIO * _norm(sig)
+    s_ref = max(_norm(sig), _norm(_el(k, deps)))
     lnrc = math.log(rc)
     tau, dtau, dtau_max, nsub, nacc, ok, rejected = 0.0, 1.0, 0.0, 0, 0, True, False
     force_implicit = adaptive and _norm(_el(k, deps)) > COLLAPSED_RATIO * _norm(sig)
     stiff_bound, stiff_switch, many = False, adaptive, False  # STIFF_RHO; stiff_switch: not yet failed
     chain = (np.zeros(14), np.zeros(14), 0.0, np.zeros((14, 14)))  # the last backward-Euler piece (`_implicit_piece`)
     while tau < 1.0 - 1e-14:
-        if _at_apex(k, sig, chi, lnrc, deps) if adaptive else nacc < used.size and used[nacc] > 3.0:
+        if _at_apex(k, sig, chi, lnrc, deps, s_ref) if adaptive else nacc < used.size and used[nacc] > 3.0:
             sig, chi, lnrc, epl = _apex_rest(k, sig, chi, lnrc, epl, one_e, tr, a_el, deps, tau)
             used = _record(used, nacc, 4.0 - tau) if adaptive else used
             nacc += 1
@@ -740,13 +748,13 @@ def _update(k, sig, chi, rc, epl, e, deps, taus, s_floor, w):
         if implicit and adaptive:
             fall_back = stiff_bound and not force_implicit and not many
             sig, chi, lnrc, epl, used, nacc, tau, done, chain = _implicit_rest(
-                k, sig, chi, lnrc, epl, one_e, tr, a_el, deps, tau, s_floor, used, nacc, fall_back, chain, w)
+                k, sig, chi, lnrc, epl, one_e, tr, a_el, deps, tau, s_floor, used, nacc, fall_back, chain, w, s_ref)
             if done:
                 break
             if fall_back:
                 stiff_bound, stiff_switch = False, False  # explicit substeps after all
                 continue
-            if _at_apex(k, sig, chi, lnrc, deps):
+            if _at_apex(k, sig, chi, lnrc, deps, s_ref):
                 continue
         if implicit:  # replayed backward-Euler substep, or the failed error-controlled one's rest
             t1 = 3.0 - used[nacc] if not adaptive and used[nacc] > 1.5 else 1.0

@@ -158,21 +158,24 @@ def test_plastic_step_ends_on_the_yield_surface(seed):
 
 @pytest.mark.parametrize("seed", APEX_SEEDS)
 def test_a_path_to_the_apex_agrees_with_the_same_path_in_pieces(seed):
-    """The stress slides down to the vertex (r < APEX_RATIO r_c: the skeleton has shed 98.7%
-    of its load or more in these cases) and the rest of the strain is plastic; one update agrees with 100
-    updates of deps/100, which reach the vertex in a different piece: r_c within 1e-3,
-    eps_pl within 1e-4; the recorded substeps replay it."""
+    """The stress slides down to the vertex (r < APEX_RATIO r_c) and the rest of the strain is
+    plastic; one update agrees with 100 updates of deps/100, which reach the vertex region in
+    other pieces and follow it there: both shed 98.7% of the load or more, r_c agrees within
+    2e-3 (the apex rest takes the plastic strain along deps, a followed path along n (Eq. 20):
+    1e-5 to 1.2e-3 in these seeds) and eps_pl within the elastic strain the remaining stress
+    holds, |sigma|/(2 mu); the recorded substeps replay the update."""
     sig, chi, rc, deps = _random_loading(seed)
     one = pl.update(sig, chi, rc, np.zeros((3, 3)), 0.7, deps, P)
+    assert np.any(one.taus > 3.0) and np.vdot(one.sig, one.chi) < pl.APEX_RATIO * one.r_c
     s, c, r, ep, e = sig, chi, rc, np.zeros((3, 3)), 0.7
     for _ in range(100):
         o = pl.update(s, c, r, ep, e, deps / 100, P)
         assert o.ok
         s, c, r, ep, e = o.sig, o.chi, o.r_c, o.eps_pl, o.e
-    for end, r_c in ((one.sig, one.r_c), (s, r)):
-        assert np.vdot(end, one.chi) < pl.APEX_RATIO * r_c and np.linalg.norm(end) < 0.013 * np.linalg.norm(sig)
-    assert one.r_c == pytest.approx(r, rel=1e-3)
-    np.testing.assert_allclose(one.eps_pl, ep, rtol=0, atol=1e-4 * np.linalg.norm(ep))
+    assert max(np.linalg.norm(one.sig), np.linalg.norm(s)) < 0.013 * np.linalg.norm(sig)
+    assert one.r_c == pytest.approx(r, rel=2e-3)
+    mu = P.quasi_static.E / (2.0 * (1.0 + P.quasi_static.nu))
+    np.testing.assert_allclose(one.eps_pl, ep, rtol=0, atol=max(np.linalg.norm(one.sig), np.linalg.norm(s)) / (2 * mu))
     again = pl.update(sig, chi, rc, np.zeros((3, 3)), 0.7, deps, P, taus=one.taus)
     assert again.ok and again.r_c == pytest.approx(one.r_c, rel=1e-12)
     np.testing.assert_allclose(again.sig, one.sig, rtol=1e-9, atol=1e-12 * np.linalg.norm(sig))
@@ -383,3 +386,25 @@ def test_collapsed_cap_takes_the_backward_euler_step_and_stays_on_the_surface():
     u = pl.update(sig, chi, r_c, np.zeros((3, 3)), 0.69, deps, P)
     assert u.ok and u.plastic and u.taus[-1] == 2.0
     assert abs(pl.yield_function(u.sig, u.chi, u.r_c, P)) <= 10.0 * K.ftol
+
+
+def test_a_dilating_path_on_an_elongated_surface_is_followed_not_cut_at_the_apex():
+    """A state at full load with r/r_c = 5e-8 (seed 8 of `_on_surface`: r_c ~ 1e12 Pa) is not at
+    the apex (APEX_SHED: it has not shed its load): a plastic, dilating increment (chi : D_el :
+    deps < 0) slides it down the surface, in one update as in 100 pieces (|sigma| 87 -> 43 kPa)."""
+    sig, chi, rc = _on_surface(8)
+    assert np.vdot(sig, chi) < pl.APEX_RATIO * rc
+    D, m = pl.D_el(P), pl.yield_gradients(sig, chi, rc, P)[1]
+    deps = np.random.default_rng(0).normal(size=(3, 3)) * 2e-4
+    deps = 0.5 * (deps + deps.T)
+    dsig = np.tensordot(D, deps, 2)
+    assert np.vdot(dsig, m) > 0 and np.vdot(dsig, chi) < 0  # plastic, towards the vertex
+    one = pl.update(sig, chi, rc, np.zeros((3, 3)), 0.7, deps, P)
+    assert one.ok and not np.any(one.taus > 3.0)
+    s, c, r, ep, e = sig, chi, rc, np.zeros((3, 3)), 0.7
+    for _ in range(100):
+        o = pl.update(s, c, r, ep, e, deps / 100, P)
+        s, c, r, ep, e = o.sig, o.chi, o.r_c, o.eps_pl, o.e
+    assert np.linalg.norm(one.sig) < 0.6 * np.linalg.norm(sig)
+    np.testing.assert_allclose(one.sig, s, rtol=0, atol=1e-3 * np.linalg.norm(s))
+    assert one.r_c == pytest.approx(r, rel=1e-3)
