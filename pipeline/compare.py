@@ -14,8 +14,10 @@ from pipeline.errors import UserError
 
 #: the curves of the paper's comparisons (Figs. 5, 7-10): J_s-J_e, e-J_e, chi_xx-J_e
 CURVES = ("J_s", "e", "chi_xx")
-#: two tables whose axes end this close (relative) end at the same point (stopping criteria differ in the last digits)
-END_TOL = 1e-6
+#: two tables whose axes end this close (relative) end at the same point: the DEM stops at its first
+#: output row at or past Je_end, up to one output interval (campaign.toml [dem] output_dJe = 1e-3) beyond
+#: it (H_0-10_1 ends at 1.00056), the model at Je_end to round-off
+END_TOL = 1e-3
 #: the quantities whose steady (end) values are compared
 STEADY = ("J_s", "e", "T")
 

@@ -81,3 +81,17 @@ def test_grid_resolves_the_start_and_rejects_bad_windows():
     assert (g < 0.01).sum() >= 6  # the steep start of J_s-J_e is sampled
     with pytest.raises(UserError):
         je_grid(0.5, 0.1, 40)
+
+
+def test_nrmse_of_a_dem_table_that_stops_one_output_row_past_the_end():
+    """The DEM stops at its first output row at or past Je_end (H_0-10_1: 1.00056 for 1); a model
+    run ending at 1 exactly is compared over [0, 1], not declared short of the window (NaN)."""
+    from pipeline.compare import nrmse
+    J = np.linspace(0.0, 1.00056, 1001)
+    dem = {"J_e": J, "J_s": 1e4 * np.tanh(J / 0.05)}
+    Jm = np.linspace(0.0, 1.0, 400)
+    model = {"J_e": Jm, "J_s": 1.02e4 * np.tanh(Jm / 0.05)}
+    v = nrmse(model, dem, "J_s")
+    g = je_grid(0.0, 1.0, 200)  # the window ends where the model does
+    expected = np.sqrt(np.mean((200.0 * np.tanh(g / 0.05)) ** 2)) / np.ptp(dem["J_s"])
+    assert np.isfinite(v) and v == pytest.approx(expected, rel=1e-3)
