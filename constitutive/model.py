@@ -213,10 +213,10 @@ def _chi_weight(rc, sig):
     evolve"; kinetic theories have no anisotropy, so "in the collisional regime the model back
     stress tensor is 'freezed'". w ~ 1 while the skeleton holds (r_c ~ I1/sqrt(3) and up),
     w -> 0 once the cap has collapsed (liquefaction: r_c falls by orders of magnitude), so
-    chi keeps the orientation it had when the material fluidised. The quasi-static share of the
-    mean stress as w freezes chi before it has aligned (share 0.14 at J_e 0.1 in H_0-100_2),
-    so that Eq. 31 collapses r_c to 1e-30 Pa and the arrests C_100-0_7/8 cannot re-form the
-    skeleton (tests/test_chi_frozen_collisional.py)."""
+    chi keeps the orientation it had when the material fluidised. Taking w = the quasi-static
+    share of the mean stress instead freezes chi before it has aligned (share 0.14 at J_e 0.1
+    in H_0-100_2): Eq. 31 then collapses r_c to 1e-30 Pa and the arrests C_100-0_7/8 cannot
+    re-form the skeleton (tests/test_chi_frozen_collisional.py)."""
     I1 = _tr(sig)
     if not I1 > 0.0:
         return 1.0

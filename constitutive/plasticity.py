@@ -262,6 +262,16 @@ def _state_fns(k, sig, e):
 
 
 @njit(cache=True)
+def _lnrc_rate(k, v, chi, c3, psi):
+    """d ln r_c along a plastic strain (rate) v, Eqs. 31-33 (ERRATA B7: sqrt(3) on the
+    pseudo-volumetric term; B9: ':' contractions), xi (Eq. 32 with Eq. 33) at cos 3 alpha = c3
+    and Psi = psi."""
+    vc = _ddot(v, chi)
+    xi = _lode_lin(k.xi_0, k.xi_60, c3) - k.xi_psi * psi
+    return (SQRT3 * vc + xi * _norm(_lin(1.0, v, -vc, chi))) / k.B_p
+
+
+@njit(cache=True)
 def _flow(k, sig, chi, rc, e, w):
     """Everything the rate equations need at one state.
 
@@ -299,9 +309,7 @@ def _flow(k, sig, chi, rc, e, w):
     wc = w * cp * n_norm  # Eqs. 25-26, weighted by w (chi frozen in the collisional regime)
     h_chi = _lin(wc, chi_hat, -wc * _ddot(chi, chi_hat), chi)
     # Eqs. 31-33 (ERRATA B7: sqrt(3) on the pseudo-volumetric term; B9: ':' contractions)
-    nc = _ddot(n, chi)
-    xi = _lode_lin(k.xi_0, k.xi_60, c3) - k.xi_psi * psi  # Eq. 32 with Eq. 33
-    h_lnrc = (SQRT3 * nc + xi * _norm(_lin(1.0, n, -nc, chi))) / k.B_p
+    h_lnrc = _lnrc_rate(k, n, chi, c3, psi)
     H = -(dlnrc * h_lnrc + _ddot(dchi, h_chi))  # Eq. 14
     return f, m, n, h_chi, h_lnrc, H
 
@@ -622,9 +630,7 @@ def _apex_rest(k, sig, chi, lnrc, epl, one_e, tr, a_el, deps, tau):
     not set by the path). Returns (sig, chi, lnrc, epl)."""
     dp = _lin((1.0 - tau) * (1.0 - a_el), deps, 0.0, deps)
     c3, psi, phi = _state_fns(k, sig, one_e * math.exp(-(a_el + tau * (1.0 - a_el)) * tr) - 1.0)
-    pc = _ddot(dp, chi)
-    xi = _lode_lin(k.xi_0, k.xi_60, c3) - k.xi_psi * psi
-    dln = (SQRT3 * pc + xi * _norm(_lin(1.0, dp, -pc, chi))) / k.B_p
+    dln = _lnrc_rate(k, dp, chi, c3, psi)
     return _lin(math.exp(dln), sig, 0.0, sig), chi, lnrc + dln, _lin(1.0, epl, 1.0, dp)
 
 
@@ -715,16 +721,17 @@ def _update(k, sig, chi, rc, epl, e, deps, taus, s_floor, w):
     one_e = 1.0 + e
     tr = _tr(deps)
     a_el = _elastic_fraction(k, sig, chi, rc, deps)
-    sig = _lin(1.0, sig, a_el, _el(k, deps))
+    dsig_el = _el(k, deps)
+    sig = _lin(1.0, sig, a_el, dsig_el)
     if a_el >= 1.0:
         return sig, chi, rc, epl, one_e * math.exp(-tr) - 1.0, taus[:0], False, True
     adaptive = taus.size == 0
     used = np.empty(64 * MAX_EXPLICIT_SUBSTEPS + 1) if adaptive else taus.copy()
-    stiff = _norm(_el(k, deps)) > STIFF_RATIO * _norm(sig)
-    s_ref = max(_norm(sig), _norm(_el(k, deps)))
+    stiff = _norm(dsig_el) > STIFF_RATIO * _norm(sig)
+    s_ref = max(_norm(sig), _norm(dsig_el))
     lnrc = math.log(rc)
     tau, dtau, dtau_max, nsub, nacc, ok, rejected = 0.0, 1.0, 0.0, 0, 0, True, False
-    force_implicit = adaptive and _norm(_el(k, deps)) > COLLAPSED_RATIO * _norm(sig)
+    force_implicit = adaptive and _norm(dsig_el) > COLLAPSED_RATIO * _norm(sig)
     stiff_bound, stiff_switch, many = False, adaptive, False  # STIFF_RHO; stiff_switch: not yet failed
     chain = (np.zeros(14), np.zeros(14), 0.0, np.zeros((14, 14)))  # the last backward-Euler piece (`_implicit_piece`)
     while tau < 1.0 - 1e-14:
