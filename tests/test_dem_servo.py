@@ -49,13 +49,25 @@ def test_major_rate_gives_the_prescribed_Je_dot(ey, ez, jdot):
     assert q_like == pytest.approx(math.sqrt(1.5) * jdot, rel=1e-12)
 
 
-def test_clip_keeps_the_root_real_and_rest_isotropic():
+def test_clip_keeps_the_root_real_while_shearing():
     ey, ez = servo.clip_difference(5.0, -5.0, 1.0)
     assert ey - ez == pytest.approx(math.sqrt(2.0)) and ey + ez == pytest.approx(0.0)
-    ey, ez = servo.clip_difference(3.0, 1.0, 0.0)       # at rest: isotropic rate, mean kept
-    assert ey == ez == 2.0
     (ex, ey, ez), _ = servo.drained_rates((50e3, 50e3, 50e3), 0.0, 0.0, 0.0, 0.0, 160e3, 1e-6, 1e-3)
-    assert ex == ey == ez > 0                           # I1 too low: compress, isotropically
+    assert ex == ey == ez > 0                           # I1 too low, b right: compress, isotropically
+
+
+def test_at_rest_b_is_held_with_the_least_deviatoric_rate():
+    """dem/README "At rest": at J_e-dot = 0 (Eq. 38 past t1) A.2 cannot hold both J_e-dot and b;
+    b is held: ey - ez stays as the servo sets it (the other reading, the clip to sqrt(2) J_e-dot,
+    would make the rate isotropic, ey = ez), ex is their mean and the applied J_e-dot is
+    |ey - ez|/sqrt(2), the least that holds b."""
+    assert servo.clip_difference(3.0, 1.0, 0.0) == (3.0, 1.0)
+    sig = (80e3, 30e3, 40e3)                            # compression (b = 0) with sig_y < sig_z
+    (ex, ey, ez), (iy, iz) = servo.drained_rates(sig, 0.0, 0.0, 0.0, 0.0, 150e3, 1e-6, 1e-5)
+    assert ey > ez                                      # y compressed more than z: restores sig_y = sig_z
+    assert ex == pytest.approx(0.5 * (ey + ez), rel=1e-12)
+    assert dev_norm((ex, ey, ez)) == pytest.approx(abs(ey - ez) / math.sqrt(2.0), rel=1e-12)
+    assert iy - iz == pytest.approx(1e-6 * 10e3, rel=1e-12)   # integral state not clipped either
 
 
 def test_kp_zero_is_appendix_A2():

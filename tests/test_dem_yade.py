@@ -182,12 +182,20 @@ def test_faster_shearing_is_more_agitated(work):
 
 
 def test_cooling_ends_at_rest(work):
+    """Eq. 38, then at rest with I1 and b held (dem/README "At rest"): on tiny the Lode angle
+    stays within 2 deg of 0 in every rest row (-1.2 to 0.8 deg); under the other reading (J_e-dot = 0
+    exactly, isotropic rate) it settled at -8.2 deg with no row within 2 deg. The servo's
+    corrections at rest add a deviatoric strain of ~2e-5, the agitation still decays."""
     cols, meta = table(work, "C_100-0_7")
+    test = campaign(work).test("C_100-0_7")
     assert meta["source_test"] == "H_0-100_2"
-    assert cols["Je_dot"][-1] == 0.0
+    rest = cols["t"] > test.Je_dot_0 / test.decel + 1e-3
+    assert rest.sum() > 50
+    assert np.mean(np.abs(cols["alpha_sigma"][rest] - test.lode_deg) <= 2.0) >= 0.95
+    assert np.all(np.abs(cols["I1"][rest] / test.I1 - 1.0) < 0.02)
+    assert abs(cols["J_e"][-1] - cols["J_e"][rest][0]) < 1e-4
     assert cols["T"][0] > 0 and cols["T"][-1] < 1e-3 * cols["T"].max()
     assert cols["E_kf"][-1] < 1e-2 * cols["E_el"][-1]
-    assert cols["I1"][-1] == pytest.approx(150e3, rel=0.05)
 
 
 # ---------------------------------------------------------------- checkpoint / resume

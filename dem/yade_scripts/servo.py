@@ -42,13 +42,18 @@ def major_rate(ey, ez, jdot):
     return 0.5 * (ey + ez) + 0.5 * math.sqrt(3.0) * math.sqrt(max(2.0 * jdot ** 2 - (ey - ez) ** 2, 0.0))
 
 
-def clip_difference(ey, ez, jdot):
-    """Keep |ey - ez| <= sqrt(2) jdot about their mean, so that major_rate's root is real.
+def difference_limit(jdot):
+    """Largest |ey - ez| [1/s] major_rate can take with a real root: sqrt(2) jdot while the
+    program shears (jdot > 0); none at rest (jdot = 0), where A.2 cannot hold J_e-dot = 0 and b
+    together and b is held (dem/README "At rest"): the applied J_e-dot is then |ey - ez|/sqrt(2),
+    the least deviatoric rate that keeps b, with ex = (ey + ez)/2."""
+    return math.sqrt(2.0) * jdot if jdot > 0.0 else math.inf
 
-    At rest (jdot = 0) this makes the rate isotropic: only I1 is then controlled.
-    """
+
+def clip_difference(ey, ez, jdot):
+    """Keep |ey - ez| <= difference_limit(jdot) about their mean, so that major_rate's root is real."""
     half = 0.5 * (ey - ez)
-    lim = jdot / math.sqrt(2.0)
+    lim = 0.5 * difference_limit(jdot)
     if abs(half) > lim:
         m = 0.5 * (ey + ez)
         half = math.copysign(lim, half)
@@ -75,11 +80,11 @@ def constant_volume_rates(sig, ey, ez, jdot, b, g, kp):
 
     ex + ey + ez = 0, J_e-dot = jdot, b servoed on the difference d = ey - ez (integral g plus
     proportional kp, as in drained_rates). With ey = m + d/2, ez = m - d/2, ex = -2m:
-    jdot^2 = 6 m^2 + d^2/2, m <= 0 (x compressed); |d| <= sqrt(2) jdot.
+    jdot^2 = 6 m^2 + d^2/2, m <= 0 (x compressed); |d| <= difference_limit(jdot).
     """
     sx, sy, sz = sig
     err = b * (sx - sz) - (sy - sz)
-    lim = math.sqrt(2.0) * jdot
+    lim = difference_limit(jdot)
     d_i = max(-lim, min(lim, (ey - ez) + g * err))
     d = max(-lim, min(lim, d_i + kp * err))
     m = -math.sqrt(max(jdot ** 2 - 0.5 * d ** 2, 0.0) / 6.0)

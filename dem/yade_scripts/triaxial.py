@@ -20,9 +20,11 @@ of a step at 5000 spheres; a stress wave needs about 100 steps to cross the cell
   eps_dot_x = (eps_dot_y + eps_dot_z)/2 + sqrt(3)/2 sqrt(2 Je_dot^2 - (eps_dot_y - eps_dot_z)^2)
 The last line is Appendix A.2's formula (its minus sign is YADE's tension-positive major
 compression) and is exact for Je_dot = sqrt(e_dot:e_dot) of the deviatoric rate (ERRATA B10):
-3 Je_dot^2 = (x-y)^2 + (x-z)^2 + (y-z)^2 solved for x. When (eps_dot_y - eps_dot_z)^2 exceeds
-2 Je_dot^2 (at rest, Je_dot = 0) the difference is clipped to sqrt(2) Je_dot about its mean, so
-the prescribed Je_dot always holds and at rest only I1 is controlled (isotropic rate).
+3 Je_dot^2 = (x-y)^2 + (x-z)^2 + (y-z)^2 solved for x. While the program shears (Je_dot > 0) and
+(eps_dot_y - eps_dot_z)^2 exceeds 2 Je_dot^2, the difference is clipped to sqrt(2) Je_dot about
+its mean, so the prescribed Je_dot holds. At rest (Je_dot = 0, Eq. 38 past t1) A.2 cannot hold
+both Je_dot = 0 and b: b is held (servo.difference_limit, dem/README "At rest"), with
+eps_dot_x = (eps_dot_y + eps_dot_z)/2 and an applied Je_dot of |eps_dot_y - eps_dot_z|/sqrt(2).
 Constant volume: tr(eps_dot) = 0, the y-z difference servoed on b, the mean fixed by Je_dot.
 Programs: Eq. 37 (heating ramp), Eq. 38 (cooling ramp, then at rest for rest_time).
 
