@@ -19,7 +19,7 @@ from typing import Callable
 from tqdm import tqdm
 
 from constitutive.params import Params, load_params
-from pipeline.campaign import Campaign, Cooling, Heating
+from pipeline.campaign import Campaign, Cooling, Heating, started_at
 from pipeline.errors import UserError
 from pipeline.postprocess import read_records
 from pipeline.tables import ROOT, read_table
@@ -117,6 +117,7 @@ class Inputs:
     steady: dict | None
     phase: dict | None
     missing: list[str]
+    e0_measured: dict  # specimen -> (campaign e0, DEM e0): the model starts at the DEM's (measured_start)
     runner: Runner = field(default_factory=lambda: DriverRunner())
     quick: bool = False  # smaller model sweeps (Figs. 1 and 19), for tests
     _runs: dict = field(default_factory=dict, repr=False)
@@ -188,6 +189,24 @@ def scaled(campaign: Campaign, factor: float) -> Campaign:
     return dataclasses.replace(campaign, tests={n: tests[n] for n in campaign.tests})
 
 
+def measured_start(campaign: Campaign, tables: dict) -> tuple[Campaign, dict]:
+    """The campaign with each specimen's e0 replaced by the DEM's (the first row of its heating
+    tests, campaign.started_at), so that the model starts where the DEM did; and
+    {specimen: (campaign e0, DEM e0)} of those replaced. A specimen without DEM table keeps e0."""
+    measured = {}
+    for name, t in campaign.tests.items():
+        if isinstance(t, Heating) and name in tables:
+            measured.setdefault(t.specimen.name, (t.specimen.e0, float(tables[name]["e"][0])))
+    tests = {}
+    for name, t in campaign.tests.items():
+        if isinstance(t, Heating):
+            tests[name] = started_at(t, measured[t.specimen.name][1]) if t.specimen.name in measured else t
+    for name, t in campaign.tests.items():
+        if isinstance(t, Cooling):
+            tests[name] = dataclasses.replace(t, source=tests[t.source.name])
+    return dataclasses.replace(campaign, tests={n: tests[n] for n in campaign.tests}), measured
+
+
 def load_inputs(campaign: Campaign, preset: str, dem_dir=None, calibration=None,
                 runner: Runner | None = None, quick: bool = False) -> Inputs:
     """Collect the inputs of preset `preset`; UserError (one line) if there are no DEM tables
@@ -205,10 +224,12 @@ def load_inputs(campaign: Campaign, preset: str, dem_dir=None, calibration=None,
             missing.append(name)
     if not tables:
         raise UserError(f"no DEM tables for preset {preset!r} in {dem_dir}: run `make dem PRESET={preset}` first")
+    campaign, e0_measured = measured_start(campaign, tables)
     if not calibration.exists():
         raise UserError(f"{calibration}: no calibration for preset {preset!r}: run `make calibrate PRESET={preset}` first")
     steady, phase = (read_records(dem_dir / f)[0] if (dem_dir / f).exists() else None
                      for f in (STEADY_FILE, PHASE_FILE))
     params = {"cal": load_params(calibration), "paper": Params()}
     return Inputs(campaign=campaign, preset=preset, dem_dir=dem_dir, calibration=calibration, params=params,
-                  dem_tables=tables, dem_meta=metas, steady=steady, phase=phase, missing=missing, runner=runner or DriverRunner(), quick=quick)
+                  dem_tables=tables, dem_meta=metas, steady=steady, phase=phase, missing=missing,
+                  e0_measured=e0_measured, runner=runner or DriverRunner(), quick=quick)

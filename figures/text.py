@@ -190,6 +190,11 @@ def report(inp, drawn, metrics, *, code: str, git: str, n_runs: int) -> str:
               "(ERRATA B10). 'Follows' below means a normalised RMSE (RMS difference over the DEM curve's range, "
               f"pipeline.compare) of at most {NRMSE_OK:.0%}; steady values agree when J_s is within {JS_OK:.0%} "
               f"and e within {E_OK:g}.", ""]
+    if inp.e0_measured:
+        lines += ["Initial state: the model starts at the DEM specimen's void ratio (the first row of its heating "
+                  "tests), not at the paper's e0 of `campaign.toml`: "
+                  + ", ".join(f"{s} {dem:.4f} (paper {paper:g})" for s, (paper, dem) in sorted(inp.e0_measured.items()))
+                  + ".", ""]
     texts = {
         SECTIONS[0][0]: section2(inp, facts),
         SECTIONS[1][0]: section4(metrics),

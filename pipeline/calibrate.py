@@ -38,7 +38,7 @@ from tqdm import tqdm
 
 from constitutive import critical_state
 from constitutive.params import Collisional, Micro, Params, ParamsError, QuasiStatic, save_params
-from pipeline.campaign import Heating, load_campaign
+from pipeline.campaign import Heating, load_campaign, started_at
 from pipeline.compare import CURVES, curve_on_grid, curve_range, je_grid, nrmse
 from pipeline.errors import UserError
 from pipeline.tables import ROOT, atomic_write, provenance, read_table
@@ -239,12 +239,18 @@ def perturbed_start(data: dict, seed: int, lo_frac: float = 0.2, hi_frac: float 
 @dataclass(frozen=True)
 class Reference:
     """Reference curves per test, the steady point (e [-], I1 [Pa], steady?) of each, and
-    where they come from (`source`, per-test `version`: content hash and producer)."""
+    where they come from (`source`, per-test `version`: content hash and producer).
+    e0: each test's initial void ratio [-] (its first row): the model runs start there, not at
+    the campaign's e0 (campaign.started_at)."""
 
     source: str
     tables: dict
     steady: dict
     version: dict
+
+    @property
+    def e0(self) -> dict:
+        return {t: float(tb["e"][0]) for t, tb in self.tables.items()}
 
 
 def steady_point(table: dict) -> tuple[float, float, bool]:
@@ -320,10 +326,10 @@ def _run_job(job) -> dict | str:
     """Worker: run one model test, return {column: values at its grid} or the error text.
     A run that fails is retried once with halved steps; one that exceeds `timeout` [s]
     (SIGALRM, checked between driver steps) counts as failed."""
-    simulate, campaign_path, params, test_name, Je_end, refine, timeout, wanted = job
+    simulate, campaign_path, params, test_name, e0, Je_end, refine, timeout, wanted = job
     if campaign_path not in _CAMPAIGN:
         _CAMPAIGN[campaign_path] = load_campaign(campaign_path)
-    test = dataclasses.replace(_CAMPAIGN[campaign_path].test(test_name), Je_end=Je_end)
+    test = dataclasses.replace(started_at(_CAMPAIGN[campaign_path].test(test_name), e0), Je_end=Je_end)
     previous = signal.signal(signal.SIGALRM, _alarm)
     try:
         for attempt in (refine, refine / 2):
@@ -394,6 +400,7 @@ class Problem:
             self.dem.append(d[ok])
             self.weights.append(1.0 / (curve_range(table, c.column) * math.sqrt(ok.sum())))
         self.tests = tuple(dict.fromkeys(c.test for c in self.curves))
+        self.e0 = {t: reference.e0[t] for t in self.tests}
         self.Je_end = {t: JE_MARGIN * max(g[-1] for c, g in zip(self.curves, self.grids) if c.test == t)
                        for t in self.tests}
 
@@ -409,7 +416,8 @@ class Problem:
             p = self.params(x)
             for t in self.tests:
                 wanted = {i: (c.column, g) for i, (c, g) in enumerate(zip(self.curves, self.grids)) if c.test == t}
-                jobs.append((self.simulate, self.campaign_path, p, t, self.Je_end[t], self.refine, self.timeout, wanted))
+                jobs.append((self.simulate, self.campaign_path, p, t, self.e0[t], self.Je_end[t], self.refine, self.timeout,
+                             wanted))
         results = iter(self.pool.map(jobs))
         out = []
         for _ in xs:
@@ -577,6 +585,7 @@ class Result:
     jobs: int
     reference: Reference
     spec: Spec
+    campaign_e0: dict
 
     def identifiability(self) -> dict[str, tuple[bool, float, float]]:
         """name -> (identifiable?, profile rise at +-identify_tol, relative standard error), from
@@ -634,14 +643,15 @@ def calibrate(reference: Reference, spec: Spec, micro: Micro, campaign_path=None
     for t in (COMPRESSION, EXTENSION):
         for attempt in (final_refine, final_refine / 2):  # as in _run_job: one retry with halved steps
             try:
-                table = simulate(params, campaign.test(t), attempt)
+                table = simulate(params, started_at(campaign.test(t), reference.e0[t]), attempt)
                 break
             except (ArithmeticError, ValueError, RuntimeError) as exc:
                 print(f"calibrate: the final run of {t} failed ({type(exc).__name__}: {exc})", file=sys.stderr)
                 table = None
         fit.update({(t, c): nrmse(table, reference.tables[t], c) if table else math.nan for c in CURVES})
     return Result(params, staged, tuple(results), joint, kept, critical, fit, time.perf_counter() - t0,
-                  runs + 2, jobs, reference, spec)
+                  runs + 2, jobs, reference, spec,
+                  {t: campaign.test(t).specimen.e0 for t in reference.tables})
 
 
 # ---------------------------------------------------------------------------------------------
@@ -667,6 +677,9 @@ def report(result: Result, header: dict) -> str:
          f"{spec.n_points} J_e points per curve.", "",
          f"Reference data: {ref.source}", ""]
     L += [f"- {t}: {v}" for t, v in ref.version.items()]
+    L += ["", "Initial state: every model run starts at its reference test's first-row void ratio "
+          "(campaign.started_at), not at the campaign's e0 (the paper's value, which our DEM specimens miss): "
+          + ", ".join(f"{t} e0 = {e:.4f} (campaign {result.campaign_e0[t]:g})" for t, e in ref.e0.items()) + "."]
     m = result.params.micro
     col = result.params.collisional
     a = critical_state.a(m.mu_p)

@@ -5,6 +5,7 @@ file, the table and the allowed keys. One test definition serves the DEM and the
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import tomllib
 from dataclasses import dataclass, fields
@@ -239,6 +240,15 @@ class Campaign:
     def in_group(self, group: str) -> list[Test]:
         """Tests tagged with `group`, in file order."""
         return [t for t in self.tests.values() if group in t.groups]
+
+
+def started_at(test: Heating | Cooling, e0: float) -> Heating | Cooling:
+    """`test` with its specimen (a cooling test: its source's) at the initial void ratio e0 [-]:
+    the model started from a reference's measured initial state instead of the paper's e0
+    (our DEM specimens miss it: dem/README.md, "Specimen preparation")."""
+    if isinstance(test, Cooling):
+        return dataclasses.replace(test, source=started_at(test.source, e0))
+    return dataclasses.replace(test, specimen=dataclasses.replace(test.specimen, e0=float(e0)))
 
 
 def _range(name, value, lo, hi, *, lo_open=False, hi_open=False):

@@ -10,7 +10,7 @@ import pytest
 from constitutive import critical_state
 from constitutive.params import Params, QuasiStatic
 from pipeline import calibrate as cal
-from pipeline.campaign import load_campaign
+from pipeline.campaign import load_campaign, started_at
 from pipeline.cli import main as cli_main
 from pipeline.errors import UserError
 
@@ -220,7 +220,7 @@ def test_calibrated_model_fits_the_calibration_tests():
     params = load_params(PAPER_CAL)
     for t in (cal.COMPRESSION, cal.EXTENSION):
         dem, _ = read_table(PAPER_DEM / f"{t}.csv")
-        model = cal.model_table(params, CAMPAIGN.test(t), 1.0)
+        model = cal.model_table(params, started_at(CAMPAIGN.test(t), dem["e"][0]), 1.0)
         for column in ("J_s", "e"):
             assert nrmse(model, dem, column) < 0.10, (t, column)
 
@@ -248,6 +248,36 @@ def test_a_run_beyond_run_timeout_counts_as_failed_with_the_penalty():
         r = prob.residuals([np.array([35.0])])[0]
         assert pool.failures == 1
     assert prob.curve_nrmse(r) == pytest.approx([cal.PENALTY])  # every point counts 100% of the range
+
+
+STARTS = []
+
+
+def recording_toy(params, test, refine):
+    STARTS.append(test.specimen.e0)
+    return toy_model(params, test, refine)
+
+
+def test_model_runs_start_at_the_reference_initial_void_ratio():
+    """The model starts where the DEM specimen did (its first row), not at the campaign's e0
+    (the paper's 0.727; our loose specimen is at 0.710): under the other reading the e-J_e
+    residual carries the initial gap all along the test."""
+    ref = toy_reference()
+    test = CAMPAIGN.test(cal.COMPRESSION)
+    ref.tables[cal.COMPRESSION] = toy_model(Params(), started_at(test, test.specimen.e0 - 0.017), None)
+    spec = cal.spec_from_dict(repo_spec(n_points=12))
+    STARTS.clear()
+    with cal.Pool(1) as pool:
+        prob = cal.Problem(spec.stages[3].curves, ("B_p",), Params(), ref, spec, pool, recording_toy, CAMPAIGN.path)
+        r = prob.residuals([np.array([Params().quasi_static.B_p])])[0]
+    assert STARTS == [pytest.approx(test.specimen.e0 - 0.017)]
+    # the toy's e curve is then reproduced up to the interpolation between J_e grids (2e-6);
+    # started at the campaign's e0 it would be off by the 0.017 gap at the start
+    assert prob.curve_nrmse(r)[0] < 1e-4
+    with cal.Pool(1) as pool:
+        gap = cal.Problem(spec.stages[3].curves, ("B_p",), Params(), ref, spec, pool,
+                          lambda p, t, rf: toy_model(p, CAMPAIGN.test(t.name), rf), CAMPAIGN.path)
+        assert gap.curve_nrmse(gap.residuals([np.array([Params().quasi_static.B_p])])[0])[0] > 0.05
 
 
 def test_perturbed_start_is_20_to_50_percent_off_inside_the_bounds():

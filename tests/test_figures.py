@@ -18,7 +18,7 @@ import pytest
 import tomli_w
 
 from constitutive.params import Params, QuasiStatic, save_params
-from figures.sources import DriverRunner, scaled
+from figures.sources import DriverRunner, measured_start, scaled
 from figures.derived import energetic_transition_Je, first_crossing, strain_lode_deg, transition_Z
 from pipeline.campaign import load_campaign
 from pipeline.postprocess import preset_tables
@@ -156,3 +156,18 @@ def test_strain_lode_angle_of_compression_and_extension():
     ext = {"eps_x": np.array([1.0]), "eps_y": np.array([1.0]), "eps_z": np.array([-2.0])}
     assert strain_lode_deg(comp)[0] == pytest.approx(0.0)
     assert strain_lode_deg(ext)[0] == pytest.approx(60.0)
+
+
+def test_model_starts_at_the_dem_specimen_void_ratio():
+    """measured_start: every test on a specimen with a DEM heating table starts at that table's
+    first e (cooling tests through their source); other specimens keep the campaign's e0."""
+    campaign = load_campaign(ROOT / "campaign.toml")
+    tables = {"H_0-10_1": {"e": np.array([0.7102, 0.70])}}
+    started, measured = measured_start(campaign, tables)
+    loose = campaign.test("H_0-10_1").specimen
+    assert measured == {loose.name: (loose.e0, 0.7102)}
+    for name, t in started.tests.items():
+        want = 0.7102 if t.specimen.name == loose.name else campaign.test(name).specimen.e0
+        assert t.specimen.e0 == want, name
+    assert started.test("C_100-0_7").source.specimen.e0 == 0.7102
+    assert started.test("H_0-10_3").specimen.e0 == campaign.test("H_0-10_3").specimen.e0  # dense: no table given
