@@ -494,14 +494,19 @@ class _Limits:
     dT_rel: float = 0.1
     knot_fraction: float = 0.02  # dt <= this fraction of the time between kinks of J_e-dot
     qs_share: float = 0.1  # see `_changes`
+    sig_floor: float = 1e-3  # see `_changes`: of the run's initial stress norm
 
 
-def _changes(a: mdl.State, b: mdl.State, dJ: float, J_e: float, T_floor: float, lim: _Limits, refine: float):
+def _changes(a: mdl.State, b: mdl.State, dJ: float, J_e: float, T_floor: float, lim: _Limits, refine: float,
+             sig_floor: float):
     """Ratios (change made by the step a -> b) / (allowed change). The quasi-static stress and
     r_c are weighed by the quasi-static share of the stress (at least lim.qs_share): once
-    liquefied, their relative changes no longer matter to the response."""
+    liquefied, their relative changes no longer matter to the response. The stress change is
+    relative to at least sig_floor [Pa]: a stress sliding to the vertex of Eq. 15 with no
+    collisional part to carry the load (constant volume, a loose state) would otherwise need
+    ever smaller steps to shed its last pascals."""
     n_qs, n = _norm(a.sig_qs), _norm(a.sig)
-    ds = _norm(b.sig_qs - a.sig_qs) / max(n_qs, lim.qs_share * n)
+    ds = _norm(b.sig_qs - a.sig_qs) / max(n_qs, lim.qs_share * n, sig_floor)
     w = min(1.0, n_qs / (lim.qs_share * n))
     return (
         dJ / (lim.dJ_max * refine),
@@ -565,6 +570,7 @@ def run(params: Params, state: mdl.State, program: RateProgram, control: Control
     moved, v_rate = [], 0.0  # (x/dJ, dt) of the last two moving steps; volumetric rate [1/s]
     rate_max = max(r for _, r in program.knots)
     T_floor = (1e-3 * params.micro.d * max(rate_max, 1e-3)) ** 2
+    sig_floor = lim.sig_floor * _norm(state.sig_qs + state.sig_col)
     knots = [k for k, _ in program.knots[1:]]
     span = min([b - a for a, b in zip([0.0] + knots, knots)] or [math.inf])
     dt = min(span * lim.knot_fraction * refine, 1e-4 * refine / max(rate_max, 1e-6))
@@ -615,7 +621,7 @@ def run(params: Params, state: mdl.State, program: RateProgram, control: Control
         s1, c1, rc1, p1, e1, T1, fr, sc = out[:8]
         new = _Point(state.t + dt, None, s1, sc, c1, rc1, p1, e1, T1, fr, x / dt)
         dJ_x = _J(x)
-        ratios = _changes(state, new, dJ_x, J_e, T_floor, lim, refine)
+        ratios = _changes(state, new, dJ_x, J_e, T_floor, lim, refine, sig_floor)
         ratio = max(ratios)
         if ratio > 2.0 and dt > 1e-14:
             if trace is not None:

@@ -615,10 +615,15 @@ def _implicit_piece(k, sig, chi, lnrc, epl, one_e, tr, a_el, deps, t0, t1, chain
 
 @njit(cache=True)
 def _at_apex(k, sig, chi, lnrc, deps, s_ref):
-    """Whether sigma is at the apex of the yield surface and deps heads for it (APEX_RATIO,
-    APEX_SHED; s_ref = max(|sigma_0|, |D_el : deps|) [Pa] of the path)."""
-    return (_ddot(sig, chi) < APEX_RATIO * math.exp(lnrc) and _norm(sig) < APEX_SHED * s_ref
-            and _ddot(chi, _el(k, deps)) < 0.0)
+    """Whether sigma is at the apex of the yield surface and deps keeps it there (APEX_RATIO,
+    APEX_SHED; s_ref = max(|sigma_0|, |D_el : deps|) [Pa] of the path): deps heads for the
+    apex (chi : D_el : deps < 0, a dilating increment) or its elastic trial sigma + D_el : deps
+    lies outside the surface (an isochoric shear of a skeleton liquefied at constant volume,
+    which cannot leave the vertex elastically)."""
+    if not (_ddot(sig, chi) < APEX_RATIO * math.exp(lnrc) and _norm(sig) < APEX_SHED * s_ref):
+        return False
+    d = _el(k, deps)
+    return _ddot(chi, d) < 0.0 or _yield(k, _lin(1.0, sig, 1.0, d), chi, math.exp(lnrc)) > 0.0
 
 
 @njit(cache=True)

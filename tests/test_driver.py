@@ -70,6 +70,29 @@ def test_constant_volume_heating_keeps_the_volume():
     assert np.all(np.abs(res.table["e"] - 0.727) < 1e-6 * 1.727)
 
 
+def test_constant_volume_liquefaction_slides_to_the_apex_and_goes_on():
+    """A loose state far above e_c (DEM critical states, e_cc 0.660: Psi ~ 0.067) sheared at
+    constant volume: the skeleton sheds its load along the surface to the vertex of Eq. 15
+    within J_e ~ 6e-5, before the collisional stress has built up (T ~ 1e-10). Two things let
+    the run go on (both failed it with 'steps collapsed' before): the stress change of a step
+    is measured against at least 1e-3 of the initial stress (driver._Limits.sig_floor), and an
+    isochoric shear whose elastic trial lies outside the surface keeps the stress at the apex
+    (plasticity._at_apex). The values are a calibration on our DEM (session 5)."""
+    import dataclasses
+    from constitutive.params import Collisional
+    qs = dataclasses.replace(P.quasi_static, E=2.853e9, nu=0.01702, beta=0.3967, gamma=3.063, delta_1=14.67,
+                             delta_2=0.2878, theta_cc=0.1167, theta_ce=0.1132, theta_psi=1.391, c_pc=481.0,
+                             c_ppsi=384.6, B_p=0.009574, xi_psi=1.332)
+    params = dataclasses.replace(P, quasi_static=qs, collisional=Collisional(e_cc=0.6598, e_ce=0.6685))
+    res = dr.run_heating(params, 0.727, 150e3, 0.0, "constant_volume", 10.0, 1e6, 1.0)
+    tb = res.table
+    assert tb["J_e"][-1] == pytest.approx(1.0, rel=1e-6)
+    assert np.all(np.abs(tb["e"] - 0.727) < 1e-6 * 1.727)
+    early = tb["J_e"] < 1e-3
+    assert tb["I1"][early].min() < 1e-3 * 150e3        # liquefied at once
+    assert 0 < tb["I1"][-1] < 1e-2 * 150e3             # carried by the collisional part at 10/s
+
+
 def _rest_decay_slope(params, e, T):
     """d(T^(-1/2))/dt at rest of the model's Eq. 4, from Eqs. 5-8 and 11 directly: with D = 0
     (J_e-dot = 0, so L = d) dE_f/dt = -Gamma = -rho_p F4 T^(3/2) / d, hence
