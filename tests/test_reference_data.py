@@ -101,11 +101,15 @@ def test_energy_ratio_either_side_of_one():
 
 @pytest.mark.parametrize("name", [n for n, t in CAMPAIGN.tests.items() if isinstance(t, Cooling)])
 def test_cooling_ends_at_rest(name):
-    """Section 5.2: after the arrest (Eq. 38) the specimen comes to rest: J_e-dot = 0 (to
-    round-off: it is measured from strain increments) and the agitation decayed to below 1% of
-    the granular temperature the test started from."""
+    """Section 5.2: after the arrest (Eq. 38) the specimen comes to rest: the program's J_e-dot
+    is 0 and the applied one only the b servo's correction (dem/README "At rest": C_100-0_7
+    ends at 0.012/s, 1.2e-4 of its start, and strains by 2e-8 over the whole rest), and the
+    agitation decayed to below 1% of the granular temperature the test started from."""
     c = table(name)
-    assert abs(c["Je_dot"][-1]) <= 1e-9 * CAMPAIGN.test(name).Je_dot_0
+    test = CAMPAIGN.test(name)
+    rest = c["t"] > test.t1 + 1e-3
+    assert abs(c["Je_dot"][-1]) <= 1e-3 * test.Je_dot_0
+    assert abs(c["J_e"][rest][-1] - c["J_e"][rest][0]) < 1e-4
     assert c["T"][-1] < 1e-2 * c["T"][0], f"T: {c['T'][0]:.3g} -> {c['T'][-1]:.3g} m^2/s^2"
 
 
