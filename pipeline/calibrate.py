@@ -336,7 +336,7 @@ def _run_job(job) -> dict | str:
             signal.setitimer(signal.ITIMER_REAL, timeout)
             try:
                 table = simulate(params, test, attempt)
-            except RunTimeout as exc:
+            except (RunTimeout, SystemError) as exc:  # SystemError: the alarm's RunTimeout from inside a compiled kernel
                 return f"{type(exc).__name__}: {exc}"
             except (ArithmeticError, ValueError, RuntimeError) as exc:  # non-convergence, overflow, invalid state
                 error = f"{type(exc).__name__}: {exc}"
@@ -655,6 +655,49 @@ def calibrate(reference: Reference, spec: Spec, micro: Micro, campaign_path=None
 
 
 # ---------------------------------------------------------------------------------------------
+# The calibrated set on every campaign test
+
+def _check_job(job) -> tuple[str, str | None, float]:
+    """Worker: run campaign test `name` with `params` as `phasebench model run` does; returns
+    (name, None or the error, wall time [s]); beyond `timeout` [s] the run counts as failed."""
+    from pipeline.model_run import run_test
+    campaign_path, params, name, timeout = job
+    if campaign_path not in _CAMPAIGN:
+        _CAMPAIGN[campaign_path] = load_campaign(campaign_path)
+    t0 = time.perf_counter()
+    previous = signal.signal(signal.SIGALRM, _alarm)
+    signal.setitimer(signal.ITIMER_REAL, timeout)
+    try:
+        run_test(_CAMPAIGN[campaign_path].test(name), params)
+        error = None
+    except RunTimeout:
+        error = f"slower than {timeout:g} s"
+    except SystemError as exc:  # the alarm's RunTimeout raised inside a compiled kernel comes out as this
+        error = f"slower than {timeout:g} s" if time.perf_counter() - t0 >= timeout else f"SystemError: {exc}"
+    except (ArithmeticError, ValueError, RuntimeError) as exc:
+        error = f"{type(exc).__name__}: {exc}"
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, previous)
+    return name, error, time.perf_counter() - t0
+
+
+def check_campaign(params: Params, campaign_path, jobs: int, timeout: float, names=None) -> dict:
+    """{test: (error or None, wall time [s])} of every campaign test (or `names`) run with
+    `params`, `jobs` at a time: a calibrated set must run all of them (issue: 'loads and runs
+    every test of campaign.toml'), each within `timeout` [s]."""
+    campaign = load_campaign(campaign_path)
+    names = list(names or campaign.tests)
+    todo = [(str(campaign.path), params, n, timeout) for n in names]
+    if jobs > 1:
+        with ProcessPoolExecutor(max_workers=jobs) as ex:
+            out = list(ex.map(_check_job, todo))
+    else:
+        out = [_check_job(j) for j in todo]
+    return {n: (err, wall) for n, err, wall in out}
+
+
+# ---------------------------------------------------------------------------------------------
 # The report and the command
 
 def _g(v: float) -> str:
@@ -665,7 +708,7 @@ def _pct(v: float) -> str:
     return "inf" if not math.isfinite(v) else (f"{100 * v:.3g}%" if v < 10 else ">1000%")
 
 
-def report(result: Result, header: dict) -> str:
+def report(result: Result, header: dict, checks: dict | None = None) -> str:
     """The calibration report (Markdown): provenance, e_c derivation, every stage, the joint
     refinement, the calibrated set beside Table 3, identifiability and the fit per curve."""
     spec, ref, table3 = result.spec, result.reference, dataclasses.asdict(QuasiStatic())
@@ -747,12 +790,21 @@ def report(result: Result, header: dict) -> str:
           "| test | " + " | ".join(f"{c}-J_e" for c in CURVES) + " |", "|---|" + "---|" * len(CURVES)]
     for t in (COMPRESSION, EXTENSION):
         L.append(f"| {t} | " + " | ".join(f"{result.fit[(t, c)]:.4f}" for c in CURVES) + " |")
+    if checks is not None:
+        failed = [n for n, (err, _) in checks.items() if err]
+        L += ["", "## The calibrated set on every campaign test", "",
+              f"Each test of the campaign run as `phasebench model run` does, at most {header['check_timeout']:g} s each: "
+              + (f"**{len(failed)} of {len(checks)} fail; the parameters are not written.**" if failed else
+                 f"all {len(checks)} run."), "", "| test | result | wall [s] |", "|---|---|---|"]
+        L += [f"| {n} | {err or 'ok'} | {wall:.1f} |" for n, (err, wall) in checks.items()]
     return "\n".join(L) + "\n"
 
 
 def main(args) -> int:
     """`phasebench calibrate --preset P [--out F]`: writes F (default data/calibration/P.toml)
-    and F's stem + _report.md beside it; nothing is written if the input is bad."""
+    and F's stem + _report.md beside it; nothing is written if the input is bad. The calibrated
+    set must then run every campaign test (check_campaign): if one fails, the report goes to
+    F's stem + _failed_report.md, F is not written and the exit is a one-line error."""
     campaign = load_campaign(args.campaign)
     campaign.preset(args.preset)
     spec_path = Path(getattr(args, "spec", None) or DEFAULT_SPEC)
@@ -761,13 +813,19 @@ def main(args) -> int:
     reference = load_reference(ROOT / "data" / "dem" / args.preset, spec.tests + (COMPRESSION, EXTENSION))
     jobs = getattr(args, "jobs", None) or min(2, os.cpu_count() or 1)
     result = calibrate(reference, spec, campaign.micro, campaign.path, jobs=jobs)
+    print("calibrate: the calibrated set on every campaign test ...", file=sys.stderr)
+    checks = check_campaign(result.params, campaign.path, jobs, spec.run_timeout)
+    failed = [n for n, (err, _) in checks.items() if err]
     prov = provenance()
     header = dict(prov, title=f"preset {args.preset}", command=f"phasebench calibrate --preset {args.preset}",
                   spec=f"{spec_path.relative_to(ROOT) if spec_path.is_relative_to(ROOT) else spec_path} "
                        f"(sha256 {hashlib.sha256(spec_path.read_bytes()).hexdigest()[:12]})",
-                  final_refine="1 (the driver's default steps)")
-    report_path = out.with_name(out.stem + "_report.md")
-    atomic_write(report_path, report(result, header))
+                  final_refine="1 (the driver's default steps)", check_timeout=spec.run_timeout)
+    report_path = out.with_name(out.stem + ("_failed_report.md" if failed else "_report.md"))
+    atomic_write(report_path, report(result, header, checks))
+    if failed:
+        raise UserError(f"the calibrated set fails on {', '.join(f'{n} ({checks[n][0][:60]})' for n in failed)}; "
+                        f"parameters not written; report: {report_path}")
     save_params(result.params, out, header=(
         f"Calibrated on data/dem/{args.preset} by `phasebench calibrate --preset {args.preset}`\n"
         f"code version {prov['code_version']}, {prov['created_utc']}; report: {report_path.name}"))

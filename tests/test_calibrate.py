@@ -291,3 +291,13 @@ def test_perturbed_start_is_20_to_50_percent_off_inside_the_bounds():
     tight["bounds"]["E"] = [0.99 * QuasiStatic().E, 1.01 * QuasiStatic().E]
     with pytest.raises(ValueError, match="no start value 20%-50% off E"):
         cal.perturbed_start(tight, seed=3)
+
+
+def test_check_campaign_names_a_test_the_set_cannot_run():
+    """The command's last step: every campaign test run with the calibrated set, each within
+    the spec's run_timeout; Table 3's set runs these, a 1 ms limit fails them with the reason."""
+    names = ["H_0-10_1", "C_10-0_9"]
+    ok = cal.check_campaign(Params(), CAMPAIGN.path, 1, 60.0, names)
+    assert list(ok) == names and all(err is None for err, _ in ok.values())
+    slow = cal.check_campaign(Params(), CAMPAIGN.path, 1, 1e-3, names)
+    assert all(err == "slower than 0.001 s" for err, _ in slow.values())
