@@ -8,10 +8,8 @@ the report (nothing is cached on disk). Model runs are labelled by parameter set
 """
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import hashlib
-import signal
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -21,6 +19,7 @@ from tqdm import tqdm
 from constitutive.params import Params, load_params
 from pipeline.campaign import Campaign, Cooling, Heating, started_at
 from pipeline.errors import UserError
+from pipeline.model_run import time_limit
 from pipeline.postprocess import read_records
 from pipeline.tables import ROOT, read_table
 
@@ -33,25 +32,6 @@ Runner = Callable[[Heating | Cooling, Params], dict]
 #: [s] wall-time limit of one model-only run (the figure sweeps), so one slow run cannot
 #: take the report's budget; beyond it the run is left out and named in the report
 OPTIONAL_TIMEOUT = 60.0
-
-
-class RunTimeout(RuntimeError):
-    """A model-only run took longer than OPTIONAL_TIMEOUT."""
-
-
-@contextlib.contextmanager
-def time_limit(seconds: float):
-    """Raise RunTimeout in the main thread after `seconds` of wall time (SIGALRM)."""
-    def expired(_signum, _frame):
-        raise RunTimeout(f"model run exceeded {seconds:g} s")
-
-    previous = signal.signal(signal.SIGALRM, expired)
-    signal.setitimer(signal.ITIMER_REAL, seconds)
-    try:
-        yield
-    finally:
-        signal.setitimer(signal.ITIMER_REAL, 0.0)
-        signal.signal(signal.SIGALRM, previous)
 
 
 class DriverRunner:

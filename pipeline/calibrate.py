@@ -24,7 +24,6 @@ import dataclasses
 import hashlib
 import math
 import os
-import signal
 import sys
 import time
 import tomllib
@@ -41,6 +40,7 @@ from constitutive.params import Collisional, Micro, Params, ParamsError, QuasiSt
 from pipeline.campaign import Heating, load_campaign, started_at
 from pipeline.compare import CURVES, curve_on_grid, curve_range, je_grid, nrmse
 from pipeline.errors import UserError
+from pipeline.model_run import RunTimeout, run_test, time_limit
 from pipeline.tables import ROOT, atomic_write, provenance, read_table
 
 QS_NAMES = tuple(f.name for f in fields(QuasiStatic))
@@ -314,39 +314,25 @@ def model_table(params: Params, test: Heating, refine: float) -> dict:
 _CAMPAIGN = {}
 
 
-class RunTimeout(RuntimeError):
-    """A model run took longer than the spec's run_timeout."""
-
-
-def _alarm(signum, frame):
-    raise RunTimeout("model run exceeded run_timeout")
-
-
 def _run_job(job) -> dict | str:
     """Worker: run one model test, return {column: values at its grid} or the error text.
     A run that fails is retried once with halved steps; one that exceeds `timeout` [s]
-    (SIGALRM, checked between driver steps) counts as failed."""
+    (model_run.time_limit) counts as failed."""
     simulate, campaign_path, params, test_name, e0, Je_end, refine, timeout, wanted = job
     if campaign_path not in _CAMPAIGN:
         _CAMPAIGN[campaign_path] = load_campaign(campaign_path)
     test = dataclasses.replace(started_at(_CAMPAIGN[campaign_path].test(test_name), e0), Je_end=Je_end)
-    previous = signal.signal(signal.SIGALRM, _alarm)
-    try:
-        for attempt in (refine, refine / 2):
-            signal.setitimer(signal.ITIMER_REAL, timeout)
-            try:
+    for attempt in (refine, refine / 2):
+        try:
+            with time_limit(timeout):
                 table = simulate(params, test, attempt)
-            except (RunTimeout, SystemError) as exc:  # SystemError: the alarm's RunTimeout from inside a compiled kernel
-                return f"{type(exc).__name__}: {exc}"
-            except (ArithmeticError, ValueError, RuntimeError) as exc:  # non-convergence, overflow, invalid state
-                error = f"{type(exc).__name__}: {exc}"
-                continue
-            finally:
-                signal.setitimer(signal.ITIMER_REAL, 0)
-            return {key: curve_on_grid(table, column, grid) for key, (column, grid) in wanted.items()}
-        return error
-    finally:
-        signal.signal(signal.SIGALRM, previous)
+        except RunTimeout as exc:
+            return f"{type(exc).__name__}: {exc}"
+        except (ArithmeticError, ValueError, RuntimeError) as exc:  # non-convergence, overflow, invalid state
+            error = f"{type(exc).__name__}: {exc}"
+            continue
+        return {key: curve_on_grid(table, column, grid) for key, (column, grid) in wanted.items()}
+    return error
 
 
 class Pool:
@@ -660,25 +646,18 @@ def calibrate(reference: Reference, spec: Spec, micro: Micro, campaign_path=None
 def _check_job(job) -> tuple[str, str | None, float]:
     """Worker: run campaign test `name` with `params` as `phasebench model run` does; returns
     (name, None or the error, wall time [s]); beyond `timeout` [s] the run counts as failed."""
-    from pipeline.model_run import run_test
     campaign_path, params, name, timeout = job
     if campaign_path not in _CAMPAIGN:
         _CAMPAIGN[campaign_path] = load_campaign(campaign_path)
     t0 = time.perf_counter()
-    previous = signal.signal(signal.SIGALRM, _alarm)
-    signal.setitimer(signal.ITIMER_REAL, timeout)
     try:
-        run_test(_CAMPAIGN[campaign_path].test(name), params)
+        with time_limit(timeout):
+            run_test(_CAMPAIGN[campaign_path].test(name), params)
         error = None
     except RunTimeout:
         error = f"slower than {timeout:g} s"
-    except SystemError as exc:  # the alarm's RunTimeout raised inside a compiled kernel comes out as this
-        error = f"slower than {timeout:g} s" if time.perf_counter() - t0 >= timeout else f"SystemError: {exc}"
     except (ArithmeticError, ValueError, RuntimeError) as exc:
         error = f"{type(exc).__name__}: {exc}"
-    finally:
-        signal.setitimer(signal.ITIMER_REAL, 0)
-        signal.signal(signal.SIGALRM, previous)
     return name, error, time.perf_counter() - t0
 
 
@@ -793,7 +772,7 @@ def report(result: Result, header: dict, checks: dict | None = None) -> str:
     if checks is not None:
         failed = [n for n, (err, _) in checks.items() if err]
         L += ["", "## The calibrated set on every campaign test", "",
-              f"Each test of the campaign run as `phasebench model run` does, at most {header['check_timeout']:g} s each: "
+              f"Each test of the campaign run as `phasebench model run` does, at most {spec.run_timeout:g} s each: "
               + (f"**{len(failed)} of {len(checks)} fail; the parameters are not written.**" if failed else
                  f"all {len(checks)} run."), "", "| test | result | wall [s] |", "|---|---|---|"]
         L += [f"| {n} | {err or 'ok'} | {wall:.1f} |" for n, (err, wall) in checks.items()]
@@ -820,7 +799,7 @@ def main(args) -> int:
     header = dict(prov, title=f"preset {args.preset}", command=f"phasebench calibrate --preset {args.preset}",
                   spec=f"{spec_path.relative_to(ROOT) if spec_path.is_relative_to(ROOT) else spec_path} "
                        f"(sha256 {hashlib.sha256(spec_path.read_bytes()).hexdigest()[:12]})",
-                  final_refine="1 (the driver's default steps)", check_timeout=spec.run_timeout)
+                  final_refine="1 (the driver's default steps)")
     report_path = out.with_name(out.stem + ("_failed_report.md" if failed else "_report.md"))
     atomic_write(report_path, report(result, header, checks))
     if failed:

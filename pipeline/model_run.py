@@ -8,8 +8,10 @@ parameters, driver statistics, the control accuracy achieved and provenance. Bad
 """
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
+import signal
 import sys
 import time
 from pathlib import Path
@@ -21,6 +23,34 @@ from pipeline.errors import UserError
 from pipeline.tables import ROOT, provenance, write_table
 
 DEFAULT_OUT = ROOT / "work" / "model"
+
+
+class RunTimeout(RuntimeError):
+    """A model run took longer than its wall-time limit (`time_limit`)."""
+
+
+@contextlib.contextmanager
+def time_limit(seconds: float):
+    """Raise RunTimeout in the main thread after `seconds` of wall time (SIGALRM). The alarm
+    fires between driver steps or inside a compiled kernel; from there numba surfaces the
+    handler's exception as SystemError, which is raised again as the RunTimeout it is."""
+    fired = []
+
+    def expired(_signum, _frame):
+        fired.append(True)
+        raise RunTimeout(f"model run exceeded {seconds:g} s")
+
+    previous = signal.signal(signal.SIGALRM, expired)
+    signal.setitimer(signal.ITIMER_REAL, seconds)
+    try:
+        yield
+    except SystemError as exc:
+        if fired:
+            raise RunTimeout(f"model run exceeded {seconds:g} s") from exc
+        raise
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0.0)
+        signal.signal(signal.SIGALRM, previous)
 
 
 def control_accuracy(result) -> dict:

@@ -301,3 +301,24 @@ def test_check_campaign_names_a_test_the_set_cannot_run():
     assert list(ok) == names and all(err is None for err, _ in ok.values())
     slow = cal.check_campaign(Params(), CAMPAIGN.path, 1, 1e-3, names)
     assert all(err == "slower than 0.001 s" for err, _ in slow.values())
+
+
+def test_time_limit_names_an_alarm_that_fired_inside_a_compiled_kernel():
+    """numba turns the alarm handler's RunTimeout into SystemError when it fires inside a kernel
+    (seen on H_0-100_2); time_limit raises it again as RunTimeout, other SystemErrors pass."""
+    import time
+    from pipeline.model_run import RunTimeout, time_limit
+
+    def kernel_like():
+        try:
+            while True:
+                time.sleep(1e-3)
+        except RunTimeout as exc:
+            raise SystemError("returned a result with an exception set") from exc
+
+    with pytest.raises(RunTimeout, match="exceeded 0.01 s"):
+        with time_limit(0.01):
+            kernel_like()
+    with pytest.raises(SystemError):
+        with time_limit(10.0):
+            raise SystemError("not the alarm")
