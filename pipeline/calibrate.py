@@ -13,7 +13,9 @@ definition (campaign.toml) as the DEM. Residuals compare model and DEM at common
 each curve divided by its DEM range and by sqrt(points), so a stage's sum of squares is the sum
 of its curves' squared normalised RMSEs. The Jacobian is by forward differences, its columns
 run in a process pool (both cores). An optional final joint refinement of all 13 is kept only
-if it lowers the joint RMSE. Per parameter, the report gives a standard error (J^T J inverse
+if it lowers the joint RMSE and the refined set runs every campaign test (`check_campaign`: the
+calibrated set must, and a refinement can move the parameters the two tests leave flat to values
+on which another test no longer runs); else the staged set is kept. Per parameter, the report gives a standard error (J^T J inverse
 scaled by the residual variance) and its linearised profile: how much the fit worsens when the
 parameter is moved by `identify_tol` of its value and the others are re-optimised. A rise
 below `profile_rmse` is a flat profile: the parameter is named unidentifiable.
@@ -564,6 +566,8 @@ class Result:
     stages: tuple
     joint: StageResult | None
     joint_kept: bool
+    joint_checks: dict | None  # check_campaign of the refined set (None: not checked)
+    checks: dict | None        # check_campaign of the calibrated set (None: no check given)
     critical: dict
     fit: dict
     seconds: float
@@ -584,9 +588,11 @@ class Result:
 
 
 def calibrate(reference: Reference, spec: Spec, micro: Micro, campaign_path=None, jobs: int = 1,
-              simulate=model_table, progress: bool = True, final_refine: float = 1.0) -> Result:
+              simulate=model_table, progress: bool = True, final_refine: float = 1.0, check=None) -> Result:
     """Run every stage of `spec` on `reference`, then the joint refinement, then the final fit.
 
+    check: None, or params -> {test: (error or None, wall [s])} (`check_campaign`). Given, the
+    joint refinement is kept only if its set passes it too, and the calibrated set is checked.
     The final fit runs both calibration tests whole with the driver's step factor final_refine
     (1: its default steps) and gives compare.nrmse of every curve of CURVES.
     """
@@ -620,11 +626,17 @@ def calibrate(reference: Reference, spec: Spec, micro: Micro, campaign_path=None
             x.update(zip(stage.params, results[-1].x))
         staged = dict(x)
         joint = run(len(all_stages), spec.joint) if spec.joint else None
-        kept = bool(joint and joint.rmse < joint.rmse_start)
-        if kept:
-            x.update(zip(joint.names, joint.x))
         runs = pool.runs
+    kept, joint_checks, checks = bool(joint and joint.rmse < joint.rmse_start), None, None
+    if kept and check is not None:
+        trial = dict(x, **dict(zip(joint.names, joint.x)))
+        joint_checks = _checked(check, dataclasses.replace(base, quasi_static=QuasiStatic(**trial)), "joint refinement")
+        kept = not any(err for err, _ in joint_checks.values())
+    if kept:
+        x.update(zip(joint.names, joint.x))
     params = dataclasses.replace(base, quasi_static=QuasiStatic(**x))
+    if check is not None:
+        checks = joint_checks if kept else _checked(check, params, "calibrated set")
     fit = {}
     for t in (COMPRESSION, EXTENSION):
         for attempt in (final_refine, final_refine / 2):  # as in _run_job: one retry with halved steps
@@ -635,13 +647,24 @@ def calibrate(reference: Reference, spec: Spec, micro: Micro, campaign_path=None
                 print(f"calibrate: the final run of {t} failed ({type(exc).__name__}: {exc})", file=sys.stderr)
                 table = None
         fit.update({(t, c): nrmse(table, reference.tables[t], c) if table else math.nan for c in CURVES})
-    return Result(params, staged, tuple(results), joint, kept, critical, fit, time.perf_counter() - t0,
+    return Result(params, staged, tuple(results), joint, kept, joint_checks, checks, critical, fit,
+                  time.perf_counter() - t0,
                   runs + 2, jobs, reference, spec,
                   {t: campaign.test(t).specimen.e0 for t in reference.tables})
 
 
 # ---------------------------------------------------------------------------------------------
 # The calibrated set on every campaign test
+
+def _checked(check, params: Params, what: str) -> dict:
+    """check(params), with a progress line before and the failures after."""
+    print(f"calibrate: the {what} on every campaign test ...", file=sys.stderr)
+    out = check(params)
+    failed = [f"{n} ({err})" for n, (err, _) in out.items() if err]
+    print(f"calibrate: the {what} " + (f"fails on {', '.join(failed)}" if failed else f"runs all {len(out)} tests"),
+          file=sys.stderr)
+    return out
+
 
 def _check_job(job) -> tuple[str, str | None, float]:
     """Worker: run campaign test `name` with `params` as `phasebench model run` does; returns
@@ -687,7 +710,25 @@ def _pct(v: float) -> str:
     return "inf" if not math.isfinite(v) else (f"{100 * v:.3g}%" if v < 10 else ">1000%")
 
 
-def report(result: Result, header: dict, checks: dict | None = None) -> str:
+def _joint_verdict(result: Result) -> str:
+    """Why the joint refinement was kept or not (the report's title of its section)."""
+    if result.joint_kept:
+        return "kept"
+    if result.joint.rmse >= result.joint.rmse_start:
+        return "not kept: it did not lower the joint RMSE"
+    failed = [n for n, (err, _) in (result.joint_checks or {}).items() if err]
+    return f"not kept: it lowered the joint RMSE, but the refined set fails on {', '.join(failed)}"
+
+
+def _check_table(checks: dict, timeout: float, failed_note: str) -> list[str]:
+    failed = [n for n, (err, _) in checks.items() if err]
+    return [f"Each test of the campaign run as `phasebench model run` does, at most {timeout:g} s each: "
+            + (f"**{len(failed)} of {len(checks)} fail{failed_note}.**" if failed else f"all {len(checks)} run."),
+            "", "| test | result | wall [s] |", "|---|---|---|"] + \
+        [f"| {n} | {err or 'ok'} | {wall:.1f} |" for n, (err, wall) in checks.items()]
+
+
+def report(result: Result, header: dict) -> str:
     """The calibration report (Markdown): provenance, e_c derivation, every stage, the joint
     refinement, the calibrated set beside Table 3, identifiability and the fit per curve."""
     spec, ref, table3 = result.spec, result.reference, dataclasses.asdict(QuasiStatic())
@@ -730,8 +771,7 @@ def report(result: Result, header: dict, checks: dict | None = None) -> str:
           f"within their bounds and +-{_pct(REOPT)}), the root of the rise of the sum of squared NRMSEs; below "
           f"{spec.profile_rmse:g} the profile is flat and the parameter is called unidentifiable.", ""]
     for k, st in enumerate(result.stages + ((result.joint,) if result.joint else ()), 1):
-        title = st.name if st is not result.joint else (
-            f"{st.name} ({'kept' if result.joint_kept else 'not kept: it did not lower the joint RMSE'})")
+        title = st.name if st is not result.joint else f"{st.name} ({_joint_verdict(result)})"
         L += [f"### {k}. {title}", "", st.note + ".", "", "Curves: " + "; ".join(st.curves) + ".", "",
               f"| parameter | start | bounds | fitted | std. error | profile rise at +-{_pct(spec.identify_tol)} "
               "| identifiable |", "|---|---|---|---|---|---|---|"]
@@ -743,12 +783,15 @@ def report(result: Result, header: dict, checks: dict | None = None) -> str:
               + ", ".join(f"{c}: {v:.4f}" for c, v in zip(st.curves, st.curve_nrmse))
               + f". {st.runs} model runs ({st.failures} failed), {st.nfev} evaluations, {st.njev} Jacobians, "
               f"{st.seconds:.0f} s; optimizer: {st.message}", ""]
+        if st is result.joint and result.joint_checks is not None and not result.joint_kept:
+            L += ["The refined set on every campaign test:", ""] + \
+                _check_table(result.joint_checks, spec.run_timeout, "; the staged set is kept") + [""]
     ident = result.identifiability()
     cal = dataclasses.asdict(result.params.quasi_static)
     L += ["## The calibrated set beside Table 3", "",
           "Joint refinement " + ("not run." if result.joint is None else
                                  ("kept: the values below are the refined ones." if result.joint_kept else
-                                  "not kept: the values below are the staged ones.")), "",
+                                  f"{_joint_verdict(result)}: the values below are the staged ones.")), "",
           "| parameter | calibrated | Table 3 | calibrated / Table 3 | rel. std. error "
           f"| profile rise at +-{_pct(spec.identify_tol)} | identifiable |", "|---|---|---|---|---|---|---|"]
     for n in QS_NAMES:
@@ -769,13 +812,9 @@ def report(result: Result, header: dict, checks: dict | None = None) -> str:
           "| test | " + " | ".join(f"{c}-J_e" for c in CURVES) + " |", "|---|" + "---|" * len(CURVES)]
     for t in (COMPRESSION, EXTENSION):
         L.append(f"| {t} | " + " | ".join(f"{result.fit[(t, c)]:.4f}" for c in CURVES) + " |")
-    if checks is not None:
-        failed = [n for n, (err, _) in checks.items() if err]
-        L += ["", "## The calibrated set on every campaign test", "",
-              f"Each test of the campaign run as `phasebench model run` does, at most {spec.run_timeout:g} s each: "
-              + (f"**{len(failed)} of {len(checks)} fail; the parameters are not written.**" if failed else
-                 f"all {len(checks)} run."), "", "| test | result | wall [s] |", "|---|---|---|"]
-        L += [f"| {n} | {err or 'ok'} | {wall:.1f} |" for n, (err, wall) in checks.items()]
+    if result.checks is not None:
+        L += ["", "## The calibrated set on every campaign test", ""] + \
+            _check_table(result.checks, spec.run_timeout, "; the parameters are not written")
     return "\n".join(L) + "\n"
 
 
@@ -791,9 +830,9 @@ def main(args) -> int:
     out = Path(args.out) if args.out else ROOT / "data" / "calibration" / f"{args.preset}.toml"
     reference = load_reference(ROOT / "data" / "dem" / args.preset, spec.tests + (COMPRESSION, EXTENSION))
     jobs = getattr(args, "jobs", None) or min(2, os.cpu_count() or 1)
-    result = calibrate(reference, spec, campaign.micro, campaign.path, jobs=jobs)
-    print("calibrate: the calibrated set on every campaign test ...", file=sys.stderr)
-    checks = check_campaign(result.params, campaign.path, jobs, spec.run_timeout)
+    result = calibrate(reference, spec, campaign.micro, campaign.path, jobs=jobs,
+                       check=lambda p: check_campaign(p, campaign.path, jobs, spec.run_timeout))
+    checks = result.checks
     failed = [n for n, (err, _) in checks.items() if err]
     prov = provenance()
     header = dict(prov, title=f"preset {args.preset}", command=f"phasebench calibrate --preset {args.preset}",
@@ -801,7 +840,7 @@ def main(args) -> int:
                        f"(sha256 {hashlib.sha256(spec_path.read_bytes()).hexdigest()[:12]})",
                   final_refine="1 (the driver's default steps)")
     report_path = out.with_name(out.stem + ("_failed_report.md" if failed else "_report.md"))
-    atomic_write(report_path, report(result, header, checks))
+    atomic_write(report_path, report(result, header))
     if failed:
         raise UserError(f"the calibrated set fails on {', '.join(f'{n} ({checks[n][0][:60]})' for n in failed)}; "
                         f"parameters not written; report: {report_path}")

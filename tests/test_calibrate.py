@@ -303,6 +303,30 @@ def test_check_campaign_names_a_test_the_set_cannot_run():
     assert all(err == "slower than 0.001 s" for err, _ in slow.values())
 
 
+def test_a_joint_refinement_that_fails_a_campaign_test_is_not_kept():
+    """The refined set must run every campaign test like the calibrated set must (session 5:
+    the refinement moved the flat delta_1 to 14.7, on which H_0-100_2 stalls): a refinement that
+    lowers the RMSE but fails the check falls back to the staged set, which is checked in turn."""
+    spec = cal.spec_from_dict(cal.perturbed_start(repo_spec(n_points=20), seed=3))
+    seen = []
+
+    def check(params):
+        seen.append(dataclasses.asdict(params.quasi_static))
+        return {"H_0-100_2": ("slower than 60 s" if len(seen) == 1 else None, 1.0), "H_0-10_1": (None, 1.0)}
+
+    res = cal.calibrate(toy_reference(), spec, CAMPAIGN.micro, jobs=1, simulate=toy_model, progress=False,
+                        check=check)
+    assert res.joint.rmse < res.joint.rmse_start  # the refinement alone would have been kept
+    assert len(seen) == 2 and not res.joint_kept
+    assert seen[0] == dict(res.staged, **dict(zip(res.joint.names, res.joint.x)))  # first the refined set
+    assert seen[1] == res.staged == dataclasses.asdict(res.params.quasi_static)    # then the staged one
+    assert res.joint_checks["H_0-100_2"][0] and res.checks["H_0-100_2"][0] is None
+    text = cal.report(res, dict(title="toy", command="test", code_version="v", created_utc="now",
+                                host="h", spec="toy", final_refine="toy"))
+    assert "not kept: it lowered the joint RMSE, but the refined set fails on H_0-100_2" in text
+    assert "| H_0-100_2 | slower than 60 s | 1.0 |" in text and "all 2 run." in text
+
+
 def test_time_limit_names_an_alarm_that_fired_inside_a_compiled_kernel():
     """numba turns the alarm handler's RunTimeout into SystemError when it fires inside a kernel
     (seen on H_0-100_2); time_limit raises it again as RunTimeout, other SystemErrors pass."""
