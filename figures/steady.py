@@ -16,7 +16,7 @@ from matplotlib.lines import Line2D
 from figures import style
 from figures.derived import transition_Z
 from figures.drawn import Drawn, num
-from pipeline.campaign import Heating, Specimen
+from pipeline.campaign import Heating
 from pipeline.postprocess import detect_steady, inertial_number
 
 #: the Fig. 1 sweep in campaign.toml, and the families it holds
@@ -56,8 +56,7 @@ def model_curve_tests(inp) -> dict[str, list[Heating]]:
         fam["rate"].append(dataclasses.replace(b, name=f"F_S_{r:g}_{b.I1 / 1e3:g}kPa", Je_dot_f=r,
                                                stop_when_steady=False, groups=("figures",)))
     for i1 in () if inp.quick else EXTRA_I1:
-        spec = Specimen(name=f"{b.specimen.name}_{i1 / 1e3:g}kPa", prep_friction=b.specimen.prep_friction,
-                        I1=i1, e0=b.specimen.e0)
+        spec = dataclasses.replace(b.specimen, name=f"{b.specimen.name}_{i1 / 1e3:g}kPa", I1=i1)
         fam["pressure"].append(dataclasses.replace(b, name=f"F_S_{b.Je_dot_f:g}_{i1 / 1e3:g}kPa", specimen=spec,
                                                    stop_when_steady=False, groups=("figures",)))
     fam["rate"].sort(key=lambda t: t.Je_dot_f)

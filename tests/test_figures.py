@@ -171,3 +171,24 @@ def test_model_starts_at_the_dem_specimen_void_ratio():
         assert t.specimen.e0 == want, name
     assert started.test("C_100-0_7").source.specimen.e0 == 0.7102
     assert started.test("H_0-10_3").specimen.e0 == campaign.test("H_0-10_3").specimen.e0  # dense: no table given
+
+
+def test_full_sweep_adds_model_only_conditions_to_both_families():
+    """Without --quick, Fig. 1 extends each family with model-only runs: the extra pressures are
+    the base test's specimen at another I1 (every preparation field kept), the extra rates the
+    base test at another rate."""
+    from types import SimpleNamespace
+    from figures import steady
+    campaign = load_campaign()
+    inp = SimpleNamespace(campaign=campaign, test=campaign.test, quick=False)
+    fam = steady.model_curve_tests(inp)
+    base = campaign.test(steady.BASE)
+    extra = [t for t in fam["pressure"] if t.name.startswith("F_S_")]
+    assert sorted(t.I1 for t in extra) == sorted(steady.EXTRA_I1)
+    for t in extra:
+        assert t.specimen == dataclasses.replace(base.specimen, name=t.specimen.name, I1=t.I1)
+        assert t.Je_dot_f == base.Je_dot_f and t.lode_deg == base.lode_deg
+    rates = sorted(t.Je_dot_f for t in fam["rate"] if t.name.startswith("F_S_"))
+    assert rates == sorted(steady.EXTRA_RATES)
+    quick = steady.model_curve_tests(SimpleNamespace(campaign=campaign, test=campaign.test, quick=True))
+    assert not any(t.name.startswith("F_S_") for ts in quick.values() for t in ts)
