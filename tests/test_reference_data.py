@@ -102,14 +102,18 @@ def test_energy_ratio_either_side_of_one():
 @pytest.mark.parametrize("name", [n for n, t in CAMPAIGN.tests.items() if isinstance(t, Cooling)])
 def test_cooling_ends_at_rest(name):
     """Section 5.2: after the arrest (Eq. 38) the specimen comes to rest: the program's J_e-dot
-    is 0 and the applied one only the b servo's correction (dem/README "At rest": C_100-0_7
-    ends at 0.012/s, 1.2e-4 of its start, and strains by 2e-8 over the whole rest), and the
-    agitation decayed to below 1% of the granular temperature the test started from."""
+    is 0 and the applied one only the b servo's correction (dem/README "At rest"), so the
+    deviatoric strain stops: averaged over the rest, its rate is below 1e-3 of the start rate
+    and J_e moves by less than 1e-4 in all; and the agitation decayed to below 1% of the
+    granular temperature the test started from. The rate is averaged, not read off one row:
+    the correction jitters with the stress noise (C_10-0_9, extension: rows at 0.05-0.9/s,
+    net 5e-5 over the 0.019 s of rest; C_100-0_7: 0.012/s, net 2e-8)."""
     c = table(name)
     test = CAMPAIGN.test(name)
     rest = c["t"] > test.t1 + 1e-3
-    assert abs(c["Je_dot"][-1]) <= 1e-3 * test.Je_dot_0
-    assert abs(c["J_e"][rest][-1] - c["J_e"][rest][0]) < 1e-4
+    dJ, dt = c["J_e"][rest][-1] - c["J_e"][rest][0], c["t"][rest][-1] - c["t"][rest][0]
+    assert abs(dJ) / dt <= 1e-3 * test.Je_dot_0
+    assert abs(dJ) < 1e-4
     assert c["T"][-1] < 1e-2 * c["T"][0], f"T: {c['T'][0]:.3g} -> {c['T'][-1]:.3g} m^2/s^2"
 
 
