@@ -29,7 +29,6 @@ import os
 import sys
 import time
 import tomllib
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, fields
 from pathlib import Path
 
@@ -44,6 +43,7 @@ from pipeline.compare import CURVES, curve_on_grid, curve_range, je_grid, nrmse
 from pipeline.errors import UserError
 from pipeline.model_run import RunTimeout, run_test, time_limit
 from pipeline.tables import ROOT, atomic_write, provenance, read_table
+from pipeline.workers import Workers
 
 QS_NAMES = tuple(f.name for f in fields(QuasiStatic))
 #: compression and extension calibration tests (Section 4): they give e_cc and e_ce
@@ -337,24 +337,35 @@ def _run_job(job) -> dict | str:
     return error
 
 
-class Pool:
-    """Runs jobs serially (jobs = 1) or on a process pool; counts model runs and failures."""
+#: seconds a worker may run past its jobs' own limit before the parent kills it (`workers`)
+KILL_GRACE = 10.0
 
-    def __init__(self, jobs: int):
+
+def _killed_run(job, seconds: float) -> str:
+    return (f"RunTimeout: model run exceeded {job[7]:g} s (killed after {seconds:.0f} s: "
+            "a compiled kernel did not return to take the alarm)")
+
+
+class Pool:
+    """Runs jobs serially (jobs = 1) or on `jobs` worker processes; counts model runs and
+    failures. A worker whose job outlives its two attempts (2 run_timeout + KILL_GRACE) is
+    killed (pipeline.workers) and the run counts as failed."""
+
+    def __init__(self, jobs: int, run_timeout: float = 60.0):
         self.jobs = jobs
         self.runs = 0
         self.failures = 0
-        self._ex = ProcessPoolExecutor(max_workers=jobs) if jobs > 1 else None
+        self._ex = Workers(_run_job, jobs, 2 * run_timeout + KILL_GRACE, _killed_run) if jobs > 1 else None
 
     def map(self, jobs: list) -> list:
         self.runs += len(jobs)
-        out = list(self._ex.map(_run_job, jobs)) if self._ex else [_run_job(j) for j in jobs]
+        out = self._ex.map(jobs) if self._ex else [_run_job(j) for j in jobs]
         self.failures += sum(isinstance(o, str) for o in out)
         return out
 
     def close(self):
         if self._ex:
-            self._ex.shutdown()
+            self._ex.close()
 
     def __enter__(self):
         return self
@@ -612,7 +623,7 @@ def calibrate(reference: Reference, spec: Spec, micro: Micro, campaign_path=None
                   quasi_static=QuasiStatic(**spec.start))
     x = dict(spec.start)
     all_stages = spec.stages + ((spec.joint,) if spec.joint else ())
-    with Pool(jobs) as pool:
+    with Pool(jobs, spec.run_timeout) as pool:
         def run(k: int, stage: Stage) -> StageResult:
             problem = Problem(stage.curves, stage.params, dataclasses.replace(base, quasi_static=QuasiStatic(**x)),
                               reference, spec, pool, simulate, campaign.path)
@@ -692,8 +703,10 @@ def check_campaign(params: Params, campaign_path, jobs: int, timeout: float, nam
     names = list(names or campaign.tests)
     todo = [(str(campaign.path), params, n, timeout) for n in names]
     if jobs > 1:
-        with ProcessPoolExecutor(max_workers=jobs) as ex:
-            out = list(ex.map(_check_job, todo))
+        def killed(job, seconds):
+            return job[2], f"slower than {timeout:g} s (killed after {seconds:.0f} s)", seconds
+        with Workers(_check_job, jobs, timeout + KILL_GRACE, killed) as ex:
+            out = ex.map(todo)
     else:
         out = [_check_job(j) for j in todo]
     return {n: (err, wall) for n, err, wall in out}

@@ -1,0 +1,89 @@
+"""Worker processes whose jobs have a wall-time limit enforced from outside.
+
+A model run limits itself with `model_run.time_limit` (SIGALRM), but the alarm is only
+handled when a compiled kernel returns to Python: a kernel that loops for minutes on one call
+(the quasi-static substeps of a stiff path) ignores it. `Workers.map` therefore also watches
+each job from the parent and kills a worker whose job runs past `kill_after` seconds, records
+`on_kill(job, seconds)` as that job's result and starts a fresh worker. Results keep the order
+of the jobs; a job's function must return its own errors as values (an exception that escapes
+it is returned as "Type: message").
+"""
+from __future__ import annotations
+
+import multiprocessing as mp
+import time
+from multiprocessing.connection import wait
+
+
+def _serve(conn, fn) -> None:
+    """Worker loop: receive a job, send fn(job); None ends it."""
+    while True:
+        job = conn.recv()
+        if job is None:
+            return
+        try:
+            out = fn(job)
+        except Exception as exc:  # a bug in fn must not take the pool down: reported as the job's result
+            out = f"{type(exc).__name__}: {exc}"
+        conn.send(out)
+
+
+class Workers:
+    """`n` worker processes running fn(job); a job past `kill_after` [s] is killed and its
+    result is on_kill(job, seconds)."""
+
+    def __init__(self, fn, n: int, kill_after: float, on_kill):
+        if n < 1:
+            raise ValueError(f"need at least one worker, got {n}")
+        self.fn, self.kill_after, self.on_kill = fn, float(kill_after), on_kill
+        self.killed = 0
+        self._ctx = mp.get_context("fork")
+        self._idle = [self._start() for _ in range(n)]
+
+    def _start(self):
+        parent, child = self._ctx.Pipe()
+        proc = self._ctx.Process(target=_serve, args=(child, self.fn), daemon=True)
+        proc.start()
+        child.close()
+        return proc, parent
+
+    def map(self, jobs: list) -> list:
+        out = [None] * len(jobs)
+        todo = list(enumerate(jobs))[::-1]
+        busy = {}  # conn -> (index, start time, process)
+        while todo or busy:
+            while todo and self._idle:
+                k, job = todo.pop()
+                proc, conn = self._idle.pop()
+                conn.send(job)
+                busy[conn] = (k, time.monotonic(), proc)
+            for conn in wait(list(busy), timeout=0.5):
+                k, _, proc = busy.pop(conn)
+                out[k] = conn.recv()
+                self._idle.append((proc, conn))
+            now = time.monotonic()
+            for conn, (k, t0, proc) in list(busy.items()):
+                if now - t0 > self.kill_after:
+                    proc.kill()
+                    proc.join()
+                    conn.close()
+                    del busy[conn]
+                    self.killed += 1
+                    out[k] = self.on_kill(jobs[k], now - t0)
+                    self._idle.append(self._start())
+        return out
+
+    def close(self) -> None:
+        for proc, conn in self._idle:
+            conn.send(None)
+            conn.close()
+            proc.join(timeout=5)
+            if proc.is_alive():
+                proc.kill()
+        self._idle = []
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()

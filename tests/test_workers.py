@@ -1,0 +1,39 @@
+"""pipeline.workers: jobs in order, a job past its limit killed from outside and replaced."""
+import time
+
+import pytest
+
+from pipeline.workers import Workers
+
+
+def job(x):
+    """Sleeps x s in a way SIGALRM could not interrupt either (a busy loop stands for a compiled
+    kernel that does not return); negative x raises."""
+    if x < 0:
+        raise ValueError("negative")
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < x:
+        pass
+    return x
+
+
+def test_results_keep_the_order_of_the_jobs_and_errors_come_back_as_values():
+    with Workers(job, 2, 30.0, lambda j, s: "killed") as w:
+        assert w.map([0.2, 0.0, -1, 0.1]) == [0.2, 0.0, "ValueError: negative", 0.1]
+        assert w.map([0.0]) == [0.0] and w.killed == 0
+
+
+def test_a_job_past_its_limit_is_killed_and_the_worker_replaced():
+    t0 = time.monotonic()
+    with Workers(job, 2, 1.0, lambda j, s: f"killed {j} after {s:.0f} s") as w:
+        out = w.map([60.0, 0.1, 0.1, 60.0, 0.1])
+        assert time.monotonic() - t0 < 10.0  # not 60 s
+        assert out[1:3] == [0.1, 0.1] and out[4] == 0.1
+        assert out[0].startswith("killed 60.0 after 1") and out[3].startswith("killed 60.0")
+        assert w.killed == 2
+        assert w.map([0.1, 0.2]) == [0.1, 0.2]  # the replacements work
+
+
+def test_no_workers_is_an_error():
+    with pytest.raises(ValueError, match="at least one worker"):
+        Workers(job, 0, 1.0, lambda j, s: None)
