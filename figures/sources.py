@@ -126,13 +126,19 @@ class Inputs:
         """Run every (test, which) of `plan` and `optional` not yet run, with a progress bar on
         stderr. A failure of an `optional` run (the figures' own model-only sweeps), or one
         taking longer than OPTIONAL_TIMEOUT, is recorded in `failed` and its point left out;
-        a failure of a `plan` run propagates."""
+        a failure of a `plan` run (a campaign test, which the calibrated set is checked to run)
+        is a UserError naming the test and the parameter set."""
         optional = [k for k in dict.fromkeys(optional) if k not in set(plan)]
         todo = [(k, False) for k in dict.fromkeys(plan)] + [(k, True) for k in optional]
         todo = [(k, opt) for k, opt in todo if k not in self._runs and k not in self.failed]
         for (test, which), opt in tqdm(todo, desc="model runs", unit="run", leave=False):
             if not opt:
-                self.model(test, which)
+                try:
+                    self.model(test, which)
+                except (ArithmeticError, ValueError, RuntimeError) as exc:
+                    name = test if isinstance(test, str) else test.name
+                    raise UserError(f"the model run of {name} with the {which!r} parameters failed "
+                                    f"({type(exc).__name__}: {exc}); the report needs every campaign test") from None
                 continue
             try:
                 with time_limit(OPTIONAL_TIMEOUT):

@@ -192,3 +192,23 @@ def test_full_sweep_adds_model_only_conditions_to_both_families():
     assert rates == sorted(steady.EXTRA_RATES)
     quick = steady.model_curve_tests(SimpleNamespace(campaign=campaign, test=campaign.test, quick=True))
     assert not any(t.name.startswith("F_S_") for ts in quick.values() for t in ts)
+
+
+def test_a_failing_campaign_run_is_one_clear_error():
+    """A campaign test the model cannot run (the calibration is checked to run them all, the
+    paper's set is not) ends the report with a UserError naming test and set, not a traceback;
+    an optional run's failure is recorded and the report goes on."""
+    from figures.sources import Inputs
+    from pipeline.errors import UserError
+
+    def runner(test, params):
+        raise RuntimeError(f"steps collapsed at t = 0.009 s ({test.name})")
+
+    campaign = load_campaign()
+    inp = Inputs(campaign, "paper", ROOT, ROOT, {"cal": Params(), "paper": Params()}, {}, {}, None, None, [], {},
+                 runner=runner)
+    with pytest.raises(UserError, match=r"^the model run of C_100-0_8 with the 'paper' parameters failed "
+                                        r"\(RuntimeError: steps collapsed at t = 0.009 s \(C_100-0_8\)\)"):
+        inp.run_all([("C_100-0_8", "paper")])
+    inp.run_all([], optional=[("H_0-10_1", "cal")])
+    assert inp.failed == {("H_0-10_1", "cal"): "RuntimeError: steps collapsed at t = 0.009 s (H_0-10_1)"}
