@@ -337,8 +337,8 @@ def _run_job(job) -> dict | str:
     return error
 
 
-#: seconds a worker may run past its jobs' own limit before the parent kills it (`workers`)
-KILL_GRACE = 10.0
+#: seconds a worker may run past its job's own limit before the parent kills it (`workers`)
+KILL_GRACE = 5.0
 
 
 def _killed_run(job, seconds: float) -> str:
@@ -348,14 +348,15 @@ def _killed_run(job, seconds: float) -> str:
 
 class Pool:
     """Runs jobs serially (jobs = 1) or on `jobs` worker processes; counts model runs and
-    failures. A worker whose job outlives its two attempts (2 run_timeout + KILL_GRACE) is
-    killed (pipeline.workers) and the run counts as failed."""
+    failures. A worker whose job (both attempts, if the first failed) outlives run_timeout +
+    KILL_GRACE is killed (pipeline.workers) and the run counts as failed, as a run that took
+    the alarm does."""
 
     def __init__(self, jobs: int, run_timeout: float = 60.0):
         self.jobs = jobs
         self.runs = 0
         self.failures = 0
-        self._ex = Workers(_run_job, jobs, 2 * run_timeout + KILL_GRACE, _killed_run) if jobs > 1 else None
+        self._ex = Workers(_run_job, jobs, run_timeout + KILL_GRACE, _killed_run) if jobs > 1 else None
 
     def map(self, jobs: list) -> list:
         self.runs += len(jobs)
