@@ -586,6 +586,12 @@ MIN_PIECE = 1e-12
 #: or near the critical state line; a surface elongated enough to hold r/r_c < APEX_RATIO at
 #: full load is followed, not cut)
 APEX_RATIO = 1e-5
+#: ... or, for a skeleton whose stress is below the substeps' resolution s_floor (a share of
+#: the total stress: liquefied, the load collisional), within APEX_NEAR r_c of the vertex:
+#: below the band r/r_c ~ 0.1-1 where loaded paths run. Without it such a path (H_0-100_2
+#: with a DEM calibration, r/r_c 0.02 and |sigma_qs| ~ 1% of |sigma| at J_e 0.088) crawls on
+#: the curvature for minutes inside one kernel call
+APEX_NEAR = 0.05
 APEX_SHED = 0.05
 
 
@@ -614,13 +620,18 @@ def _implicit_piece(k, sig, chi, lnrc, epl, one_e, tr, a_el, deps, t0, t1, chain
 
 
 @njit(cache=True)
-def _at_apex(k, sig, chi, lnrc, deps, s_ref):
-    """Whether sigma is at the apex of the yield surface and deps keeps it there (APEX_RATIO,
-    APEX_SHED; s_ref = max(|sigma_0|, |D_el : deps|) [Pa] of the path): deps heads for the
-    apex (chi : D_el : deps < 0, a dilating increment) or its elastic trial sigma + D_el : deps
+def _at_apex(k, sig, chi, lnrc, deps, s_ref, s_floor):
+    """Whether sigma is at the apex of the yield surface and deps keeps it there: sigma is
+    within APEX_RATIO r_c of the vertex and has shed its load (APEX_SHED; s_ref =
+    max(|sigma_0|, |D_el : deps|) [Pa] of the path), or within APEX_NEAR r_c of it with
+    |sigma| below s_floor [Pa] (the resolution the substeps keep, a fraction of the total
+    stress: a skeleton carrying less than that share of the load, the rest collisional); and
+    deps heads for the apex
+    (chi : D_el : deps < 0, a dilating increment) or its elastic trial sigma + D_el : deps
     lies outside the surface (an isochoric shear of a skeleton liquefied at constant volume,
     which cannot leave the vertex elastically)."""
-    if not (_ddot(sig, chi) < APEX_RATIO * math.exp(lnrc) and _norm(sig) < APEX_SHED * s_ref):
+    r, rc, s = _ddot(sig, chi), math.exp(lnrc), _norm(sig)
+    if not (r < APEX_RATIO * rc and s < APEX_SHED * s_ref or r < APEX_NEAR * rc and s < s_floor):
         return False
     d = _el(k, deps)
     return _ddot(chi, d) < 0.0 or _yield(k, _lin(1.0, sig, 1.0, d), chi, math.exp(lnrc)) > 0.0
@@ -664,7 +675,7 @@ def _implicit_rest(k, sig, chi, lnrc, epl, one_e, tr, a_el, deps, tau, s_floor, 
     Returns (sig, chi, lnrc, epl, used, nacc, tau, finished, chain)."""
     h, grow, tA, h_max = 1.0 - tau, 2.0, -1.0, 0.0
     while tau < 1.0 - 1e-14:
-        if h < STALL_RATIO * h_max or _at_apex(k, sig, chi, lnrc, deps, s_ref):  # pieces shrinking onto a singular point
+        if h < STALL_RATIO * h_max or _at_apex(k, sig, chi, lnrc, deps, s_ref, s_floor):  # pieces shrinking onto a singular point
             return sig, chi, lnrc, epl, used, nacc, tau, False, chain
         v1 = 2.0 if h >= 1.0 - tau else 3.0 - (tau + h)
         t1 = 3.0 - v1
@@ -740,7 +751,7 @@ def _update(k, sig, chi, rc, epl, e, deps, taus, s_floor, w):
     stiff_bound, stiff_switch, many = False, adaptive, False  # STIFF_RHO; stiff_switch: not yet failed
     chain = (np.zeros(14), np.zeros(14), 0.0, np.zeros((14, 14)))  # the last backward-Euler piece (`_implicit_piece`)
     while tau < 1.0 - 1e-14:
-        if _at_apex(k, sig, chi, lnrc, deps, s_ref) if adaptive else nacc < used.size and used[nacc] > 3.0:
+        if _at_apex(k, sig, chi, lnrc, deps, s_ref, s_floor) if adaptive else nacc < used.size and used[nacc] > 3.0:
             sig, chi, lnrc, epl = _apex_rest(k, sig, chi, lnrc, epl, one_e, tr, a_el, deps, tau)
             used = _record(used, nacc, 4.0 - tau) if adaptive else used
             nacc += 1
@@ -766,7 +777,7 @@ def _update(k, sig, chi, rc, epl, e, deps, taus, s_floor, w):
             if fall_back:
                 stiff_bound, stiff_switch = False, False  # explicit substeps after all
                 continue
-            if _at_apex(k, sig, chi, lnrc, deps, s_ref):
+            if _at_apex(k, sig, chi, lnrc, deps, s_ref, s_floor):
                 continue
         if implicit:  # replayed backward-Euler substep, or the failed error-controlled one's rest
             t1 = 3.0 - used[nacc] if not adaptive and used[nacc] > 1.5 else 1.0

@@ -408,3 +408,33 @@ def test_a_dilating_path_on_an_elongated_surface_is_followed_not_cut_at_the_apex
     assert np.linalg.norm(one.sig) < 0.6 * np.linalg.norm(sig)
     np.testing.assert_allclose(one.sig, s, rtol=0, atol=1e-3 * np.linalg.norm(s))
     assert one.r_c == pytest.approx(r, rel=1e-3)
+
+
+def test_a_liquefied_skeleton_below_the_resolution_near_the_vertex_ends_at_the_apex():
+    """APEX_NEAR: H_0-100_2 with a DEM-calibrated set (the one below, session 6) liquefies its
+    skeleton at 100/s: sigma_qs slides toward the vertex (r/r_c 0.016) while the collisional
+    part takes the load. Below the substeps' resolution s_floor (1% of the total stress,
+    877 Pa here) the path ends at the apex at once (chi kept, sigma scaled with r_c); with no
+    floor (the rule before) it is followed on the curvature (218 pieces here; along the
+    whole run such updates took minutes each, inside one kernel call)."""
+    import dataclasses
+    from constitutive.params import Collisional, QuasiStatic
+    cal = dataclasses.replace(P, collisional=Collisional(e_cc=0.6633, e_ce=0.6687), quasi_static=QuasiStatic(
+        E=750e6, nu=1.536e-08, beta=0.1402, gamma=3.108, delta_1=13.62, delta_2=0.1552, theta_cc=0.1176,
+        theta_ce=0.1151, theta_psi=1.366, c_pc=500.0, c_ppsi=2.867e-05, B_p=0.03813, xi_psi=1.407))
+    scale = 0.3  # the run's state at J_e 0.0858 (|sigma_qs| 2.0 kPa), scaled below the floor on the surface
+    sig = scale * np.diag([1509.6544601236126, 958.2567539094513, 958.2567539094513])
+    rc = scale * 128997.26982350963
+    chi = np.diag([0.659809726914725, 0.5313431679567906, 0.5313431679567906])
+    epl = np.diag([0.07761290662025222, -0.02745538963450325, -0.02745538963450325])
+    deps = np.diag([0.00026178804867989, -0.00011721189590106, -0.00011721189590106])
+    assert pl.yield_function(sig, chi, rc, cal) == pytest.approx(0.0, abs=1e-8)
+    assert np.linalg.norm(sig) < 877.0 and np.sum(sig * chi) < pl.APEX_NEAR * rc
+    apex = pl.update(sig, chi, rc, epl, 0.6721389698683009, deps, cal, s_floor=877.0)
+    assert apex.ok and apex.plastic and list(apex.taus) == [4.0]  # 4 - tau: the apex from tau = 0
+    assert np.array_equal(apex.chi, chi)
+    assert np.allclose(apex.sig, sig * apex.r_c / rc, rtol=1e-12)
+    followed = pl.update(sig, chi, rc, epl, 0.6721389698683009, deps, cal, s_floor=0.0)
+    assert followed.ok and followed.taus.size > 100 and np.all(followed.taus <= 3.0)
+    # the two differ by less than the floor they are resolved to
+    assert np.linalg.norm(apex.sig - followed.sig) < 877.0
