@@ -32,6 +32,10 @@ XFAIL = {
         "the servo holds the mean (-0.14 deg after the ramp) but not each row: the constant-volume packing "
         "liquefies (I1 150 -> 18-40 kPa, J_s 3-6 kPa) and the row-to-row stress noise of the flow has a Lode "
         "std of 2.3 deg (63% of rows within 2 deg; means over 10 rows: 94.5%); issue 3",
+    "tests/test_reference_data.py::test_lode_angle_held[H_0-10_1_CV]":
+        "the servo holds the mean (-0.10 deg after J_e 0.05) but not each row: the loose packing liquefies at "
+        "constant volume within J_e 0.003 (I1 150 kPa -> 0.11-0.52 kPa, J_s 15-86 Pa), where the contact "
+        "stress is noise: Lode std 8.4 deg (20% of rows within 2 deg; means over 10 rows: 48%); issue 3",
     "tests/test_reference_data.py::test_lode_angle_held[S_300_150kPa]":
         "the servo holds the mean (-0.18 deg after the ramp) but not each row: at 300/s (T 0.2 m^2/s^2) the "
         "stress noise of the flow has a Lode std of 1.45 deg (83.5% of rows within 2 deg; means over 10 rows: "
