@@ -17,7 +17,7 @@ from typing import Callable
 from tqdm import tqdm
 
 from constitutive.params import Params, load_params
-from pipeline.campaign import Campaign, Cooling, Heating, started_at
+from pipeline.campaign import Campaign, Cooling, Heating, measured_start
 from pipeline.errors import UserError
 from pipeline.model_run import time_limit
 from pipeline.postprocess import read_records
@@ -173,24 +173,6 @@ def scaled(campaign: Campaign, factor: float) -> Campaign:
         if isinstance(t, Cooling):
             tests[name] = dataclasses.replace(t, source=tests[t.source.name])
     return dataclasses.replace(campaign, tests={n: tests[n] for n in campaign.tests})
-
-
-def measured_start(campaign: Campaign, tables: dict) -> tuple[Campaign, dict]:
-    """The campaign with each specimen's e0 replaced by the DEM's (the first row of its heating
-    tests, campaign.started_at), so that the model starts where the DEM did; and
-    {specimen: (campaign e0, DEM e0)} of those replaced. A specimen without DEM table keeps e0."""
-    measured = {}
-    for name, t in campaign.tests.items():
-        if isinstance(t, Heating) and name in tables:
-            measured.setdefault(t.specimen.name, (t.specimen.e0, float(tables[name]["e"][0])))
-    tests = {}
-    for name, t in campaign.tests.items():
-        if isinstance(t, Heating):
-            tests[name] = started_at(t, measured[t.specimen.name][1]) if t.specimen.name in measured else t
-    for name, t in campaign.tests.items():
-        if isinstance(t, Cooling):
-            tests[name] = dataclasses.replace(t, source=tests[t.source.name])
-    return dataclasses.replace(campaign, tests={n: tests[n] for n in campaign.tests}), measured
 
 
 def load_inputs(campaign: Campaign, preset: str, dem_dir=None, calibration=None,

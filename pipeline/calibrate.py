@@ -38,7 +38,7 @@ from tqdm import tqdm
 
 from constitutive import critical_state
 from constitutive.params import Collisional, Micro, Params, ParamsError, QuasiStatic, save_params
-from pipeline.campaign import Heating, load_campaign, started_at
+from pipeline.campaign import Cooling, Heating, load_campaign, measured_start, specimens_started_at, started_at
 from pipeline.compare import CURVES, curve_on_grid, curve_range, je_grid, nrmse
 from pipeline.errors import UserError
 from pipeline.model_run import RunTimeout, run_test, time_limit
@@ -678,39 +678,64 @@ def _checked(check, params: Params, what: str) -> dict:
     return out
 
 
+#: the label a check row of a test run from the DEM's initial state carries
+DEM_START = " (DEM start)"
+
+
 def _check_job(job) -> tuple[str, str | None, float]:
-    """Worker: run campaign test `name` with `params` as `phasebench model run` does; returns
-    (name, None or the error, wall time [s]); beyond `timeout` [s] the run counts as failed."""
-    campaign_path, params, name, timeout = job
+    """Worker: run campaign test `name` with `params` as `phasebench model run` does (e0 None)
+    or from the specimens' DEM void ratios e0 {specimen: e0} (as the figures do); returns
+    (label, None or the error, wall time [s]); beyond `timeout` [s] the run counts as failed."""
+    campaign_path, params, name, timeout, e0 = job
     if campaign_path not in _CAMPAIGN:
         _CAMPAIGN[campaign_path] = load_campaign(campaign_path)
+    campaign = _CAMPAIGN[campaign_path]
+    test = (specimens_started_at(campaign, e0) if e0 else campaign).test(name)
+    label = name + (DEM_START if e0 else "")
     t0 = time.perf_counter()
     try:
         with time_limit(timeout):
-            run_test(_CAMPAIGN[campaign_path].test(name), params)
+            run_test(test, params)
         error = None
     except RunTimeout:
         error = f"slower than {timeout:g} s"
     except (ArithmeticError, ValueError, RuntimeError) as exc:
         error = f"{type(exc).__name__}: {exc}"
-    return name, error, time.perf_counter() - t0
+    return label, error, time.perf_counter() - t0
 
 
-def check_campaign(params: Params, campaign_path, jobs: int, timeout: float, names=None) -> dict:
-    """{test: (error or None, wall time [s])} of every campaign test (or `names`) run with
+def check_campaign(params: Params, campaign_path, jobs: int, timeout: float, names=None, e0=None) -> dict:
+    """{label: (error or None, wall time [s])} of every campaign test (or `names`) run with
     `params`, `jobs` at a time: a calibrated set must run all of them (issue: 'loads and runs
-    every test of campaign.toml'), each within `timeout` [s]."""
+    every test of campaign.toml'), each within `timeout` [s]. With e0 ({specimen: DEM e0}),
+    each test on those specimens runs from there too (label + DEM_START): the figures run
+    them so (pipeline.campaign.measured_start), and the two starts do not fail alike."""
     campaign = load_campaign(campaign_path)
     names = list(names or campaign.tests)
-    todo = [(str(campaign.path), params, n, timeout) for n in names]
+    todo = [(str(campaign.path), params, n, timeout, None) for n in names]
+    if e0:
+        todo += [(str(campaign.path), params, n, timeout, e0) for n in names
+                 if _specimen(campaign.test(n)) in e0]
     if jobs > 1:
         def killed(job, seconds):
-            return job[2], f"slower than {timeout:g} s (killed after {seconds:.0f} s)", seconds
+            return job[2] + (DEM_START if job[4] else ""), f"slower than {timeout:g} s (killed after {seconds:.0f} s)", seconds
         with Workers(_check_job, jobs, timeout + KILL_GRACE, killed) as ex:
             out = ex.map(todo)
     else:
         out = [_check_job(j) for j in todo]
     return {n: (err, wall) for n, err, wall in out}
+
+
+def dem_starts(campaign, dem_dir) -> dict:
+    """{specimen: e0} of the DEM tables in dem_dir (the first row of each specimen's first
+    heating test there; measured_start), the initial states the figures run the model from."""
+    tables = {n: read_table(Path(dem_dir) / f"{n}.csv")[0] for n, t in campaign.tests.items()
+              if isinstance(t, Heating) and (Path(dem_dir) / f"{n}.csv").exists()}
+    return {s: e for s, (_, e) in measured_start(campaign, tables)[1].items()}
+
+
+def _specimen(test) -> str:
+    return (test.source if isinstance(test, Cooling) else test).specimen.name
 
 
 # ---------------------------------------------------------------------------------------------
@@ -844,8 +869,9 @@ def main(args) -> int:
     out = Path(args.out) if args.out else ROOT / "data" / "calibration" / f"{args.preset}.toml"
     reference = load_reference(ROOT / "data" / "dem" / args.preset, spec.tests + (COMPRESSION, EXTENSION))
     jobs = getattr(args, "jobs", None) or min(2, os.cpu_count() or 1)
+    starts = dem_starts(campaign, ROOT / "data" / "dem" / args.preset)
     result = calibrate(reference, spec, campaign.micro, campaign.path, jobs=jobs,
-                       check=lambda p: check_campaign(p, campaign.path, jobs, spec.run_timeout))
+                       check=lambda p: check_campaign(p, campaign.path, jobs, spec.run_timeout, e0=starts))
     checks = result.checks
     failed = [n for n, (err, _) in checks.items() if err]
     prov = provenance()

@@ -251,6 +251,30 @@ def started_at(test: Heating | Cooling, e0: float) -> Heating | Cooling:
     return dataclasses.replace(test, specimen=dataclasses.replace(test.specimen, e0=float(e0)))
 
 
+def specimens_started_at(campaign: Campaign, e0: dict) -> Campaign:
+    """The campaign with every test on specimen s (a cooling test through its source) started
+    at e0[s] [-] (`started_at`); specimens not in e0 keep theirs."""
+    tests = {}
+    for name, t in campaign.tests.items():
+        if isinstance(t, Heating):
+            tests[name] = started_at(t, e0[t.specimen.name]) if t.specimen.name in e0 else t
+    for name, t in campaign.tests.items():
+        if isinstance(t, Cooling):
+            tests[name] = dataclasses.replace(t, source=tests[t.source.name])
+    return dataclasses.replace(campaign, tests={n: tests[n] for n in campaign.tests})
+
+
+def measured_start(campaign: Campaign, tables: dict) -> tuple[Campaign, dict]:
+    """The campaign with each specimen's e0 replaced by the DEM's (the first row of its heating
+    tests), so that the model starts where the DEM did; and {specimen: (campaign e0, DEM e0)}
+    of those replaced. A specimen without DEM table keeps e0."""
+    measured = {}
+    for name, t in campaign.tests.items():
+        if isinstance(t, Heating) and name in tables:
+            measured.setdefault(t.specimen.name, (t.specimen.e0, float(tables[name]["e"][0])))
+    return specimens_started_at(campaign, {s: v[1] for s, v in measured.items()}), measured
+
+
 def _range(name, value, lo, hi, *, lo_open=False, hi_open=False):
     ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
     ok = ok and (value > lo if lo_open else value >= lo) and (value < hi if hi_open else value <= hi)

@@ -303,6 +303,24 @@ def test_check_campaign_names_a_test_the_set_cannot_run():
     assert all(err == "slower than 0.001 s" for err, _ in slow.values())
 
 
+def test_check_campaign_runs_from_the_dem_start_too():
+    """The figures run the model from the DEM specimens' first-row e (measured_start), so the
+    check runs those starts as well (session 6: a set that ran C_100-0_7 from the campaign's
+    e0 0.727 in 4 s hung from the DEM's 0.710): a DEM start the set cannot run is named."""
+    names = ["H_0-10_1", "C_10-0_9"]
+    out = cal.check_campaign(Params(), CAMPAIGN.path, 1, 60.0, names, e0={"loose": 0.7102})
+    assert list(out) == names + [n + cal.DEM_START for n in names]
+    assert all(err is None for err, _ in out.values())
+    dense_only = cal.check_campaign(Params(), CAMPAIGN.path, 1, 60.0, names, e0={"dense": 0.66})
+    assert list(dense_only) == names  # neither test is on the dense specimen
+    bad = cal.check_campaign(Params(), CAMPAIGN.path, 1, 60.0, ["H_0-10_1"], e0={"loose": 0.4})
+    assert bad["H_0-10_1"][0] is None and bad["H_0-10_1" + cal.DEM_START][0]  # e0 below e_rcp: fails
+    starts = cal.dem_starts(CAMPAIGN, PAPER_DEM)
+    if (PAPER_DEM / "H_0-10_1.csv").exists():
+        from pipeline.tables import read_table
+        assert starts["loose"] == read_table(PAPER_DEM / "H_0-10_1.csv")[0]["e"][0]
+
+
 def test_a_joint_refinement_that_fails_a_campaign_test_is_not_kept():
     """The refined set must run every campaign test like the calibrated set must (session 5:
     the refinement moved the flat delta_1 to 14.7, on which H_0-100_2 stalls): a refinement that

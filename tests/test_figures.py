@@ -18,9 +18,9 @@ import pytest
 import tomli_w
 
 from constitutive.params import Params, QuasiStatic, save_params
-from figures.sources import DriverRunner, measured_start, scaled
+from figures.sources import DriverRunner, scaled
 from figures.derived import energetic_transition_Je, first_crossing, strain_lode_deg, transition_Z
-from pipeline.campaign import load_campaign
+from pipeline.campaign import load_campaign, measured_start
 from pipeline.postprocess import preset_tables
 from pipeline.tables import ROOT, write_table
 
