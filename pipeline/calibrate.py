@@ -38,7 +38,7 @@ from tqdm import tqdm
 
 from constitutive import critical_state
 from constitutive.params import Collisional, Micro, Params, ParamsError, QuasiStatic, save_params
-from pipeline.campaign import Cooling, Heating, load_campaign, measured_start, specimens_started_at, started_at
+from pipeline.campaign import Heating, load_campaign, measured_start, specimens_started_at, started_at
 from pipeline.compare import CURVES, curve_on_grid, curve_range, je_grid, nrmse
 from pipeline.errors import UserError
 from pipeline.model_run import RunTimeout, run_test, time_limit
@@ -682,6 +682,10 @@ def _checked(check, params: Params, what: str) -> dict:
 DEM_START = " (DEM start)"
 
 
+def _check_label(name: str, e0) -> str:
+    return name + (DEM_START if e0 else "")
+
+
 def _check_job(job) -> tuple[str, str | None, float]:
     """Worker: run campaign test `name` with `params` as `phasebench model run` does (e0 None)
     or from the specimens' DEM void ratios e0 {specimen: e0} (as the figures do); returns
@@ -691,7 +695,7 @@ def _check_job(job) -> tuple[str, str | None, float]:
         _CAMPAIGN[campaign_path] = load_campaign(campaign_path)
     campaign = _CAMPAIGN[campaign_path]
     test = (specimens_started_at(campaign, e0) if e0 else campaign).test(name)
-    label = name + (DEM_START if e0 else "")
+    label = _check_label(name, e0)
     t0 = time.perf_counter()
     try:
         with time_limit(timeout):
@@ -715,10 +719,10 @@ def check_campaign(params: Params, campaign_path, jobs: int, timeout: float, nam
     todo = [(str(campaign.path), params, n, timeout, None) for n in names]
     if e0:
         todo += [(str(campaign.path), params, n, timeout, e0) for n in names
-                 if _specimen(campaign.test(n)) in e0]
+                 if campaign.test(n).specimen.name in e0]
     if jobs > 1:
         def killed(job, seconds):
-            return job[2] + (DEM_START if job[4] else ""), f"slower than {timeout:g} s (killed after {seconds:.0f} s)", seconds
+            return _check_label(job[2], job[4]), f"slower than {timeout:g} s (killed after {seconds:.0f} s)", seconds
         with Workers(_check_job, jobs, timeout + KILL_GRACE, killed) as ex:
             out = ex.map(todo)
     else:
@@ -732,10 +736,6 @@ def dem_starts(campaign, dem_dir) -> dict:
     tables = {n: read_table(Path(dem_dir) / f"{n}.csv")[0] for n, t in campaign.tests.items()
               if isinstance(t, Heating) and (Path(dem_dir) / f"{n}.csv").exists()}
     return {s: e for s, (_, e) in measured_start(campaign, tables)[1].items()}
-
-
-def _specimen(test) -> str:
-    return (test.source if isinstance(test, Cooling) else test).specimen.name
 
 
 # ---------------------------------------------------------------------------------------------
@@ -761,7 +761,8 @@ def _joint_verdict(result: Result) -> str:
 
 def _check_table(checks: dict, timeout: float, failed_note: str) -> list[str]:
     failed = [n for n, (err, _) in checks.items() if err]
-    return [f"Each test of the campaign run as `phasebench model run` does, at most {timeout:g} s each: "
+    return [f"Each test of the campaign run as `phasebench model run` does (and from the DEM specimens' initial "
+            f"void ratio, as the figures do: rows marked{DEM_START}), at most {timeout:g} s each: "
             + (f"**{len(failed)} of {len(checks)} fail{failed_note}.**" if failed else f"all {len(checks)} run."),
             "", "| test | result | wall [s] |", "|---|---|---|"] + \
         [f"| {n} | {err or 'ok'} | {wall:.1f} |" for n, (err, wall) in checks.items()]
