@@ -593,6 +593,11 @@ APEX_RATIO = 1e-5
 #: the curvature for minutes inside one kernel call
 APEX_NEAR = 0.05
 APEX_SHED = 0.05
+#: |tr deps| / |deps| below which an increment counts as isochoric in `_at_apex` (a constant-
+#: volume path holds tr deps = 0 to the driver's Newton tolerance, ~1e-9 of the increment)
+APEX_ISOCHORIC = 1e-6
+#: points along the return from an elastic trial at which `_returns_to_vertex` looks for the surface
+APEX_SAMPLES = 32
 
 
 @njit(cache=True)
@@ -620,21 +625,56 @@ def _implicit_piece(k, sig, chi, lnrc, epl, one_e, tr, a_el, deps, t0, t1, chain
 
 
 @njit(cache=True)
-def _at_apex(k, sig, chi, lnrc, deps, s_ref, s_floor):
+def _at_apex(k, sig, chi, lnrc, e, deps, s_ref, s_floor, w):
     """Whether sigma is at the apex of the yield surface and deps keeps it there: sigma is
     within APEX_RATIO r_c of the vertex and has shed its load (APEX_SHED; s_ref =
     max(|sigma_0|, |D_el : deps|) [Pa] of the path), or within APEX_NEAR r_c of it with
     |sigma| below s_floor [Pa] (the resolution the substeps keep, a fraction of the total
     stress: a skeleton carrying less than that share of the load, the rest collisional); and
-    deps heads for the apex
-    (chi : D_el : deps < 0, a dilating increment) or its elastic trial sigma + D_el : deps
-    lies outside the surface (an isochoric shear of a skeleton liquefied at constant volume,
-    which cannot leave the vertex elastically)."""
+    deps heads for the apex: chi : D_el : deps < 0 (a dilating increment), or its elastic
+    trial sigma + D_el : deps lies outside the surface and the return from it runs to the
+    vertex (`_returns_to_vertex`; always so for an increment that does not compact,
+    tr deps <= APEX_ISOCHORIC |deps|: an isochoric shear of a skeleton liquefied at constant
+    volume cannot leave the vertex). A compacting increment whose return meets the surface
+    off the vertex is followed: it loads the skeleton again (a flow arrested at constant
+    pressure, the collisional share handing the load back). e, w: as in `_flow`."""
     r, rc, s = _ddot(sig, chi), math.exp(lnrc), _norm(sig)
     if not (r < APEX_RATIO * rc and s < APEX_SHED * s_ref or r < APEX_NEAR * rc and s < s_floor):
         return False
     d = _el(k, deps)
-    return _ddot(chi, d) < 0.0 or _yield(k, _lin(1.0, sig, 1.0, d), chi, math.exp(lnrc)) > 0.0
+    if _ddot(chi, d) < 0.0:
+        return True
+    trial = _lin(1.0, sig, 1.0, d)
+    if not _yield(k, trial, chi, rc) > 0.0:
+        return False
+    return _tr(deps) <= APEX_ISOCHORIC * _norm(deps) or _returns_to_vertex(k, sig, chi, rc, e, trial, w)
+
+
+@njit(cache=True)
+def _returns_to_vertex(k, sig, chi, rc, e, trial, w):
+    """Whether the return from an elastic trial outside the surface, along the plastic flow
+    at sigma (sigma_tr - L D_el : n, Eq. 20's n at a point near the vertex, where the
+    surface is a cone and n depends on sigma's direction only), passes the vertex (r =
+    sigma : chi = 0) before it enters the surface (f <= 0 at one of APEX_SAMPLES points):
+    the trial lies in the vertex's return region. A flow that does not lower r
+    (chi : D_el : n <= 0) never reaches the vertex."""
+    n = _flow(k, sig, chi, rc, e, w)[2]
+    dn = _el(k, n)
+    drop = _ddot(chi, dn)
+    if not drop > 0.0:
+        return False
+    L0 = _ddot(chi, trial) / drop  # r = 0 there
+    for i in range(1, APEX_SAMPLES):
+        if _yield(k, _lin(1.0, trial, -L0 * i / APEX_SAMPLES, dn), chi, rc) <= 0.0:
+            return False
+    return True
+
+
+@njit(cache=True)
+def _e_at(one_e, tr, a_el, tau):
+    """e at the fraction tau of a path's plastic part (Eq. 3: 1 + e = (1 + e_n) exp(-tr deps),
+    the elastic fraction a_el first)."""
+    return one_e * math.exp(-(a_el + tau * (1.0 - a_el)) * tr) - 1.0
 
 
 @njit(cache=True)
@@ -645,7 +685,7 @@ def _apex_rest(k, sig, chi, lnrc, epl, one_e, tr, a_el, deps, tau):
     (sigma, r_c): it stays on f = 0), and chi stays (at the vertex the direction of s* is
     not set by the path). Returns (sig, chi, lnrc, epl)."""
     dp = _lin((1.0 - tau) * (1.0 - a_el), deps, 0.0, deps)
-    c3, psi, phi = _state_fns(k, sig, one_e * math.exp(-(a_el + tau * (1.0 - a_el)) * tr) - 1.0)
+    c3, psi, phi = _state_fns(k, sig, _e_at(one_e, tr, a_el, tau))
     dln = _lnrc_rate(k, dp, chi, c3, psi)
     return _lin(math.exp(dln), sig, 0.0, sig), chi, lnrc + dln, _lin(1.0, epl, 1.0, dp)
 
@@ -675,7 +715,7 @@ def _implicit_rest(k, sig, chi, lnrc, epl, one_e, tr, a_el, deps, tau, s_floor, 
     Returns (sig, chi, lnrc, epl, used, nacc, tau, finished, chain)."""
     h, grow, tA, h_max = 1.0 - tau, 2.0, -1.0, 0.0
     while tau < 1.0 - 1e-14:
-        if h < STALL_RATIO * h_max or _at_apex(k, sig, chi, lnrc, deps, s_ref, s_floor):  # pieces shrinking onto a singular point
+        if h < STALL_RATIO * h_max or _at_apex(k, sig, chi, lnrc, _e_at(one_e, tr, a_el, tau), deps, s_ref, s_floor, w):  # pieces shrinking onto a singular point
             return sig, chi, lnrc, epl, used, nacc, tau, False, chain
         v1 = 2.0 if h >= 1.0 - tau else 3.0 - (tau + h)
         t1 = 3.0 - v1
@@ -751,7 +791,7 @@ def _update(k, sig, chi, rc, epl, e, deps, taus, s_floor, w):
     stiff_bound, stiff_switch, many = False, adaptive, False  # STIFF_RHO; stiff_switch: not yet failed
     chain = (np.zeros(14), np.zeros(14), 0.0, np.zeros((14, 14)))  # the last backward-Euler piece (`_implicit_piece`)
     while tau < 1.0 - 1e-14:
-        if _at_apex(k, sig, chi, lnrc, deps, s_ref, s_floor) if adaptive else nacc < used.size and used[nacc] > 3.0:
+        if _at_apex(k, sig, chi, lnrc, _e_at(one_e, tr, a_el, tau), deps, s_ref, s_floor, w) if adaptive else nacc < used.size and used[nacc] > 3.0:
             sig, chi, lnrc, epl = _apex_rest(k, sig, chi, lnrc, epl, one_e, tr, a_el, deps, tau)
             used = _record(used, nacc, 4.0 - tau) if adaptive else used
             nacc += 1
@@ -777,7 +817,7 @@ def _update(k, sig, chi, rc, epl, e, deps, taus, s_floor, w):
             if fall_back:
                 stiff_bound, stiff_switch = False, False  # explicit substeps after all
                 continue
-            if _at_apex(k, sig, chi, lnrc, deps, s_ref, s_floor):
+            if _at_apex(k, sig, chi, lnrc, _e_at(one_e, tr, a_el, tau), deps, s_ref, s_floor, w):
                 continue
         if implicit:  # replayed backward-Euler substep, or the failed error-controlled one's rest
             t1 = 3.0 - used[nacc] if not adaptive and used[nacc] > 1.5 else 1.0

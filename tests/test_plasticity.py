@@ -438,3 +438,34 @@ def test_a_liquefied_skeleton_below_the_resolution_near_the_vertex_ends_at_the_a
     assert followed.ok and followed.taus.size > 100 and np.all(followed.taus <= 3.0)
     # the two differ by less than the floor they are resolved to
     assert np.linalg.norm(apex.sig - followed.sig) < 877.0
+
+
+def test_a_compacting_increment_reloads_a_liquefied_skeleton_off_the_vertex():
+    """`_returns_to_vertex`: C_100-0_7 (arrest from 100/s at constant I1) with a DEM-calibrated
+    set (the one below, session 6), J_e 1.003 into the arrest. The skeleton sits at the vertex
+    (|sigma_qs| 443 Pa, below the floor of 869 Pa; r_c 2.8e5 Pa); as T falls, the collisional
+    pressure drops and the specimen compacts (tr deps > 0). The elastic trial lies outside the
+    surface, yet the return along the flow meets the surface off the vertex: the path is
+    followed and the skeleton takes load back. Taken to the apex (the rule before, for every
+    trial outside) sigma_qs stays at 1e-3 r_c, the I1 residual is flat in the strain and the
+    arrest's steps collapse (dt 7e-11 s). The isochoric part of the same increment (a constant-
+    volume shear) still ends at the apex."""
+    import dataclasses
+    from constitutive.params import Collisional, QuasiStatic
+    cal = dataclasses.replace(P, collisional=Collisional(e_cc=0.6633, e_ce=0.6687), quasi_static=QuasiStatic(
+        E=750e6, nu=1.847e-05, beta=0.5952, gamma=3.046, delta_1=14.88, delta_2=0.03127, theta_cc=0.115,
+        theta_ce=0.1123, theta_psi=1.432, c_pc=500.0, c_ppsi=10.81, B_p=0.01563, xi_psi=-3.425))
+    sig = np.diag([350.7339953371834, 199.23555975062524, 199.23555975062524])
+    chi = np.diag([0.6357770201091163, 0.5457964733768315, 0.5457964733768315])
+    rc, e, floor, w = 281020.8230238432, 0.6802815677083147, 869.238532927817, 0.9969277552018366
+    epl = np.diag([0.8281662913038218, -0.4002715516029733, -0.4002715516029733])
+    deps = np.diag([1.1212152126908204e-04, -3.9746842783475110e-05, -3.9746842783475110e-05])
+    trial = sig + np.tensordot(pl.D_el(cal), deps)
+    assert np.trace(deps) > 0.0 and pl.yield_function(trial, chi, rc, cal) > 0.0
+    assert np.linalg.norm(sig) < floor and np.sum(sig * chi) < pl.APEX_NEAR * rc
+    out = pl.update(sig, chi, rc, epl, e, deps, cal, s_floor=floor, w=w)
+    assert out.ok and out.plastic and out.taus[0] < 1.0  # followed from the start, not 4 - 0 (apex)
+    assert np.linalg.norm(out.sig) > 1.4 * np.linalg.norm(sig)  # 672 Pa against 443 Pa
+    shear = deps - np.trace(deps) / 3.0 * np.eye(3)
+    apex = pl.update(sig, chi, rc, epl, e, shear, cal, s_floor=floor, w=w)
+    assert apex.ok and list(apex.taus) == [4.0]
