@@ -179,17 +179,16 @@ def load_params(path: str | os.PathLike) -> Params:
     return params_from_dict(data, where=str(path))
 
 
-def atomic_write(path: str | os.PathLike, text: str) -> None:
-    """Write `text` to `path` through a temporary file in the same folder, then rename.
-
-    The file gets the usual permissions (0666 less the umask), not mkstemp's 0600.
-    """
+def atomic_output(path: str | os.PathLike, write) -> None:
+    """Call write(binary file object) on a temporary file in `path`'s folder, then rename it
+    to `path`: a reader never sees half a file, an error leaves none. The file gets the usual
+    permissions (0666 less the umask), not mkstemp's 0600."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
-        with os.fdopen(fd, "w", newline="") as fh:
-            fh.write(text)
+        with os.fdopen(fd, "wb") as fh:
+            write(fh)
         umask = os.umask(0)
         os.umask(umask)
         os.chmod(tmp, 0o666 & ~umask)
@@ -197,6 +196,11 @@ def atomic_write(path: str | os.PathLike, text: str) -> None:
     except BaseException:
         os.unlink(tmp)
         raise
+
+
+def atomic_write(path: str | os.PathLike, text: str) -> None:
+    """Write `text` (UTF-8) to `path` atomically (`atomic_output`)."""
+    atomic_output(path, lambda fh: fh.write(text.encode()))
 
 
 def save_params(params: Params, path: str | os.PathLike, header: str = "") -> None:

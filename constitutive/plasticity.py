@@ -568,6 +568,12 @@ STALL_RATIO = 1e-3
 #: elastic ranges), backward Euler for the whole plastic part (explicit substeps would need
 #: ~COLLAPSED_RATIO of them and, reused with a perturbed deps, are not a smooth function of it)
 COLLAPSED_RATIO = 1e3
+#: pieces (accepted or not) after which `_implicit_rest` gives up, so that the work of one
+#: update is bounded (~3 s; a collapsing cap at stol 1e-6 takes ~2000). A path it cannot
+#: resolve (the tip of the cap with a flow that dilates there, m : D_el : n + H < 0) otherwise
+#: shrank its pieces towards MIN_PIECE for minutes within one compiled call, which no alarm
+#: interrupts (a Fig. 19 arrest, session 7)
+MAX_IMPLICIT_TRIES = 20000
 #: |ds2 - ds1| > STIFF_RHO |ds1| on an accepted substep (modified Euler's corrector against its
 #: predictor, ~ h |lambda| along the fastest mode of the rate equations): the substeps are held
 #: at the explicit scheme's stability limit by a stiff mode, not by the accuracy of the path
@@ -709,13 +715,14 @@ def _implicit_rest(k, sig, chi, lnrc, epl, one_e, tr, a_el, deps, tau, s_floor, 
     next piece grows with sqrt(stol/err) (BE's local error ~ h^2). Half-step ends t are
     recorded in used as 3 - t (in [2, 3); the path's end is 2). A failed solve shrinks the
     piece, or returns at once when fall_back (the caller goes on with explicit substeps); so
-    do pieces that stall (below STALL_RATIO times the largest accepted one) and a path at the
-    apex (`_at_apex`).
+    do pieces that stall (below STALL_RATIO times the largest accepted one), a path at the
+    apex (`_at_apex`) and one that has taken MAX_IMPLICIT_TRIES pieces.
     chain: as in `_implicit_piece`; s_ref [Pa]: as in `_at_apex`.
     Returns (sig, chi, lnrc, epl, used, nacc, tau, finished, chain)."""
-    h, grow, tA, h_max = 1.0 - tau, 2.0, -1.0, 0.0
+    h, grow, tA, h_max, tries = 1.0 - tau, 2.0, -1.0, 0.0, 0
     while tau < 1.0 - 1e-14:
-        if h < STALL_RATIO * h_max or _at_apex(k, sig, chi, lnrc, _e_at(one_e, tr, a_el, tau), deps, s_ref, s_floor, w):  # pieces shrinking onto a singular point
+        tries += 1
+        if tries > MAX_IMPLICIT_TRIES or h < STALL_RATIO * h_max or _at_apex(k, sig, chi, lnrc, _e_at(one_e, tr, a_el, tau), deps, s_ref, s_floor, w):  # pieces shrinking onto a singular point
             return sig, chi, lnrc, epl, used, nacc, tau, False, chain
         v1 = 2.0 if h >= 1.0 - tau else 3.0 - (tau + h)
         t1 = 3.0 - v1

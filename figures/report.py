@@ -10,13 +10,12 @@ Same data and code -> same bytes (no timestamps; Agg PNGs without a software sta
 from __future__ import annotations
 
 import hashlib
-import os
 import sys
-import tempfile
 from pathlib import Path
 
 import matplotlib.pyplot as plt
 
+from constitutive.params import atomic_output
 from figures import components, cooling, heating, steady, text
 from figures.metrics import all_metrics
 from figures.sources import load_inputs
@@ -51,20 +50,8 @@ def model_plan(inp) -> tuple[list, list]:
     return plan, steady.model_plan(inp) + cooling.model_plan(inp)
 
 
-def atomic_bytes(path: Path, write) -> None:
-    """Call write(file object) on a temporary file beside `path`, then rename it to `path`."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            write(fh)
-        os.replace(tmp, path)
-    except BaseException:
-        os.unlink(tmp)
-        raise
-
-
 def save_png(fig, path: Path) -> None:
-    atomic_bytes(path, lambda fh: fig.savefig(fh, format="png", metadata={"Software": None}))
+    atomic_output(path, lambda fh: fig.savefig(fh, format="png", metadata={"Software": None}))
     plt.close(fig)
 
 
@@ -87,7 +74,7 @@ def main(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     for d in drawn:
         save_png(d.fig, out / f"{d.stem}.png")
-    atomic_bytes(out / "REPORT.md", lambda fh: fh.write(md.encode()))
+    atomic_output(out / "REPORT.md", lambda fh: fh.write(md.encode()))
     if inp.missing:
         print(f"phasebench figures: PARTIAL report, no DEM table for: {', '.join(inp.missing)}", file=sys.stderr)
     print(f"{len(drawn)} figures and REPORT.md in {out}")

@@ -19,7 +19,7 @@ from tqdm import tqdm
 from constitutive.params import Params, load_params
 from pipeline.campaign import Campaign, Cooling, Heating, measured_start
 from pipeline.errors import UserError
-from pipeline.model_run import time_limit
+from pipeline.model_run import RunTimeout, time_limit
 from pipeline.postprocess import read_records
 from pipeline.tables import ROOT, read_table
 
@@ -65,8 +65,12 @@ class DriverRunner:
         return self._heating[key]
 
     def _retry(self, run, table=True):
+        """run(1.0), or run(0.5) if that fails; a RunTimeout (the run's wall-time limit,
+        `model_run.time_limit`, which is spent) is raised, not retried."""
         try:
             result = run(1.0)
+        except RunTimeout:
+            raise
         except (ArithmeticError, ValueError, RuntimeError):
             self.retried += 1
             result = run(0.5)

@@ -212,3 +212,32 @@ def test_a_failing_campaign_run_is_one_clear_error():
         inp.run_all([("C_100-0_8", "paper")])
     inp.run_all([], optional=[("H_0-10_1", "cal")])
     assert inp.failed == {("H_0-10_1", "cal"): "RuntimeError: steps collapsed at t = 0.009 s (H_0-10_1)"}
+
+
+def test_a_run_that_times_out_is_not_retried_but_a_failed_one_is():
+    """DriverRunner._retry: a run that fails is rerun once with halved steps, but a RunTimeout
+    (its wall-time limit, a one-shot alarm, already spent) is raised: retried, the rerun had no
+    limit left, and the report hung on one Fig. 19 arrest (F_C_H_0-100_2_1e-01s, session 7)."""
+    from pipeline.model_run import RunTimeout
+    runner, refines = DriverRunner(), []
+
+    def timing_out(refine):
+        refines.append(refine)
+        raise RunTimeout("model run exceeded 60 s")
+
+    with pytest.raises(RunTimeout):
+        runner._retry(timing_out)
+    assert refines == [1.0] and runner.retried == 0
+
+    class Done:
+        table = {"t": [0.0]}
+
+    def failing_once(refine):
+        refines.append(refine)
+        if refine == 1.0:
+            raise RuntimeError("steps collapsed")
+        return Done()
+
+    refines.clear()
+    assert runner._retry(failing_once) == {"t": [0.0]}
+    assert refines == [1.0, 0.5] and runner.retried == 1

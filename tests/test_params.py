@@ -24,6 +24,28 @@ def test_toml_round_trip_and_atomic_write(tmp_path):
     assert [f.name for f in tmp_path.iterdir()] == ["p.toml"]  # no temporary left behind
 
 
+def test_atomic_output_gives_the_usual_permissions_and_leaves_nothing_on_error(tmp_path):
+    """atomic_output (the parameter files, the figures and REPORT.md): 0666 less the umask,
+    not mkstemp's 0600 (the report's PNGs were owner-only, session 7); a failing writer leaves
+    no file and no temporary."""
+    import os
+    from constitutive.params import atomic_output
+    umask = os.umask(0o022)
+    try:
+        atomic_output(tmp_path / "a.png", lambda fh: fh.write(b"png"))
+        assert (tmp_path / "a.png").stat().st_mode & 0o777 == 0o644
+
+        def broken(fh):
+            fh.write(b"half")
+            raise OSError("disk full")
+
+        with pytest.raises(OSError):
+            atomic_output(tmp_path / "b.png", broken)
+    finally:
+        os.umask(umask)
+    assert [f.name for f in tmp_path.iterdir()] == ["a.png"]
+
+
 @pytest.mark.parametrize("edit, message", [
     (lambda d: d["quasi_static"].update(zeta=1.0), "unknown key(s) zeta"),
     (lambda d: d["quasi_static"].pop("gamma"), "missing key(s) gamma"),
