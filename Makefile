@@ -28,12 +28,9 @@ $(STAMP): pyproject.toml
 test: setup ## run the tests (model, pipeline and reduced-size YADE runs)
 	$(PY) -m pytest -q
 
-all: setup data/calibration/$(PRESET).toml ## calibrate if missing or older than its inputs, then every figure and figures/REPORT.md
+all: setup ## calibrate if missing or its inputs changed (by content), then every figure and figures/REPORT.md
+	$(VENV)/bin/phasebench calibrate --preset $(PRESET) --if-stale
 	$(VENV)/bin/phasebench figures --preset $(PRESET)
-
-# The calibration is redone when the DEM data, the model, the calibration code or the campaign changed.
-data/calibration/$(PRESET).toml: $(wildcard data/dem/$(PRESET)/*.csv) $(wildcard constitutive/*.py) pipeline/calibrate.py data/calibration/stages.toml campaign.toml | setup
-	$(VENV)/bin/phasebench calibrate --preset $(PRESET)
 
 # The calibration tests of Section 4 first (and what they need), then the rest of the DAG.
 DEM_FIRST ?= H_0-10_1 H_0-10_5

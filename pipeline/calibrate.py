@@ -858,16 +858,55 @@ def report(result: Result, header: dict) -> str:
     return "\n".join(L) + "\n"
 
 
+#: the header line of a calibrated set that records `inputs_digest`
+INPUTS_LINE = "# inputs sha256 "
+#: the pipeline modules a calibration runs (this one and what it imports; a test keeps the list whole)
+PIPELINE_CODE = ("calibrate", "campaign", "compare", "errors", "model_run", "tables", "workers")
+
+
+def inputs_digest(campaign_path, spec_path, dem_dir) -> str:
+    """Short SHA-256 of what a calibration is computed from: the preset's DEM tables and their
+    metadata (dem_dir/*.csv, *.json), the stages file, the campaign file and the code (the
+    model, constitutive/*.py, and PIPELINE_CODE), each file by name and bytes. File contents,
+    not times: a fresh clone has every file at its checkout time."""
+    paths = sorted(Path(dem_dir).glob("*.csv")) + sorted(Path(dem_dir).glob("*.json")) + [
+        Path(spec_path), Path(campaign_path)] + sorted((ROOT / "constitutive").glob("*.py")) + [
+        ROOT / "pipeline" / f"{m}.py" for m in PIPELINE_CODE]
+    h = hashlib.sha256()
+    for path in paths:
+        h.update(f"{path.parent.name}/{path.name}".encode())
+        h.update(path.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def recorded_digest(path) -> str | None:
+    """The inputs digest in the header of the calibrated set at `path` (None: no file, or no such line)."""
+    if not Path(path).exists():
+        return None
+    for line in Path(path).read_text().splitlines():
+        if line.startswith(INPUTS_LINE):
+            return line[len(INPUTS_LINE):].strip()
+        if not line.startswith("#"):
+            return None
+    return None
+
+
 def main(args) -> int:
-    """`phasebench calibrate --preset P [--out F]`: writes F (default data/calibration/P.toml)
-    and F's stem + _report.md beside it; nothing is written if the input is bad. The calibrated
-    set must then run every campaign test (check_campaign): if one fails, the report goes to
-    F's stem + _failed_report.md, F is not written and the exit is a one-line error."""
+    """`phasebench calibrate --preset P [--out F] [--if-stale]`: writes F (default
+    data/calibration/P.toml) and F's stem + _report.md beside it; nothing is written if the
+    input is bad. The calibrated set must then run every campaign test (check_campaign): if
+    one fails, the report goes to F's stem + _failed_report.md, F is not written and the exit
+    is a one-line error. With --if-stale nothing is done when F records the digest of the
+    present inputs (`inputs_digest`)."""
     campaign = load_campaign(args.campaign)
     campaign.preset(args.preset)
     spec_path = Path(getattr(args, "spec", None) or DEFAULT_SPEC)
     spec = load_spec(spec_path)
     out = Path(args.out) if args.out else ROOT / "data" / "calibration" / f"{args.preset}.toml"
+    digest = inputs_digest(campaign.path, spec_path, ROOT / "data" / "dem" / args.preset)
+    if getattr(args, "if_stale", False) and recorded_digest(out) == digest:
+        print(f"calibration up to date: {out} (inputs sha256 {digest})", file=sys.stderr)
+        return 0
     reference = load_reference(ROOT / "data" / "dem" / args.preset, spec.tests + (COMPRESSION, EXTENSION))
     jobs = getattr(args, "jobs", None) or min(2, os.cpu_count() or 1)
     starts = dem_starts(campaign, ROOT / "data" / "dem" / args.preset)
@@ -887,6 +926,7 @@ def main(args) -> int:
                         f"parameters not written; report: {report_path}")
     save_params(result.params, out, header=(
         f"Calibrated on data/dem/{args.preset} by `phasebench calibrate --preset {args.preset}`\n"
-        f"code version {prov['code_version']}, {prov['created_utc']}; report: {report_path.name}"))
+        f"code version {prov['code_version']}, {prov['created_utc']}; report: {report_path.name}\n"
+        f"{INPUTS_LINE[2:]}{digest}"))
     print(f"calibrated parameters: {out}\nreport: {report_path}", file=sys.stderr)
     return 0

@@ -62,6 +62,8 @@ def build_parser() -> argparse.ArgumentParser:
     # -- calibrate options (helper "calibration", issue 5) --
     cal.add_argument("--spec", default=None, help="stages, start values and bounds (default: data/calibration/stages.toml)")
     cal.add_argument("--jobs", type=int, default=None, help="model runs in parallel (default: min(2, cores))")
+    cal.add_argument("--if-stale", action="store_true",
+                     help="do nothing when the calibrated set records the digest of the present inputs")
     # -- end calibrate options --
 
     fig = sub.add_parser("figures", help="every figure and figures/REPORT.md")

@@ -364,3 +364,41 @@ def test_time_limit_names_an_alarm_that_fired_inside_a_compiled_kernel():
     with pytest.raises(SystemError):
         with time_limit(10.0):
             raise SystemError("not the alarm")
+
+
+def test_inputs_digest_follows_contents_not_times(tmp_path):
+    """`make all` recalibrates when the inputs changed (--if-stale): by content, since a fresh
+    clone gives every file its checkout time (with make's timestamps the DEM tables, checked out
+    after data/calibration, looked newer than the calibration on every clone)."""
+    import os
+    dem = tmp_path / "dem"
+    dem.mkdir()
+    (dem / "H_0-10_1.csv").write_text("t,J_e\n0,0\n")
+    digest = cal.inputs_digest(CAMPAIGN.path, cal.DEFAULT_SPEC, dem)
+    os.utime(dem / "H_0-10_1.csv", (1e9, 1e9))
+    assert cal.inputs_digest(CAMPAIGN.path, cal.DEFAULT_SPEC, dem) == digest
+    (dem / "H_0-10_1.csv").write_text("t,J_e\n0,1\n")
+    assert cal.inputs_digest(CAMPAIGN.path, cal.DEFAULT_SPEC, dem) != digest
+
+
+def test_the_digest_covers_every_pipeline_module_a_calibration_imports():
+    import subprocess
+    import sys
+    out = subprocess.run([sys.executable, "-c", "import sys, pipeline.calibrate, pipeline.model_run; "
+                          "print(' '.join(m for m in sys.modules if m.startswith('pipeline.')))"],
+                         cwd=cal.ROOT, capture_output=True, text=True, check=True).stdout.split()
+    assert {m.split(".")[1] for m in out} <= set(cal.PIPELINE_CODE)
+
+
+def test_if_stale_does_nothing_when_the_set_records_the_present_inputs(tmp_path, capsys):
+    out = tmp_path / "paper.toml"
+    digest = cal.inputs_digest(CAMPAIGN.path, cal.DEFAULT_SPEC, cal.ROOT / "data" / "dem" / "paper")
+    text = (cal.ROOT / "data" / "calibration" / "stages.toml").read_text()  # any content: not read
+    out.write_text(f"# a calibrated set\n{cal.INPUTS_LINE}{digest}\n{text}")
+    assert cal.recorded_digest(out) == digest
+    before = out.read_bytes()
+    assert cli_main(["calibrate", "--preset", "paper", "--out", str(out), "--if-stale"]) == 0
+    assert "calibration up to date" in capsys.readouterr().err
+    assert out.read_bytes() == before and sorted(p.name for p in tmp_path.iterdir()) == ["paper.toml"]
+    out.write_text(f"# a calibrated set\n{cal.INPUTS_LINE}0000\n")
+    assert cal.recorded_digest(out) == "0000"  # stale: main would calibrate (not run here: minutes)
