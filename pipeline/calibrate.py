@@ -862,6 +862,8 @@ def report(result: Result, header: dict) -> str:
 INPUTS_LINE = "# inputs sha256 "
 #: the pipeline modules a calibration runs (this one and what it imports; a test keeps the list whole)
 PIPELINE_CODE = ("calibrate", "campaign", "compare", "errors", "model_run", "tables", "workers")
+#: the checkout holding this code (ROOT, the data's, may be another in tests)
+CODE_ROOT = Path(__file__).resolve().parents[1]
 
 
 def inputs_digest(campaign_path, spec_path, dem_dir) -> str:
@@ -870,8 +872,8 @@ def inputs_digest(campaign_path, spec_path, dem_dir) -> str:
     model, constitutive/*.py, and PIPELINE_CODE), each file by name and bytes. File contents,
     not times: a fresh clone has every file at its checkout time."""
     paths = sorted(Path(dem_dir).glob("*.csv")) + sorted(Path(dem_dir).glob("*.json")) + [
-        Path(spec_path), Path(campaign_path)] + sorted((ROOT / "constitutive").glob("*.py")) + [
-        ROOT / "pipeline" / f"{m}.py" for m in PIPELINE_CODE]
+        Path(spec_path), Path(campaign_path)] + sorted((CODE_ROOT / "constitutive").glob("*.py")) + [
+        CODE_ROOT / "pipeline" / f"{m}.py" for m in PIPELINE_CODE]
     h = hashlib.sha256()
     for path in paths:
         h.update(f"{path.parent.name}/{path.name}".encode())
@@ -903,11 +905,11 @@ def main(args) -> int:
     spec_path = Path(getattr(args, "spec", None) or DEFAULT_SPEC)
     spec = load_spec(spec_path)
     out = Path(args.out) if args.out else ROOT / "data" / "calibration" / f"{args.preset}.toml"
+    reference = load_reference(ROOT / "data" / "dem" / args.preset, spec.tests + (COMPRESSION, EXTENSION))
     digest = inputs_digest(campaign.path, spec_path, ROOT / "data" / "dem" / args.preset)
     if getattr(args, "if_stale", False) and recorded_digest(out) == digest:
         print(f"calibration up to date: {out} (inputs sha256 {digest})", file=sys.stderr)
         return 0
-    reference = load_reference(ROOT / "data" / "dem" / args.preset, spec.tests + (COMPRESSION, EXTENSION))
     jobs = getattr(args, "jobs", None) or min(2, os.cpu_count() or 1)
     starts = dem_starts(campaign, ROOT / "data" / "dem" / args.preset)
     result = calibrate(reference, spec, campaign.micro, campaign.path, jobs=jobs,
