@@ -518,6 +518,22 @@ def _changes(a: mdl.State, b: mdl.State, dJ: float, J_e: float, T_floor: float, 
     )
 
 
+def _consistency_note(params: Params, st) -> str:
+    """'' or, when the quasi-static stress is on the yield surface and the denominator of the
+    plastic multiplier (Eqs. 13-14), m : D_el : n + H, is not positive there, a note saying so:
+    no increment, strain- or stress-controlled, has a unique plastic response (the flow of
+    Eqs. 20-21 points into the surface, e.g. a dilating flow at the tip of the cap)."""
+    sig, chi = np.asarray(st.sig_qs, float), np.asarray(st.chi, float)
+    fl = pl.flow(sig, chi, st.r_c, st.e, params, mdl._chi_weight(st.r_c, sig + np.asarray(st.sig_col, float)))
+    if not abs(fl["f"]) < 1e-6:
+        return ""
+    denominator = float(np.sum(fl["m"] * np.tensordot(pl.D_el(params), fl["n"]))) + fl["H"]
+    if denominator > 0.0:
+        return ""
+    return (f"; m : D_el : n + H = {denominator:.3g} <= 0 there (Eqs. 13-14): the plastic response is not "
+            f"unique (r/r_c = {float(np.sum(sig * chi)) / st.r_c:.4f})")
+
+
 def _norm(a) -> float:
     return math.sqrt(float(np.vdot(a, a)))
 
@@ -609,7 +625,7 @@ def run(params: Params, state: mdl.State, program: RateProgram, control: Control
         if dt < dt_min and dt < program.next_knot(t) - t and dt < t_end - t and \
                 not (math.isfinite(Je_end) and r_now > 0.0 and dt * r_now >= Je_end - J_e):
             raise RuntimeError(f"steps collapsed to dt = {dt:.2g} s at t = {t:g} s (J_e = {J_e:g}, e = {state.e:.5f}, "
-                               f"r_c = {state.r_c:.3g} Pa)")
+                               f"r_c = {state.r_c:.3g} Pa){_consistency_note(params, state)}")
         sol = solver.solve(state, x0, dt, cons, dJ, scale_strain)
         if sol is None:
             rejected += 1

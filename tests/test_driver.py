@@ -279,3 +279,32 @@ def test_axisymmetric_steps_keep_the_symmetry_and_agree_with_the_general_solve(l
     assert np.max(np.abs(gen.table["sig_" + i] - gen.table["sig_" + j]) / gen.table["I1"]) > 1e-13  # really general
     assert gen.table["J_s"][-1] == pytest.approx(tb["J_s"][-1], rel=1e-8)
     assert gen.table["e"][-1] == pytest.approx(tb["e"][-1], abs=1e-10)
+
+
+def test_a_collapse_at_the_cap_tip_says_the_plastic_response_is_not_unique():
+    """driver._consistency_note: the Fig. 19 arrest from 100/s over 0.1 s with the DEM
+    calibration (below) collapses its steps at the tip of the cap (r = r_c, sigma_qs along chi,
+    whose obliquity is near critical: Phi = -0.10), in a dense state (e 0.6526 < e_cc:
+    Psi = -0.011). There the normal m is almost isotropic and the flow of Eq. 21, F_d =
+    delta_1 Psi - delta_2 Phi (ERRATA B8) = -0.157 with the calibrated delta_2 = 0.031,
+    dilates: m : D_el : n + H < 0, no increment has a unique plastic response, and the error
+    says so. Table 3's delta_2 = 0.8 still dilates there; with delta_2 = 3 the flow compacts
+    and the note is empty."""
+    import dataclasses
+    from types import SimpleNamespace
+    from constitutive.params import Collisional, QuasiStatic
+    qs = QuasiStatic(E=749998380.5224015, nu=1.8471421607388002e-05, beta=0.595193055491388, gamma=3.0456071999713807,
+                     delta_1=14.877478725636363, delta_2=0.03127437136068956, theta_cc=0.11499292084673413,
+                     theta_ce=0.11232690692088647, theta_psi=1.431809149330305, c_pc=499.9999999996375,
+                     c_ppsi=10.810978520529979, B_p=0.015633670701812836, xi_psi=-3.4253920769151858)
+    cal = dataclasses.replace(Params(), collisional=Collisional(e_cc=0.6633052623297768, e_ce=0.6686979671817785),
+                              quasi_static=qs)
+    st = SimpleNamespace(sig_qs=np.diag([24.017644583866744, 20.375804032748697, 20.375804032748697]),
+                         chi=np.diag([0.6405161948631207, 0.5430188781792347, 0.5430188781792347]),
+                         r_c=37.51331486531692, e=0.6525563748514303,
+                         sig_col=np.diag([56471.654596773435, 46731.788087876, 46731.788087876]))
+    note = dr._consistency_note(cal, st)
+    assert "m : D_el : n + H = -1.26e+05 <= 0" in note and "r/r_c = 1.0000" in note
+    for delta_2, empty in ((0.8, False), (3.0, True)):
+        other = dataclasses.replace(cal, quasi_static=dataclasses.replace(qs, delta_2=delta_2))
+        assert (dr._consistency_note(other, st) == "") == empty
