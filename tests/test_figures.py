@@ -241,3 +241,13 @@ def test_a_run_that_times_out_is_not_retried_but_a_failed_one_is():
     refines.clear()
     assert runner._retry(failing_once) == {"t": [0.0]}
     assert refines == [1.0, 0.5] and runner.retried == 1
+
+
+def test_the_report_says_why_each_left_out_run_failed():
+    from figures.text import failed_runs
+    campaign = load_campaign()
+    a, b = campaign.test("H_0-10_5"), campaign.test("C_100-0_7")
+    lines = failed_runs({(a, "cal"): "RunTimeout: model run exceeded 60 s",
+                         (b, "paper"): "RuntimeError: steps collapsed; m : D_el : n + H = -1e5 <= 0 there"})
+    assert lines == ["  - C_100-0_7 (paper): RuntimeError: steps collapsed; m : D_el : n + H = -1e5 <= 0 there",
+                     "  - H_0-10_5 (cal): RunTimeout: model run exceeded 60 s"]
