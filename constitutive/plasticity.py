@@ -568,12 +568,14 @@ STALL_RATIO = 1e-3
 #: elastic ranges), backward Euler for the whole plastic part (explicit substeps would need
 #: ~COLLAPSED_RATIO of them and, reused with a perturbed deps, are not a smooth function of it)
 COLLAPSED_RATIO = 1e3
-#: pieces (accepted or not) after which `_implicit_rest` gives up, so that the work of one
-#: update is bounded (~3 s; a collapsing cap at stol 1e-6 takes ~2000). A path it cannot
-#: resolve (the tip of the cap with a flow that dilates there, m : D_el : n + H < 0) otherwise
-#: shrank its pieces towards MIN_PIECE for minutes within one compiled call, which no alarm
-#: interrupts (a Fig. 19 arrest, session 7)
-MAX_IMPLICIT_TRIES = 20000
+#: pieces (accepted or not) after which `_implicit_rest` gives up and the update fails (the
+#: driver then takes a smaller step), so that one compiled update is bounded (~1 s; the
+#: driver's stol 1e-4 takes ~600 on a collapsing cap, stol 1e-6 ~2500). A path it cannot
+#: resolve (the tip of the cap with a flow that dilates there, m : D_el : n + H < 0)
+#: otherwise shrank its pieces towards MIN_PIECE for minutes within one compiled call, which
+#: no alarm interrupts, and a driver's Newton replays that path in every evaluation (a Fig. 19
+#: arrest, session 7)
+MAX_IMPLICIT_TRIES = 5000
 #: |ds2 - ds1| > STIFF_RHO |ds1| on an accepted substep (modified Euler's corrector against its
 #: predictor, ~ h |lambda| along the fastest mode of the rate equations): the substeps are held
 #: at the explicit scheme's stability limit by a stiff mode, not by the accuracy of the path
@@ -716,14 +718,16 @@ def _implicit_rest(k, sig, chi, lnrc, epl, one_e, tr, a_el, deps, tau, s_floor, 
     recorded in used as 3 - t (in [2, 3); the path's end is 2). A failed solve shrinks the
     piece, or returns at once when fall_back (the caller goes on with explicit substeps); so
     do pieces that stall (below STALL_RATIO times the largest accepted one), a path at the
-    apex (`_at_apex`) and one that has taken MAX_IMPLICIT_TRIES pieces.
+    apex (`_at_apex`). After MAX_IMPLICIT_TRIES pieces it gives up (gave_up: the update fails).
     chain: as in `_implicit_piece`; s_ref [Pa]: as in `_at_apex`.
-    Returns (sig, chi, lnrc, epl, used, nacc, tau, finished, chain)."""
+    Returns (sig, chi, lnrc, epl, used, nacc, tau, finished, chain, gave_up)."""
     h, grow, tA, h_max, tries = 1.0 - tau, 2.0, -1.0, 0.0, 0
     while tau < 1.0 - 1e-14:
         tries += 1
-        if tries > MAX_IMPLICIT_TRIES or h < STALL_RATIO * h_max or _at_apex(k, sig, chi, lnrc, _e_at(one_e, tr, a_el, tau), deps, s_ref, s_floor, w):  # pieces shrinking onto a singular point
-            return sig, chi, lnrc, epl, used, nacc, tau, False, chain
+        if tries > MAX_IMPLICIT_TRIES:
+            return sig, chi, lnrc, epl, used, nacc, tau, False, chain, True
+        if h < STALL_RATIO * h_max or _at_apex(k, sig, chi, lnrc, _e_at(one_e, tr, a_el, tau), deps, s_ref, s_floor, w):  # pieces shrinking onto a singular point
+            return sig, chi, lnrc, epl, used, nacc, tau, False, chain, False
         v1 = 2.0 if h >= 1.0 - tau else 3.0 - (tau + h)
         t1 = 3.0 - v1
         vm = 3.0 - (tau + 0.5 * (t1 - tau))
@@ -741,7 +745,7 @@ def _implicit_rest(k, sig, chi, lnrc, epl, one_e, tr, a_el, deps, tau, s_floor, 
             err = max(_norm(_lin(1.0, sA, -1.0, sC)) / max(_norm(sC), s_floor), abs(lA - lC),
                       _norm(_lin(1.0, cA, -1.0, cC)))
         if not good and (fall_back or t1 - tau <= MIN_PIECE):
-            return sig, chi, lnrc, epl, used, nacc, tau, False, chain
+            return sig, chi, lnrc, epl, used, nacc, tau, False, chain, False
         if not good or (err > k.stol and t1 - tau > MIN_PIECE):
             f = 0.25 if not good else max(0.9 * math.sqrt(k.stol / err), 0.1)
             tA = -1.0
@@ -759,7 +763,7 @@ def _implicit_rest(k, sig, chi, lnrc, epl, one_e, tr, a_el, deps, tau, s_floor, 
         h = (t1 - tau) * min(0.9 * math.sqrt(k.stol / max(err, 1e-300)), grow)
         grow, tA = 2.0, -1.0
         tau = t1
-    return sig, chi, lnrc, epl, used, nacc, 1.0, True, chain
+    return sig, chi, lnrc, epl, used, nacc, 1.0, True, chain, False
 
 
 @njit(cache=True)
@@ -817,9 +821,10 @@ def _update(k, sig, chi, rc, epl, e, deps, taus, s_floor, w):
             implicit = force_implicit or used[nacc] > 1.5
         if implicit and adaptive:
             fall_back = stiff_bound and not force_implicit and not many
-            sig, chi, lnrc, epl, used, nacc, tau, done, chain = _implicit_rest(
+            sig, chi, lnrc, epl, used, nacc, tau, done, chain, gave_up = _implicit_rest(
                 k, sig, chi, lnrc, epl, one_e, tr, a_el, deps, tau, s_floor, used, nacc, fall_back, chain, w, s_ref)
-            if done:
+            if done or gave_up:
+                ok = ok and done
                 break
             if fall_back:
                 stiff_bound, stiff_switch = False, False  # explicit substeps after all

@@ -475,12 +475,14 @@ def test_the_backward_euler_rest_of_a_path_is_bounded_in_pieces():
     """MAX_IMPLICIT_TRIES: the collapsing-cap path of test_substep_error_control_converges
     (5e-3 deviatoric from the isotropic 50 kPa start) at a stol far below the driver's
     (1e-10) would take ~10^5 backward-Euler pieces; the rest of the path gives up after
-    MAX_IMPLICIT_TRIES of them and ends with one backward-Euler step (taus[-1] = 2), so one
-    update cannot run for minutes inside a compiled call."""
+    MAX_IMPLICIT_TRIES of them and the update fails (a driver then takes a smaller step), so
+    that one update cannot run for minutes inside a compiled call. At stol 1e-6 the same path
+    is well within the limit and succeeds."""
     sig = np.eye(3) * 50e3
     rc = pl.r_c_through(sig, CHI0, P)
     deps = 5e-3 * np.diag([2.0, -1.0, -1.0]) / math.sqrt(6.0)
     u = pl.update(sig, CHI0, rc, np.zeros((3, 3)), 0.727, deps, P, consts=pl.qs_consts(P, stol=1e-10))
-    pieces = np.sum((u.taus >= 2.0) & (u.taus < 3.0))  # backward-Euler half-step ends (3 - t) and the end (2)
-    assert u.taus[-1] == 2.0
-    assert pl.MAX_IMPLICIT_TRIES < pieces <= 2 * pl.MAX_IMPLICIT_TRIES + 1
+    pieces = np.sum((u.taus >= 2.0) & (u.taus < 3.0))  # backward-Euler half-step ends (3 - t)
+    assert not u.ok and pieces <= 2 * pl.MAX_IMPLICIT_TRIES
+    fine = pl.update(sig, CHI0, rc, np.zeros((3, 3)), 0.727, deps, P, consts=pl.qs_consts(P, stol=1e-6))
+    assert fine.ok and fine.taus[-1] == 2.0
