@@ -871,12 +871,14 @@ def inputs_digest(campaign_path, spec_path, dem_dir) -> str:
     metadata (dem_dir/*.csv, *.json), the stages file, the campaign file and the code (the
     model, constitutive/*.py, and PIPELINE_CODE), each file by name and bytes. File contents,
     not times: a fresh clone has every file at its checkout time."""
-    paths = sorted(Path(dem_dir).glob("*.csv")) + sorted(Path(dem_dir).glob("*.json")) + [
-        Path(spec_path), Path(campaign_path)] + sorted((CODE_ROOT / "constitutive").glob("*.py")) + [
+    dem = sorted(Path(dem_dir).glob("*.csv")) + sorted(Path(dem_dir).glob("*.json"))
+    code = sorted((CODE_ROOT / "constitutive").glob("*.py")) + [
         CODE_ROOT / "pipeline" / f"{m}.py" for m in PIPELINE_CODE]
+    labelled = [(f"dem/{p.name}", p) for p in dem] + [("spec", Path(spec_path)), ("campaign", Path(campaign_path))] + [
+        (f"{p.parent.name}/{p.name}", p) for p in code]  # labels, not paths: the same in every checkout
     h = hashlib.sha256()
-    for path in paths:
-        h.update(f"{path.parent.name}/{path.name}".encode())
+    for label, path in labelled:
+        h.update(label.encode())
         h.update(path.read_bytes())
     return h.hexdigest()[:16]
 

@@ -402,3 +402,18 @@ def test_if_stale_does_nothing_when_the_set_records_the_present_inputs(tmp_path,
     assert out.read_bytes() == before and sorted(p.name for p in tmp_path.iterdir()) == ["paper.toml"]
     out.write_text(f"# a calibrated set\n{cal.INPUTS_LINE}0000\n")
     assert cal.recorded_digest(out) == "0000"  # stale: main would calibrate (not run here: minutes)
+
+
+def test_inputs_digest_is_the_same_in_every_checkout(tmp_path):
+    """The digest labels its files (dem/NAME, spec, campaign, constitutive/NAME, ...), not by
+    their folders: hashing the campaign file's folder name made a fresh clone (another folder)
+    look stale and recalibrate on every `make all` (session 7)."""
+    digests = []
+    for where in ("main", "clone"):
+        root = tmp_path / where
+        (root / "dem").mkdir(parents=True)
+        (root / "dem" / "H_0-10_1.csv").write_text("t,J_e\n0,0\n")
+        (root / "campaign.toml").write_bytes(CAMPAIGN.path.read_bytes())
+        (root / "stages.toml").write_bytes(cal.DEFAULT_SPEC.read_bytes())
+        digests.append(cal.inputs_digest(root / "campaign.toml", root / "stages.toml", root / "dem"))
+    assert digests[0] == digests[1]
