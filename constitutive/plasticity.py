@@ -609,6 +609,13 @@ APEX_SAMPLES = 32
 
 
 @njit(cache=True)
+def _e_at(one_e, tr, a_el, tau):
+    """e at the fraction tau of a path's plastic part (Eq. 3: 1 + e = (1 + e_n) exp(-tr deps),
+    the elastic fraction a_el first)."""
+    return one_e * math.exp(-(a_el + tau * (1.0 - a_el)) * tr) - 1.0
+
+
+@njit(cache=True)
 def _implicit_piece(k, sig, chi, lnrc, epl, one_e, tr, a_el, deps, t0, t1, chain, w):
     """Backward-Euler step over the plastic path's fractions [t0, t1] (e at t1, Eq. 3).
     chain (y0, y1, l, J): the unknowns of `_be_residual` at the start and end of the piece
@@ -626,7 +633,7 @@ def _implicit_piece(k, sig, chi, lnrc, epl, one_e, tr, a_el, deps, t0, t1, chain
         guess = chain[1] + (l / chain[2]) * (chain[1] - chain[0])
         guess[13] = chain[1][13]
         J0 = chain[3].copy()
-    e1 = one_e * math.exp(-(a_el + t1 * (1.0 - a_el)) * tr) - 1.0
+    e1 = _e_at(one_e, tr, a_el, t1)
     s1, c1, l1, p1, good, y1, J1 = _implicit_step(k, sig, chi, lnrc, epl, e1, _lin(l * (1.0 - a_el), deps, 0.0, deps),
                                                   guess, J0, w)
     return s1, c1, l1, p1, good, (y0, y1, l, J1)
@@ -679,13 +686,6 @@ def _returns_to_vertex(k, sig, chi, rc, e, trial, w):
 
 
 @njit(cache=True)
-def _e_at(one_e, tr, a_el, tau):
-    """e at the fraction tau of a path's plastic part (Eq. 3: 1 + e = (1 + e_n) exp(-tr deps),
-    the elastic fraction a_el first)."""
-    return one_e * math.exp(-(a_el + tau * (1.0 - a_el)) * tr) - 1.0
-
-
-@njit(cache=True)
 def _apex_rest(k, sig, chi, lnrc, epl, one_e, tr, a_el, deps, tau):
     """The plastic path from tau to its end at the apex: the skeleton carries (almost) no
     load, the rest of deps is plastic strain, r_c follows Eq. 31 (ERRATA B7) along it with
@@ -726,7 +726,8 @@ def _implicit_rest(k, sig, chi, lnrc, epl, one_e, tr, a_el, deps, tau, s_floor, 
         tries += 1
         if tries > MAX_IMPLICIT_TRIES:
             return sig, chi, lnrc, epl, used, nacc, tau, False, chain, True
-        if h < STALL_RATIO * h_max or _at_apex(k, sig, chi, lnrc, _e_at(one_e, tr, a_el, tau), deps, s_ref, s_floor, w):  # pieces shrinking onto a singular point
+        # pieces shrinking onto a singular point, or at the apex
+        if h < STALL_RATIO * h_max or _at_apex(k, sig, chi, lnrc, _e_at(one_e, tr, a_el, tau), deps, s_ref, s_floor, w):
             return sig, chi, lnrc, epl, used, nacc, tau, False, chain, False
         v1 = 2.0 if h >= 1.0 - tau else 3.0 - (tau + h)
         t1 = 3.0 - v1

@@ -869,8 +869,9 @@ CODE_ROOT = Path(__file__).resolve().parents[1]
 def inputs_digest(campaign_path, spec_path, dem_dir) -> str:
     """Short SHA-256 of what a calibration is computed from: the preset's DEM tables and their
     metadata (dem_dir/*.csv, *.json), the stages file, the campaign file and the code (the
-    model, constitutive/*.py, and PIPELINE_CODE), each file by name and bytes. File contents,
-    not times: a fresh clone has every file at its checkout time."""
+    model, constitutive/*.py, and PIPELINE_CODE), each file by a label (dem/NAME, spec, ...,
+    the same in every checkout) and its bytes. File contents, not times: a fresh clone has every
+    file at its checkout time."""
     dem = sorted(Path(dem_dir).glob("*.csv")) + sorted(Path(dem_dir).glob("*.json"))
     code = sorted((CODE_ROOT / "constitutive").glob("*.py")) + [
         CODE_ROOT / "pipeline" / f"{m}.py" for m in PIPELINE_CODE]
