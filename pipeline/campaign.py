@@ -158,6 +158,10 @@ class Heating:
         """Mean-stress target I1 [Pa] (the specimen's consolidation pressure)."""
         return self.specimen.I1
 
+    def dem_overrides(self) -> dict:
+        """The [dem] values this test sets for its own DEM run: none (Cooling.output_dt)."""
+        return {}
+
     @property
     def t1(self) -> float:
         """End of the ramp of Eq. 37 [s]."""
@@ -167,19 +171,31 @@ class Heating:
 @dataclass(frozen=True)
 class Cooling:
     """Cooling test (Eq. 38): from the end state of `source`, J_e-dot from source.Je_dot_f to 0
-    at decel [1/s^2], then at rest for rest_time [s]. Same control and Lode angle as source."""
+    at decel [1/s^2], then at rest for rest_time [s]. Same control and Lode angle as source.
+
+    output_dt [s]: this test's DEM rows at least every output_dt (arrest and rest), in place of
+    [dem].output_dt; None (the key absent) keeps [dem]'s. An arrest within 1e-4 s resolidifies
+    over ~2e-4 s, which [dem].output_dt = 2e-4 s does not resolve (dem/README "Output").
+    """
 
     name: str
     source: Heating
     decel: float
     rest_time: float
     groups: tuple[str, ...]
+    output_dt: float | None = None
 
     kind = "cooling"
 
     def __post_init__(self):
         _range(f"tests.{self.name}.decel", self.decel, 0.0, 1e12, lo_open=True)
         _range(f"tests.{self.name}.rest_time", self.rest_time, 0.0, 10.0)
+        if self.output_dt is not None:
+            _range(f"tests.{self.name}.output_dt", self.output_dt, 0.0, 1.0, lo_open=True)
+
+    def dem_overrides(self) -> dict:
+        """The [dem] values this test sets for its own DEM run."""
+        return {} if self.output_dt is None else {"output_dt": self.output_dt}
 
     @property
     def Je_dot_0(self) -> float:
@@ -298,6 +314,9 @@ def _typed(where: str, table: dict, spec: dict[str, type], optional: dict | None
         if key not in table and key not in optional:
             raise CampaignError(f"{where}: missing key {key!r}")
         value = table.get(key, optional.get(key))
+        if key not in table and value is None:  # an optional key absent, with no default value
+            out[key] = None
+            continue
         if typ is float and isinstance(value, int) and not isinstance(value, bool):
             value = float(value)
         if typ is tuple:
@@ -318,7 +337,7 @@ def _spec_of(cls) -> dict[str, type]:
 
 _HEATING = {"kind": str, "specimen": str, "lode_deg": float, "control": str, "Je_dot_f": float,
             "accel": float, "Je_end": float, "stop_when_steady": bool, "groups": tuple}
-_COOLING = {"kind": str, "from": str, "decel": float, "rest_time": float, "groups": tuple}
+_COOLING = {"kind": str, "from": str, "decel": float, "rest_time": float, "groups": tuple, "output_dt": float}
 
 
 def _parse(path: Path, data: dict) -> Campaign:
@@ -354,7 +373,7 @@ def _parse(path: Path, data: dict) -> Campaign:
             continue
         if kind != "cooling":
             raise CampaignError(f"{path} [tests.{name}]: kind = {kind!r}; allowed: heating, cooling")
-        v = _typed(f"{path} [tests.{name}]", t, _COOLING)
+        v = _typed(f"{path} [tests.{name}]", t, _COOLING, optional={"output_dt": None})
         source = tests.get(v.pop("from"))
         if not isinstance(source, Heating):
             raise CampaignError(f"{path} [tests.{name}]: 'from' must name a heating test; known: "

@@ -53,6 +53,8 @@ def _definition(obj) -> dict:
         d["kind"] = obj.kind
     if isinstance(obj, Cooling):
         d["source"].pop("groups", None)
+        if d["output_dt"] is None:  # not set: the definition (and its hash) of a test without the key
+            d.pop("output_dt")
     return d
 
 

@@ -109,7 +109,7 @@ def stage_spec(campaign: Campaign, preset: str, name: str, lay: Layout) -> dict:
     return {
         "test": name, "preset": preset, "kind": test.kind, "seed": p.seed,
         "specimen": test.specimen.name, "micro": dataclasses.asdict(campaign.micro),
-        "dem": dataclasses.asdict(campaign.dem), "program": program(test, p),
+        "dem": dict(dataclasses.asdict(campaign.dem), **test.dem_overrides()), "program": program(test, p),
         "steady": steady_criterion(), "start": str(start),
         "out": {"raw": str(run / "raw.csv"), "meta": str(run / "meta.json"),
                 "end": str(run / "end.yade.gz"), "checkpoints": str(run / "checkpoints")},

@@ -74,6 +74,9 @@ def _write(tmp_path, edit):
     (lambda d: d["specimens"]["dense"].pop("prep_damping"), "missing key 'prep_damping'"),
     (lambda d: d["specimens"]["loose"].update(prep_hold_rate=0.0), "specimens.loose.prep_hold_rate = 0.0 is out of range"),
     (lambda d: d["specimens"]["dense"].pop("prep_hold_rate"), "missing key 'prep_hold_rate'"),
+    (lambda d: d["tests"]["C_100-0_8"].update(output_dt=0.0), "tests.C_100-0_8.output_dt = 0.0 is out of range"),
+    (lambda d: d["tests"]["C_100-0_8"].update(output_dt="fine"), "output_dt must be float"),
+    (lambda d: d["tests"]["H_0-10_1"].update(output_dt=1e-5), "unknown key(s) output_dt"),
 ])
 def test_bad_campaign_files_are_rejected_with_the_key(tmp_path, edit, message):
     path = _write(tmp_path, edit)
@@ -98,3 +101,20 @@ def test_cli_reports_bad_input_in_one_line():
     assert out.stderr.strip().count("\n") == 0 and "unknown preset 'huge'" in out.stderr
     ok = subprocess.run([sys.executable, "-m", "pipeline.cli", "campaign", "list"], capture_output=True, text=True)
     assert ok.returncode == 0 and len(ok.stdout.splitlines()) == len(load_campaign().tests)
+
+
+def test_a_cooling_test_sets_its_own_output_interval(tmp_path):
+    """Cooling.output_dt reaches the test's DEM spec in place of [dem].output_dt; a test without
+    the key keeps [dem]'s, and its run inputs (hence its committed table's hash) are unchanged."""
+    from pipeline import dem_engine, dem_run
+    c = load_campaign()
+    lay = dem_run.Layout("paper", root=tmp_path)
+    fast, slow = c.test("C_100-0_7"), c.test("C_100-0_8")
+    assert fast.output_dt == 1e-5 and slow.output_dt is None
+    end = lay.run_dir("H_0-100_2") / "end.yade.gz"   # the spec needs the source's end state to exist
+    end.parent.mkdir(parents=True)
+    end.touch()
+    assert dem_run.stage_spec(c, "paper", "C_100-0_7", lay)["dem"]["output_dt"] == 1e-5
+    assert dem_run.stage_spec(c, "paper", "C_100-0_8", lay)["dem"]["output_dt"] == c.dem.output_dt == 2e-4
+    assert "output_dt" not in dem_engine.run_inputs(c, "paper", test="C_100-0_8")["test"]
+    assert dem_engine.run_inputs(c, "paper", test="C_100-0_7")["test"]["output_dt"] == 1e-5

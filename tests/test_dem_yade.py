@@ -196,6 +196,12 @@ def test_cooling_ends_at_rest(work):
     assert abs(cols["J_e"][-1] - cols["J_e"][rest][0]) < 1e-4
     assert cols["T"][0] > 0 and cols["T"][-1] < 1e-3 * cols["T"].max()
     assert cols["E_kf"][-1] < 1e-2 * cols["E_el"][-1]
+    # the test's own output interval (campaign.toml: 1e-5 s, in place of [dem]'s 2e-4 s) reaches
+    # YADE: a row at least every output_dt (+ one step), ramp and rest
+    assert test.output_dt == 1e-5 and meta["dem"]["output_dt"] == test.output_dt
+    t = raw(work, "C_100-0_7")["t"]
+    assert np.max(np.diff(t)) <= test.output_dt + 1.01 * meta["dt"]
+    assert np.sum(t <= test.t1) >= 9
 
 
 # ---------------------------------------------------------------- checkpoint / resume

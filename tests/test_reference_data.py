@@ -117,6 +117,20 @@ def test_cooling_ends_at_rest(name):
     assert c["T"][-1] < 1e-2 * c["T"][0], f"T: {c['T'][0]:.3g} -> {c['T'][-1]:.3g} m^2/s^2"
 
 
+@pytest.mark.parametrize("name", list(CAMPAIGN.tests))
+def test_stored_table_is_current(name):
+    """A stored table was made with today's inputs (test definition, preset, [micro], [dem], the
+    YADE scripts: pipeline.dem_engine.run_inputs), so `make dem` would not redo it: an edit to
+    the scripts or the campaign that changes a run shows here as the tables it makes stale."""
+    import json
+
+    from pipeline import dem_engine
+    table(name)
+    meta = json.loads((DATA / f"{name}.json").read_text())
+    preset = meta["preset"]
+    assert meta["inputs_hash"] == dem_engine.inputs_hash(dem_engine.run_inputs(CAMPAIGN, preset, test=name))
+
+
 def test_stored_tables_are_compact():
     paths = sorted(DATA.glob("*.csv"))
     if not paths:
