@@ -4,7 +4,8 @@ the overhead, and the projected wall time of a preset's campaign on 2 cores.
     .venv/bin/python bench/bench_dem.py [--preset paper] [--test H_0-10_1] [--steps 3000]
 
 Run from the repository root (or any working directory with work/dem/P/specimens/): the
-specimen of the test is prepared first if missing (`phasebench dem specimen`). One run of
+specimen of the test is taken from work/, else the committed one (data/dem/P/specimens/), else
+prepared (`phasebench dem specimen`). One run of
 `steps` steps from the specimen, exactly as a campaign stage (servo every step, a row every
 output_dJe), with the time spent in Python (servo, rows) measured inside it: the rate
 without Python is steps / (wall - Python time), on the same trajectory. (A separate run with a
@@ -14,6 +15,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import shutil
 import sys
 from pathlib import Path
 
@@ -32,6 +35,24 @@ def timed(campaign, preset, test, steps, lay):
     spec["bench"] = {"steps": steps}
     dem_run.run_yade("triaxial.py", spec, lay.spec("bench", test), f"bench {test}")
     return json.loads((run / "meta.json").read_text())["bench"]
+
+
+def use_committed_specimen(lay, name):
+    """On a fresh clone, time the committed specimen (data/dem/P/specimens/, the one the committed
+    tables started from) instead of preparing one for an hour: copied into work/ as
+    data/dem/P/specimens/README.md says, so `make dem` keeps it too."""
+    committed = lay.root / "data" / "dem" / lay.preset / "specimens"
+    if all(lay.specimen(name, x).exists() for x in dem_run.SPECIMEN_EXTS):
+        return
+    if not all((committed / f"{name}.{x}").exists() for x in dem_run.SPECIMEN_EXTS):
+        return
+    for x in dem_run.SPECIMEN_EXTS:
+        dst = lay.specimen(name, x)
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        tmp = dst.with_name(dst.name + ".tmp")
+        shutil.copyfile(committed / f"{name}.{x}", tmp)
+        os.replace(tmp, dst)
+    print(f"specimen {name} ({lay.preset}): the committed one, copied from {committed}", file=sys.stderr)
 
 
 def campaign_steps(campaign, dt):
@@ -53,6 +74,7 @@ def main(argv=None):
     campaign = load_campaign(a.campaign)
     lay = dem_run.Layout(a.preset)
     test = campaign.test(a.test)
+    use_committed_specimen(lay, test.specimen.name)
     dem_run.make_specimen(campaign, a.preset, test.specimen.name, lay, False)
     b = timed(campaign, a.preset, a.test, a.steps, lay)
     spec_meta = json.loads(lay.specimen(test.specimen.name, "json").read_text())
