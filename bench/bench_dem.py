@@ -15,13 +15,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import shutil
 import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from constitutive.params import atomic_output  # noqa: E402
 from pipeline import dem_run  # noqa: E402
 from pipeline.campaign import Cooling, load_campaign  # noqa: E402
 from pipeline.dem_engine import stage2_key  # noqa: E402
@@ -47,11 +47,8 @@ def use_committed_specimen(lay, name):
     if not all((committed / f"{name}.{x}").exists() for x in dem_run.SPECIMEN_EXTS):
         return
     for x in dem_run.SPECIMEN_EXTS:
-        dst = lay.specimen(name, x)
-        dst.parent.mkdir(parents=True, exist_ok=True)
-        tmp = dst.with_name(dst.name + ".tmp")
-        shutil.copyfile(committed / f"{name}.{x}", tmp)
-        os.replace(tmp, dst)
+        with open(committed / f"{name}.{x}", "rb") as src:
+            atomic_output(lay.specimen(name, x), lambda dst: shutil.copyfileobj(src, dst))
     print(f"specimen {name} ({lay.preset}): the committed one, copied from {committed}", file=sys.stderr)
 
 

@@ -7,13 +7,14 @@ J_e), the same as data/dem/paper/steady.csv.
 """
 from __future__ import annotations
 
+import json
 import os
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from pipeline import postprocess as pp
+from pipeline import dem_engine, postprocess as pp
 from pipeline.campaign import Cooling, load_campaign
 from pipeline.tables import read_table
 
@@ -122,13 +123,11 @@ def test_stored_table_is_current(name):
     """A stored table was made with today's inputs (test definition, preset, [micro], [dem], the
     YADE scripts: pipeline.dem_engine.run_inputs), so `make dem` would not redo it: an edit to
     the scripts or the campaign that changes a run shows here as the tables it makes stale."""
-    import json
-
-    from pipeline import dem_engine
-    table(name)
-    meta = json.loads((DATA / f"{name}.json").read_text())
-    preset = meta["preset"]
-    assert meta["inputs_hash"] == dem_engine.inputs_hash(dem_engine.run_inputs(CAMPAIGN, preset, test=name))
+    path = DATA / f"{name}.json"
+    if not path.exists():
+        pytest.skip(f"{path} not there yet: the campaign (make dem) has not produced it")
+    meta = json.loads(path.read_text())
+    assert meta["inputs_hash"] == dem_engine.inputs_hash(dem_engine.run_inputs(CAMPAIGN, meta["preset"], test=name))
 
 
 def test_stored_tables_are_compact():
