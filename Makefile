@@ -32,8 +32,11 @@ all: setup ## calibrate if missing or its inputs changed (by content), then ever
 	$(VENV)/bin/phasebench calibrate --preset $(PRESET) --if-stale
 	$(VENV)/bin/phasebench figures --preset $(PRESET)
 
-# The calibration tests of Section 4 first (and what they need), then the rest of the DAG.
-DEM_FIRST ?= H_0-10_1 H_0-10_5
+# The calibration tests of Section 4 first (H_0-10_1, H_0-10_5: upstream of these two cooling
+# tests, so prioritized with them), each cooling run as soon as its heating's end state is
+# there (an end state is in work/ only, so it should not have to outlive a session), then the
+# rest of the DAG.
+DEM_FIRST ?= C_10-0_6 C_10-0_9
 # JOBS YADE runs at a time; one more core slot for the cheap jobs (finalize, tables), which
 # would otherwise wait hours for a YADE run to end before its table lands in data/
 dem: setup ## regenerate the DEM reference data of PRESET (default paper) with JOBS YADE runs at a time

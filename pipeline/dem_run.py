@@ -186,6 +186,9 @@ def make_specimen(campaign: Campaign, preset: str, name: str, lay: Layout, force
         return
     for x in SPECIMEN_EXTS:
         lay.specimen(name, x).unlink(missing_ok=True)
+    if force:   # stages III-rest from the start (the shared stage I-II state is kept)
+        for ckpt in lay.specimen(name, "yade.gz").parent.glob(f"{name}.*.partial.yade.gz"):
+            ckpt.unlink()
     run_yade("prepare.py", spec, lay.spec("specimen", name), f"specimen {name} ({preset})")
 
 

@@ -81,14 +81,20 @@ def read_table(path: str | os.PathLike) -> tuple[dict[str, np.ndarray], dict]:
     return columns, meta
 
 
-def code_version() -> str:
-    """`git describe --always --dirty` of the repository, or 'unknown' outside git."""
+def code_version(root: str | os.PathLike = ROOT) -> str:
+    """`git describe --always --tags` of the repository at root, '-dirty' if a tracked file
+    outside data/ differs from the commit, or 'unknown' outside git. data/ is excluded because
+    it holds the results themselves: a table written by the campaign must not mark the code
+    that wrote it as modified."""
+    def git(*args: str) -> str:
+        return subprocess.run(["git", *args], cwd=root, capture_output=True, text=True,
+                              timeout=10, check=True).stdout.strip()
     try:
-        out = subprocess.run(["git", "describe", "--always", "--dirty", "--tags"], cwd=ROOT,
-                             capture_output=True, text=True, timeout=10)
-        return out.stdout.strip() or "unknown"
+        version = git("describe", "--always", "--tags")
+        changed = git("status", "--porcelain", "--untracked-files=no", "--", ".", ":(exclude)data")
     except (OSError, subprocess.SubprocessError):
         return "unknown"
+    return f"{version}-dirty" if changed else (version or "unknown")
 
 
 def provenance() -> dict:

@@ -23,29 +23,34 @@ XFAIL = {
         "0.212), while r_c stops growing at eta 0.194 (Eqs. 31-33; run 0.196), so r_c peaks first (J_e "
         "1.13e-4 vs 1.28e-4); the paper's order needs Psi >= 0.065 (e_cc <= 0.662, outside ERRATA A1); the "
         "printed B7/B8 readings are worse; issue 2",
-    "tests/test_reference_data.py::test_initial_void_ratio[H_0-10_1-loose]":
-        "the loose specimen at 5000 spheres comes out at e0 = 0.7102 (paper 0.727 +- 0.01): with "
-        "prep_friction 0.3 the packing creeps under the holding servo until static (unbalanced < 1e-5, "
-        "Appendix A.1) to 0.711-0.719 at 15 kPa in every variant tried (rates, damping, hold rates 0.1-10/s, "
-        "rotations blocked; table in dem/README.md); issue 3",
+    "tests/test_driver.py::test_constant_volume_liquefaction_with_a_wide_surface_goes_on":
+        "session 11: with beta at its bound 5 (A = 1.68, Eq. 15) the constant-volume skeleton slides along "
+        "the wide surface to zero lateral stress (eta -> 3 < 2B/gamma = 3.05) before its vertex, and every "
+        "update past it ends in tension ('steps collapsed' at J_e 3e-4; with beta <= 2 it goes on): with the "
+        "cap-tip case below, why `make calibrate` writes no set on branch e0-loose",
+    "tests/test_plasticity.py::test_a_compacting_increment_at_the_cap_tip_is_integrated":
+        "session 11: at the cap tip with an anisotropic chi the deviatoric flow (VERTEX_ANGLE "
+        "regularisation) is a stiff attractor; backward Euler does not converge for a 1e-5 volumetric "
+        "increment, so C_100-0_7/8 stall with the calibration on the damping-0.7 DEM tables and `make "
+        "calibrate` writes no set: this blocks the merge of branch e0-loose (issue 3's campaign)",
     "tests/test_reference_data.py::test_lode_angle_held[H_0-100_2_CV]":
-        "the servo holds the mean (-0.14 deg after the ramp) but not each row: the constant-volume packing "
-        "liquefies (I1 150 -> 18-40 kPa, J_s 3-6 kPa) and the row-to-row stress noise of the flow has a Lode "
-        "std of 2.3 deg (63% of rows within 2 deg; means over 10 rows: 94.5%); issue 3",
+        "the servo holds the mean (+0.13 deg after the ramp) but not each row: the constant-volume packing "
+        "liquefies (I1 150 -> 14-31 kPa after J_e 0.05, J_s 1.8-4.7 kPa) and the row-to-row stress noise of the "
+        "flow has a Lode std of 2.85 deg (53% of rows within 2 deg; means over 10 rows: 90%); issue 3",
     "tests/test_reference_data.py::test_lode_angle_held[H_0-10_1_CV]":
-        "the servo holds the mean (-0.10 deg after J_e 0.05) but not each row: the loose packing liquefies at "
-        "constant volume within J_e 0.003 (I1 150 kPa -> 0.11-0.52 kPa, J_s 15-86 Pa), where the contact "
-        "stress is noise: Lode std 8.4 deg (20% of rows within 2 deg; means over 10 rows: 48%); issue 3",
+        "the servo holds the mean (-0.31 deg after the ramp) but not each row: the loose packing liquefies at "
+        "constant volume within J_e 0.003 (I1 150 kPa -> 0.11-0.33 kPa after J_e 0.05, J_s 12-60 Pa), where the "
+        "contact stress is noise: Lode std 11.2 deg (17% of rows within 2 deg; means over 10 rows: 40%); issue 3",
     "tests/test_reference_data.py::test_lode_angle_held[S_300_150kPa]":
-        "the servo holds the mean (-0.18 deg after the ramp) but not each row: at 300/s (T 0.2 m^2/s^2) the "
-        "stress noise of the flow has a Lode std of 1.45 deg (83.5% of rows within 2 deg; means over 10 rows: "
-        "98.9%; H_0-100_2: std 0.82, 98.4%); issue 3",
+        "the servo holds the mean (-0.36 deg after the ramp) but not each row: at 300/s (T 0.2 m^2/s^2) the "
+        "stress noise of the flow has a Lode std of 1.45 deg (80.1% of rows within 2 deg; means over 10 rows: "
+        "100%; H_0-100_2: std 0.82, 98.3%); issue 3",
     "tests/test_reference_data.py::test_sweep_reaches_steady_states":
-        "the two sweep points that are the paper's own tests (H_0-10_1 at 10/s, H_0-100_2 at 100/s: run to "
-        "J_e = 1, the paper's end and the sweep's cap) are not steady by the criterion at J_e 1: the loose "
-        "packing still compacts in H_0-10_1 (e trend 0.0088 over the last 0.2 of J_e, tolerance 0.005) and "
-        "J_s still rises in H_0-100_2 (trend 7.4%, tolerance 5%); the 8 other drained heating tests with a steady "
-        "end (S_3/30/300_150kPa, S_10_50/500kPa, H_0-10_3/4/10) pass it; issue 4",
+        "one sweep point is not steady by the criterion at J_e 1 (its end, the paper's and the sweep's cap): "
+        "H_0-10_10 (15 kPa, loose e0 0.7194) compacts to e 0.6648 at J_e 0.81 and then dilates (e trend +0.0074 over the last 0.2 of J_e, "
+        "tolerance 0.005; J_s 2.6%, T 9.3% within theirs); the other 7 (H_0-10_1, H_0-100_2, S_3/30/300_150kPa, "
+        "S_10_50/500kPa) are steady (with the damping-0.2 specimens H_0-10_10 was and H_0-10_1, H_0-100_2 were "
+        "not); issue 4",
 }
 SKIP = {}
 

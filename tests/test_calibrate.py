@@ -260,7 +260,7 @@ def recording_toy(params, test, refine):
 
 def test_model_runs_start_at_the_reference_initial_void_ratio():
     """The model starts where the DEM specimen did (its first row), not at the campaign's e0
-    (the paper's 0.727; our loose specimen is at 0.710): under the other reading the e-J_e
+    (the paper's 0.727; our loose specimen is at 0.718): under the other reading the e-J_e
     residual carries the initial gap all along the test."""
     ref = toy_reference()
     test = CAMPAIGN.test(cal.COMPRESSION)

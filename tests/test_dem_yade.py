@@ -34,6 +34,19 @@ def phasebench(cwd, *args, check=True):
     return p
 
 
+def kill_once(cwd, args, ready, timeout=240):
+    """Start `phasebench ARGS` and kill it (SIGKILL, whole group) once ready() holds."""
+    cmd = [sys.executable, "-m", "pipeline.cli", "--campaign", str(cwd / "campaign.toml"), *args]
+    proc = subprocess.Popen(cmd, cwd=cwd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            start_new_session=True, env=dict(os.environ, PYTHONPATH=str(ROOT)))
+    deadline = time.time() + timeout
+    while not ready() and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.2)
+    time.sleep(1.0)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+
+
 @pytest.fixture(scope="module")
 def work(tmp_path_factory):
     d = tmp_path_factory.mktemp("dem")
@@ -94,6 +107,30 @@ def test_specimens_differing_in_I1_share_stage_II(work, tmp_path):
     fresh = tmp_path / "work" / "dem" / PRESET / "specimens"
     assert json.loads((fresh / "loose_15kPa.json").read_text())["stage_II_shared_from"] is None
     assert (fresh / "loose_15kPa.spherepack.txt").read_bytes() == (spec_dir / "loose_15kPa.spherepack.txt").read_bytes()
+
+
+def test_killed_preparation_resumes_to_the_same_specimen(work, tmp_path):
+    """Killed in stage II, then in stage III, started again each time: the specimen equals the
+    uninterrupted one (checkpoints saved and loaded again, -j1). A checkpoint named for other
+    inputs (another digest) is not resumed but removed."""
+    table(work, "H_0-10_1")                       # the module's loose specimen, uninterrupted
+    shutil.copy(work / "campaign.toml", tmp_path / "campaign.toml")
+    spec_dir = tmp_path / "work" / "dem" / PRESET / "specimens"
+    spec_dir.mkdir(parents=True)
+    foreign = spec_dir / "loose.0123456789abcdef.partial.yade.gz"
+    foreign.write_text("a checkpoint made with other inputs")
+    args = ("dem", "specimen", "loose", "--preset", PRESET)
+    kill_once(tmp_path, args, lambda: any(spec_dir.glob("stage2/*.partial.yade.gz")))
+    assert any(spec_dir.glob("stage2/*.partial.yade.gz")) and not any(spec_dir.glob("stage2/*[0-9a-f].yade.gz"))
+    kill_once(tmp_path, args, lambda: any(p != foreign for p in spec_dir.glob("loose.*.partial.yade.gz")))
+    assert any(spec_dir.glob("stage2/*[0-9a-f].yade.gz")) and not (spec_dir / "loose.json").exists()
+    phasebench(tmp_path, *args)
+    meta = json.loads((spec_dir / "loose.json").read_text())
+    assert [len(meta["resumed_at_step"][p]) for p in ("I-II", "III")] == [1, 1]
+    reference = work / "work" / "dem" / PRESET / "specimens"
+    assert meta["steps"] == json.loads((reference / "loose.json").read_text())["steps"]
+    assert (spec_dir / "loose.spherepack.txt").read_bytes() == (reference / "loose.spherepack.txt").read_bytes()
+    assert not list(spec_dir.rglob("*.partial.yade.gz"))
 
 
 # ---------------------------------------------------------------- servo
@@ -210,17 +247,8 @@ def test_killed_run_resumes_to_the_same_table(work):
     table(work, name)
     run_dir = work / "work" / "dem" / PRESET / "runs" / name
     reference = (run_dir / "raw.csv").read_bytes()
-    cmd = [sys.executable, "-m", "pipeline.cli", "--campaign", str(work / "campaign.toml"),
-           "dem", "stage", name, "--preset", PRESET, "--force"]
-    proc = subprocess.Popen(cmd, cwd=work, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                            start_new_session=True, env=dict(os.environ, PYTHONPATH=str(ROOT)))
     ckpt = run_dir / "checkpoints" / "state.yade.gz"
-    deadline = time.time() + 240
-    while not ckpt.exists() and time.time() < deadline and proc.poll() is None:
-        time.sleep(0.2)
-    time.sleep(1.0)
-    os.killpg(proc.pid, signal.SIGKILL)
-    proc.wait()
+    kill_once(work, ("dem", "stage", name, "--preset", PRESET, "--force"), ckpt.exists)
     assert ckpt.exists() and not (run_dir / "raw.csv").exists()
     phasebench(work, "dem", "stage", name, "--preset", PRESET)
     meta = json.loads((run_dir / "meta.json").read_text())

@@ -10,11 +10,13 @@ import pytest
 
 from constitutive import driver as dr
 from constitutive import model as mdl
-from constitutive.params import Params
+from constitutive.params import Params, load_params
 from pipeline.model_run import control_accuracy
 from pipeline.tables import COLUMNS, MODEL_COLUMNS
 
 P = Params()
+#: the stage-wise calibration on the damping-0.7 DEM (session 11) that `make calibrate` rejects
+S11_STAGED = Path(__file__).parent / "data" / "calibration_s11_staged.toml"
 
 
 def test_rate_programs_follow_Eqs_37_38():
@@ -308,3 +310,19 @@ def test_a_collapse_at_the_cap_tip_says_the_plastic_response_is_not_unique():
     for delta_2, empty in ((0.8, False), (3.0, True)):
         other = dataclasses.replace(cal, quasi_static=dataclasses.replace(qs, delta_2=delta_2))
         assert (dr._consistency_note(other, st) == "") == empty
+
+
+def test_constant_volume_liquefaction_with_a_wide_surface_goes_on():
+    """Session 11: the stage-wise calibration on the damping-0.7 DEM tables has beta at its upper
+    bound (5, unidentifiable), so A = 3 beta (gamma - 3) = 1.68 (Eq. 15): the surface is wide at
+    small r/r_c. At constant volume from e0 0.727 the skeleton sheds its load (I1 150 kPa -> 460 Pa
+    by J_e 2.99e-4, T ~ 7e-9) along the surface at rising obliquity, still at r/r_c = 0.003, until
+    its lateral stress is gone (sigma_qs = (456, 1.3, 1.3) Pa, eta -> 3; near its vertex Eq. 15
+    reaches eta = 2B/gamma = 3.05 > 3, i.e. lateral tension): every further step's update ends in
+    tension and fails, so 'steps collapsed' (H_0-10_1_CV, H_0-100_2_CV; S_300_150kPa alike). With
+    beta <= 2 the path reaches the vertex first and all three run; like the session-5 case above,
+    the run should go on (a skeleton that cannot carry tension has shed its load)."""
+    params = load_params(S11_STAGED)
+    tb = dr.run_heating(params, 0.727, 150e3, 0.0, "constant_volume", 10.0, 1e6, 2e-3).table
+    assert tb["J_e"][-1] == pytest.approx(2e-3, rel=1e-6)
+    assert tb["I1"][tb["J_e"] > 1e-3].max() < 1e-2 * 150e3

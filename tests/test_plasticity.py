@@ -4,16 +4,19 @@ unloading equal to D_el, f = 0 after plastic steps, r_c-dot = chi-dot = 0 at cri
 (ERRATA B7), the dilatancy sign (ERRATA B8), frame indifference of the 3D update."""
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from constitutive import critical_state as cs
 from constitutive import plasticity as pl
-from constitutive.params import Params
+from constitutive.params import Params, load_params
 from constitutive.tensors import eta, principal_from_invariants
 
 P = Params()
+#: the stage-wise calibration on the damping-0.7 DEM (session 11) that `make calibrate` rejects
+S11_STAGED = Path(__file__).parent / "data" / "calibration_s11_staged.toml"
 K = pl.qs_consts(P)
 CHI0 = np.eye(3) / math.sqrt(3.0)
 DEG = math.pi / 180.0
@@ -486,3 +489,23 @@ def test_the_backward_euler_rest_of_a_path_is_bounded_in_pieces():
     assert not u.ok and pieces <= 2 * pl.MAX_IMPLICIT_TRIES
     fine = pl.update(sig, CHI0, rc, np.zeros((3, 3)), 0.727, deps, P, consts=pl.qs_consts(P, stol=1e-6))
     assert fine.ok and fine.taus[-1] == 2.0
+
+
+def test_a_compacting_increment_at_the_cap_tip_is_integrated():
+    """Session 11: the stage-wise calibration on the damping-0.7 DEM tables (the values below)
+    cannot run C_100-0_7/8: in the cooling from 100/s, as the collisional stress hands the load
+    back to the skeleton, sigma_qs sits at the tip of the cap (sigma along an anisotropic chi,
+    r/r_c = 0.99999, e 0.6605 just below e_cc) and compacts. There the deviatoric flow of Eq. 20
+    (inside the VERTEX_ANGLE regularisation) turns with the stress: one modified-Euler substep
+    of 7e-8 strain has |ds2 - ds1| ~ 1000 |ds1|, so ~4100 explicit substeps; the backward-Euler
+    rest does not converge for a volumetric increment of 1e-5 and the update fails (the driver's
+    steps then collapse to 6e-11 s). A driver step at J_e-dot ~ 10/s needs increments of this size."""
+    params = load_params(S11_STAGED)
+    sig = np.diag([29912.056843244198, 29055.20359067393, 29055.20359067393])
+    chi = np.diag([0.589230139606196, 0.5713177060881549, 0.5713177060881549])
+    eps_pl = np.diag([1.2360890939197389, -0.5983595852894045, -0.5983595852894045])
+    deps = np.diag(np.array([1.0, -0.5, -0.5]) * 4e-6 * math.sqrt(2.0 / 3.0) + 1e-5 / 3.0)
+    u = pl.update(sig, chi, 50824.90921236823, eps_pl, 0.6604657737374668, deps, params, s_floor=867.48,
+                  w=0.9832460873435583)
+    assert u.ok
+    assert u.n_substeps < 1000

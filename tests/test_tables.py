@@ -1,11 +1,12 @@
 """Table I/O: schema order, metadata beside every CSV, atomic writes."""
 import json
+import subprocess
 
 import numpy as np
 import pytest
 
 from pipeline.errors import UserError
-from pipeline.tables import COLUMNS, read_table, write_table
+from pipeline.tables import COLUMNS, code_version, read_table, write_table
 
 
 def test_round_trip_with_schema_order_and_metadata(tmp_path):
@@ -36,3 +37,26 @@ def test_written_files_are_readable_by_others(tmp_path):
     path = tmp_path / "T.csv"
     write_table(path, {"t": np.zeros(1)}, {})
     assert path.stat().st_mode & 0o044 == 0o044 and path.with_suffix(".json").stat().st_mode & 0o044 == 0o044
+
+
+def test_code_version_dirty_ignores_data(tmp_path):
+    """Provenance: an edited table under data/ (what the campaign writes) leaves the version
+    clean; an edited tracked code file marks it '-dirty'; outside git it is 'unknown'."""
+    def git(*args):
+        subprocess.run(["git", "-c", "user.name=t", "-c", "user.email=t@t", *args], cwd=tmp_path,
+                       check=True, capture_output=True)
+
+    assert code_version(tmp_path) == "unknown"
+    (tmp_path / "data").mkdir()
+    (tmp_path / "data" / "T.csv").write_text("a\n1\n")
+    (tmp_path / "model.py").write_text("x = 1\n")
+    git("init", "-q")
+    git("add", ".")
+    git("commit", "-q", "-m", "c")
+    clean = code_version(tmp_path)
+    assert clean and not clean.endswith("-dirty") and clean != "unknown"
+    (tmp_path / "data" / "T.csv").write_text("a\n2\n")
+    (tmp_path / "untracked.txt").write_text("scratch\n")
+    assert code_version(tmp_path) == clean
+    (tmp_path / "model.py").write_text("x = 2\n")
+    assert code_version(tmp_path) == clean + "-dirty"
