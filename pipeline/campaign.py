@@ -129,7 +129,9 @@ class Heating:
 
     control "drained": constant I1 (the specimen's) and Lode angle lode_deg [deg];
     "constant_volume": tr(eps) = 0 and constant Lode angle. stop_when_steady ends the DEM run
-    once J_s, e and T are steady (Fig. 1 sweep).
+    once J_s, e and T are steady (Fig. 1 sweep). Je_max [-] (optional, >= Je_end): the DEM run
+    goes on past Je_end until it is steady by that criterion, at J_e = Je_max at the latest (a
+    paper test whose end is not yet steady); None ends it at Je_end. The model runs to Je_end.
     """
 
     name: str
@@ -141,6 +143,7 @@ class Heating:
     Je_end: float
     stop_when_steady: bool
     groups: tuple[str, ...]
+    Je_max: float | None = None
 
     kind = "heating"
 
@@ -152,6 +155,8 @@ class Heating:
         _range(f"{w}.Je_dot_f", self.Je_dot_f, 0.0, 1e4, lo_open=True)
         _range(f"{w}.accel", self.accel, 0.0, 1e12, lo_open=True)
         _range(f"{w}.Je_end", self.Je_end, 0.0, 10.0, lo_open=True)
+        if self.Je_max is not None:
+            _range(f"{w}.Je_max", self.Je_max, self.Je_end, 10.0)
 
     @property
     def I1(self) -> float:
@@ -336,7 +341,7 @@ def _spec_of(cls) -> dict[str, type]:
 
 
 _HEATING = {"kind": str, "specimen": str, "lode_deg": float, "control": str, "Je_dot_f": float,
-            "accel": float, "Je_end": float, "stop_when_steady": bool, "groups": tuple}
+            "accel": float, "Je_end": float, "stop_when_steady": bool, "groups": tuple, "Je_max": float}
 _COOLING = {"kind": str, "from": str, "decel": float, "rest_time": float, "groups": tuple, "output_dt": float}
 
 
@@ -361,7 +366,7 @@ def _parse(path: Path, data: dict) -> Campaign:
     raw = data["tests"]
     for name, t in raw.items():  # heating first: cooling tests refer to them
         if isinstance(t, dict) and t.get("kind") == "heating":
-            v = _typed(f"{path} [tests.{name}]", t, _HEATING, optional={"stop_when_steady": False})
+            v = _typed(f"{path} [tests.{name}]", t, _HEATING, optional={"stop_when_steady": False, "Je_max": None})
             v.pop("kind")
             if v["specimen"] not in specimens:
                 raise CampaignError(f"{path} [tests.{name}]: unknown specimen {v['specimen']!r}; known: {', '.join(specimens)}")

@@ -51,6 +51,9 @@ def _definition(obj) -> dict:
     d.pop("groups", None)
     if isinstance(obj, (Heating, Cooling)):
         d["kind"] = obj.kind
+    for h in (d, d.get("source")):  # not set: the definition of a heating test without the key
+        if isinstance(h, dict) and "Je_max" in h and h["Je_max"] is None:
+            h.pop("Je_max")
     if isinstance(obj, Cooling):
         d["source"].pop("groups", None)
         if d["output_dt"] is None:  # not set: the definition (and its hash) of a test without the key

@@ -86,6 +86,7 @@ def program(test, preset) -> dict:
     if isinstance(test, Heating):
         return dict(common, Je_dot_f=test.Je_dot_f, accel=test.accel,
                     Je_end=test.Je_end * preset.Je_end_scale, Je_end_scale=preset.Je_end_scale,
+                    Je_max=None if test.Je_max is None else test.Je_max * preset.Je_end_scale,
                     stop_when_steady=test.stop_when_steady)
     return dict(common, Je_dot_0=test.Je_dot_0, decel=test.decel, rest_time=test.rest_time)
 

@@ -39,6 +39,12 @@ def velgrad_from_rates(rates_cp):
     return Matrix3(-rates_cp[0], 0, 0, 0, -rates_cp[1], 0, 0, 0, -rates_cp[2])
 
 
+def velgrad_from_tensor(rate_cp):
+    """Compression-positive symmetric strain-rate tensor (3x3 numpy) -> YADE velGrad (no spin)."""
+    r = -0.5 * (rate_cp + rate_cp.T)
+    return Matrix3(*[float(r[i, j]) for i in range(3) for j in range(3)])
+
+
 def stresses():
     """(contact, kinetic, total) stress tensors, compression positive [Pa], A.3 (2).
 
@@ -83,6 +89,12 @@ def dev_norm(a):
     return float(math.sqrt(max(np.tensordot(s, s), 0.0)))
 
 
+def stress_ratio(sig):
+    """eta = q/p = 3 sqrt(3/2) J_s / I1 of a compression-positive stress (nan if I1 <= 0)."""
+    i1 = float(np.trace(sig))
+    return 3.0 * math.sqrt(1.5) * dev_norm(sig) / i1 if i1 > 0 else float("nan")
+
+
 def lode_deg(sig):
     """Lode angle alpha_sigma [deg] from the axis components: 0 compression, 60 extension."""
     sx, sy, sz = sig[0, 0], sig[1, 1], sig[2, 2]
@@ -92,17 +104,18 @@ def lode_deg(sig):
 def elastic_energy():
     """A.3 (7): sum over contacts of |Fn|^2/(2 kn) + |Fs|^2/(2 ks) [J] (elastic parts only).
 
-    ViscElPhys.Fn is the elastic normal force kn*delta (the viscous Fv is not stored
-    energy); shearForce is the elastic tangential force (cs = 0). Equal spheres of one
-    material: every contact has the same kn and ks, read from one of them (the loop is
-    the costly part of a row, so it reads only Fn and shearForce).
+    FrictViscoPhys.normalForce is the elastic kn*delta less the dashpot's normalViscous, so the
+    elastic normal force is their sum (the viscous part is not stored energy); shearForce is
+    elastic (no tangential viscosity). Equal spheres of one material: every contact has the
+    same kn and ks, read from one of them (the loop is the costly part of a row).
     """
     fn2 = fs2 = 0.0
     phys = None
     for i in O.interactions:
         phys = i.phys
+        fn = phys.normalForce + phys.normalViscous
         fs = phys.shearForce
-        fn2 += phys.Fn * phys.Fn
+        fn2 += fn.dot(fn)
         fs2 += fs.dot(fs)
     if phys is None:
         return 0.0
@@ -144,7 +157,7 @@ def row(spec, t, with_energy=True):
         "sig_x": total[0, 0], "sig_y": total[1, 1], "sig_z": total[2, 2],
         "I1": i1, "J_s": j_s, "J_e": dev_norm(eps), "Je_dot": je_dot,
         "alpha_sigma": lode_deg(total),
-        "eta": 3.0 * math.sqrt(1.5) * j_s / i1 if i1 > 0 else float("nan"),
+        "eta": stress_ratio(total),
         "e": e, "T": temp,
         "chi_xx": chi[0, 0], "chi_yy": chi[1, 1], "chi_zz": chi[2, 2],
         "E_el": e_el, "E_kf": e_kf,

@@ -17,8 +17,10 @@ Protocol (Appendix A.1; tuning recorded in the metadata):
        under the holding servo until static: prep_hold_rate sets how hard the servo pushes
        it meanwhile, the tuning knob for e0 with prep_rate (dem/README.md).
   III. friction mu_p (0.35) on every contact, isotropic compression at dem.prep_strain_rate
-       to the specimen's I1, wait again until unbalanced < tol, then velGrad = 0 and a last
-       wait at rest, so that the saved state has no affine velocity field (YADE_NOTES).
+       to the specimen's I1, then the stress held at I1/3 delta_ij, shear components included
+       (iso_servo, at most specimen.prep_hold_rate) until isotropic within 1e-3 and unbalanced < tol,
+       then velGrad = 0 and a last wait at rest, so that the saved state has no affine velocity
+       field (YADE_NOTES). The metadata records the stress ratio eta0 the tests start from.
 Cundall damping specimen.prep_damping during preparation only (quasi-static device; the
 more damped, the looser).
 Stages I-II depend on the stage I-II inputs only (not on the final I1): their end state is
@@ -38,6 +40,8 @@ import os
 import sys
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(sys.argv[0])))  # yade sets __file__ to itself
+
+import numpy as np  # noqa: E402
 
 from yade import *  # noqa: F401,F403,E402
 from yade.minieigenHP import Matrix3  # noqa: E402
@@ -152,17 +156,21 @@ def resuming(stage):
 
 
 def iso_servo():
-    """Isotropic stress servo (PyRunner, every step) on the total stress.
+    """Isotropic stress servo (PyRunner, every step) on the whole total stress tensor.
 
-    Compression-positive rate = HOLD["rate"] * clamp((I1_goal - I1)/I1_goal, -1, 1): a
-    proportional law, so the rate vanishes at the goal; FLAGS["done"] once |I1 - goal| <
-    1e-3 goal and the unbalanced force ratio is below the tolerance.
+    Each component holds sig_ij = (I1_goal/3) delta_ij: the compression-positive strain rate
+    rate_ij = HOLD["rate"] * clamp((I1_goal/3 delta_ij - sig_ij)/(I1_goal/3), -1, 1), a
+    proportional law, so each rate vanishes at the goal. The off-diagonal rates shear the cell a
+    little, so that the packing's shear stresses relax too: holding the three axis stresses alone
+    (or I1 with a common rate) leaves the specimen the deviator its fabric carries (eta ~ 0.06 at
+    500 and 5000 spheres), and the tests must start isotropic. FLAGS["done"] once every
+    |sig_ij - I1_goal/3 delta_ij| < 1e-3 I1_goal/3 and the unbalanced force ratio is below the
+    tolerance.
     """
-    i1 = sum(measure.principal_total_stress())
-    err = (HOLD["goal"] - i1) / HOLD["goal"]
-    rate = HOLD["rate"] * max(-1.0, min(1.0, err))
-    O.cell.velGrad = measure.velgrad_from_rates((rate, rate, rate))
-    if O.iter % 100 == 0 and abs(err) < 1e-3 and utils.unbalancedForce() < DEM["unbalanced_tol"]:
+    goal = HOLD["goal"] / 3.0
+    err = (goal * np.eye(3) - measure.stresses()[2]) / goal
+    O.cell.velGrad = measure.velgrad_from_tensor(HOLD["rate"] * np.clip(err, -1.0, 1.0))
+    if O.iter % 100 == 0 and np.abs(err).max() < 1e-3 and utils.unbalancedForce() < DEM["unbalanced_tol"]:
         FLAGS["done"] = True
 
 
@@ -280,7 +288,7 @@ steps_II, e_II, stage2_source, resumed_II = shared_stage_II(SPEC["stage2"])
 open_phase("III", OUT["state"][:-len(".yade.gz")])
 stage("III", stage_III_setup, lambda: measure.stresses()[2].trace() >= SPECIMEN["I1"], 500,
       int(10.0 / DEM["prep_strain_rate"] / O.dt))
-stage("IIIb", lambda: hold(SPECIMEN["I1"], DEM["prep_strain_rate"]), lambda: FLAGS["done"], 2000,
+stage("IIIb", lambda: hold(SPECIMEN["I1"], SPECIMEN["prep_hold_rate"]), lambda: FLAGS["done"], 2000,
       20_000_000)
 stage("rest", rest_setup, lambda: utils.unbalancedForce() < DEM["unbalanced_tol"], 1000,
       5_000_000)
@@ -291,8 +299,6 @@ n = len(O.bodies)
 # ---- save: state, packing text, metadata
 contact, kinetic, total = measure.stresses()
 e0 = O.cell.volume / V_SOLID - 1.0
-phys = next(iter(O.interactions)).phys
-kn, ks, _ = common.contact_constants(MICRO, DEM)
 common.build_engines(0.0, [])
 for path in (OUT["state"], OUT["spherepack"], OUT["meta"]):
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
@@ -313,10 +319,8 @@ meta = {
     "cell_side": O.cell.hSize[0, 0], "dt": dt, "steps": steps, "wall_time": wall_time(),
     "stage_II_shared_from": stage2_source,
     "resumed_at_step": {"I-II": resumed_II, "III": CKPT["resumed"]},
-    "contact": {"law": "ViscElMat/Law2_ScGeom_ViscElPhys_Basic", "kn": phys.kn, "ks": phys.ks,
-                "cn": phys.cn, "cs": phys.cs, "kn_expected": kn, "ks_expected": ks,
-                "note": "ERRATA A5: kn = E_p*R per contact (YADE: 2 E R per sphere in series); "
-                        "kinetic theory's E = kn/d; ERRATA A4: ks = kt_kn*kn"},
+    "contact": common.contact_record(MICRO, DEM),
+    "eta0": measure.stress_ratio(total), "J_s0": measure.dev_norm(total),
     "protocol": dict({k: DEM[k] for k in ("prep_nu0", "prep_fast_rate", "prep_nu_switch",
                                            "prep_I1", "prep_strain_rate",
                                            "unbalanced_tol", "rotations",

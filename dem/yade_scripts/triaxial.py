@@ -4,7 +4,7 @@
 
 SPEC (written by pipeline/dem_run.py):
   test, preset, kind ("heating" | "cooling"), micro (Table 1), dem (campaign [dem]),
-  program: heating {lode_deg, control, I1, Je_dot_f, accel, Je_end, stop_when_steady}
+  program: heating {lode_deg, control, I1, Je_dot_f, accel, Je_end, Je_max, stop_when_steady}
            cooling {lode_deg, control, I1, Je_dot_0, decel, rest_time}
   start: the specimen state (heating) or the heating test's end state (cooling),
   steady: pipeline.postprocess.SteadyCriterion's values (for stop_when_steady),
@@ -115,19 +115,29 @@ def write_row(t):
 
 def fraction_done(r, t):
     if SPEC["kind"] == "heating":
-        return min(1.0, r["J_e"] / PROG["Je_end"])
+        return min(1.0, r["J_e"] / (PROG.get("Je_max") or PROG["Je_end"]))
     return min(1.0, t / program_end_time())
 
 
 def finished(t):
-    """Heating: J_e reached Je_end, or steady (stop_when_steady). Cooling: ramp + rest over."""
+    """Heating: J_e reached Je_end, and then, if Je_max is set, steady or Je_max reached; or
+    steady (stop_when_steady, before Je_end too). Cooling: ramp + rest over."""
     if SPEC["kind"] == "cooling":
         return t >= program_end_time()
-    if S["hist"][-1][0] >= PROG["Je_end"]:
-        S["stop_reason"] = "Je_end"
-        return True
+    je = S["hist"][-1][0]
     if PROG.get("stop_when_steady") and steady():
         S["stop_reason"] = "steady"
+        return True
+    if je < PROG["Je_end"]:
+        return False
+    if PROG.get("Je_max") is None:
+        S["stop_reason"] = "Je_end"
+        return True
+    if steady():
+        S["stop_reason"] = "steady"
+        return True
+    if je >= PROG["Je_max"]:
+        S["stop_reason"] = "Je_max"
         return True
     return False
 
@@ -248,8 +258,6 @@ def main():
 
     S["wall_before"] += CLOCK.elapsed()
     save_state(OUT["end"])
-    kn, ks, _ = common.contact_constants(MICRO, DEM)
-    phys = next(iter(O.interactions)).phys if len(O.interactions) else None
     meta = {
         "test": SPEC["test"], "preset": SPEC["preset"], "kind": SPEC["kind"],
         "n_particles": len(O.bodies), "seed": SPEC.get("seed"), "specimen": SPEC.get("specimen"),
@@ -258,18 +266,16 @@ def main():
         "servo_sample_every": DEM["servo_sample_every"], "steps": O.iter - S["step0"], "rows": S["rows"],
         "wall_time": S["wall_before"], "checkpoints": S["checkpoints"], "resumed": resumed,
         "stop_reason": S["stop_reason"], "steady": S.get("steady"),
-        "steady_criterion": SPEC["steady"] if PROG.get("stop_when_steady") else None,
-        "contact": {"law": "ViscElMat/Law2_ScGeom_ViscElPhys_Basic", "kn": kn, "ks": ks,
-                    "cn": phys.cn if phys else None, "eps_n": MICRO["eps_n"], "mu_p": MICRO["mu_p"],
-                    "note": "ERRATA A5: kn = E_p*R per contact (YADE's 2 E R per sphere in series); "
-                            "the kinetic theory's E = kn/d; ERRATA A4: ks = kt_kn*kn"},
+        "steady_criterion": SPEC["steady"] if PROG.get("stop_when_steady") or PROG.get("Je_max") else None,
+        "contact": common.contact_record(MICRO, DEM),
         "dem": DEM, "rotations_free": DEM["rotations"],
         "conventions": {"stress": "total = contact + kinetic, compression positive",
                         "Z": "2 Nc/Np with rattlers (A.3 (4)); Z_nr without rattlers",
                         "strain": "log strain from the specimen's state (cooling continues its "
                                   "heating test's strains); t from this test's start",
                         "fabric": "chi = F/|F|, F = fabricTensor (trace 1)",
-                        "E_el": "sum |Fn|^2/(2kn) + |Fs|^2/(2ks) over contacts / V, elastic forces",
+                        "E_el": "sum |Fn|^2/(2kn) + |Fs|^2/(2ks) over contacts / V, elastic forces "
+                                "(Fn without the dashpot's part)",
                         "T": "sum m|u'|^2/(3 sum m), u' = vel - velGrad pos"},
         "yade_version": common.yade_version(), "script_version": common.SCRIPT_VERSION,
     }
