@@ -30,7 +30,7 @@ test: setup ## run the tests (model, pipeline and reduced-size YADE runs)
 
 all: setup ## calibrate if missing or its inputs changed (by content), then every figure and figures/REPORT.md
 	$(VENV)/bin/phasebench calibrate --preset $(PRESET) --if-stale
-	$(VENV)/bin/phasebench figures --preset $(PRESET)
+	$(VENV)/bin/phasebench figures --preset $(PRESET) --if-calibrated
 
 # The calibration tests of Section 4 first (H_0-10_1, H_0-10_5: upstream of these two cooling
 # tests, so prioritized with them), each cooling run as soon as its heating's end state is

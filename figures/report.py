@@ -16,9 +16,9 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 
 from constitutive.params import atomic_output
-from figures import components, cooling, heating, steady, text
+from figures import components, contact_law, cooling, heating, steady, text
 from figures.metrics import all_metrics
-from figures.sources import load_inputs
+from figures.sources import CAL_ROOT, DEM_ROOT, load_inputs
 from pipeline.campaign import load_campaign
 from pipeline.tables import ROOT, code_version
 
@@ -58,15 +58,36 @@ def save_png(fig, path: Path) -> None:
 def build(inp, out: Path, campaign_path: Path) -> tuple[list, str]:
     """Draw every figure and compose REPORT.md (nothing written yet)."""
     inp.run_all(*model_plan(inp))
-    drawn = [f(inp) for m in MODULES for f in m.FIGURES]
+    drawn = [contact_law.draw(inp.dem_dir)] + [f(inp) for m in MODULES for f in m.FIGURES]
     metrics = {w: all_metrics(inp, w) for w in ("cal", "paper")}
     md = text.report(inp, drawn, metrics, code=code_digest(campaign_path), git=code_version(),
                      n_runs=len(inp._runs))
     return drawn, md
 
 
+def status(campaign, preset: str, out: Path, calibration: Path, dem_dir: Path) -> int:
+    """--if-calibrated without a calibration: the contact-law figure and a status REPORT.md."""
+    present = [t for t in campaign.tests if (dem_dir / f"{t}.csv").exists()]
+    drawn = [contact_law.draw(dem_dir)]
+    md = text.status_report(preset, dem_dir, calibration, present, list(campaign.tests), drawn, git=code_version())
+    out.mkdir(parents=True, exist_ok=True)
+    for d in drawn:
+        save_png(d.fig, out / f"{d.stem}.png")
+    atomic_output(out / "REPORT.md", lambda fh: fh.write(md.encode()))
+    print(f"phasebench figures: no calibration for preset {preset!r} ({calibration}): REPORT.md says what it waits "
+          f"for ({len(present)} of {len(campaign.tests)} DEM tables), with the contact-law figure, in {out}",
+          file=sys.stderr)
+    return 0
+
+
 def main(args) -> int:
     campaign = load_campaign(args.campaign)
+    campaign.preset(args.preset)
+    calibration = Path(args.calibration) if getattr(args, "calibration", None) else CAL_ROOT / f"{args.preset}.toml"
+    if getattr(args, "if_calibrated", False) and not calibration.exists():
+        dem_dir = Path(args.data) if getattr(args, "data", None) else DEM_ROOT / args.preset
+        return status(campaign, args.preset, Path(args.out) if args.out else default_out(args.preset), calibration,
+                      dem_dir)
     inp = load_inputs(campaign, args.preset, dem_dir=getattr(args, "data", None),
                       calibration=getattr(args, "calibration", None), quick=getattr(args, "quick", False))
     out = Path(args.out) if args.out else default_out(args.preset)

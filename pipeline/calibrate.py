@@ -908,6 +908,11 @@ def main(args) -> int:
     spec_path = Path(getattr(args, "spec", None) or DEFAULT_SPEC)
     spec = load_spec(spec_path)
     out = Path(args.out) if args.out else ROOT / "data" / "calibration" / f"{args.preset}.toml"
+    waits = [t for t in spec.tests + (COMPRESSION, EXTENSION) if not (ROOT / "data" / "dem" / args.preset / f"{t}.csv").exists()]
+    if getattr(args, "if_stale", False) and waits:
+        print(f"calibration of preset {args.preset} waits for its DEM tables: {', '.join(dict.fromkeys(waits))} not in "
+              f"data/dem/{args.preset} yet (the campaign: make dem); nothing written", file=sys.stderr)
+        return 0
     reference = load_reference(ROOT / "data" / "dem" / args.preset, spec.tests + (COMPRESSION, EXTENSION))
     digest = inputs_digest(campaign.path, spec_path, ROOT / "data" / "dem" / args.preset)
     if getattr(args, "if_stale", False) and recorded_digest(out) == digest:

@@ -51,6 +51,8 @@ def build_parser() -> argparse.ArgumentParser:
     ds.add_argument("name")
     ds.add_argument("--preset", required=True)
     ds.add_argument("--force", action="store_true")
+    dl = dem.add_parser("lawcheck", help="the contact law on two spheres: periodic invariance, restitution")
+    dl.add_argument("--out", default=None, help="folder of the JSON results (default: data/dem/lawcheck)")
     dt = dem.add_parser("stage", help="run one test whose inputs exist (for the Snakefile)")
     dt.add_argument("test")
     dt.add_argument("--preset", required=True)
@@ -63,7 +65,8 @@ def build_parser() -> argparse.ArgumentParser:
     cal.add_argument("--spec", default=None, help="stages, start values and bounds (default: data/calibration/stages.toml)")
     cal.add_argument("--jobs", type=int, default=None, help="model runs in parallel (default: min(2, cores))")
     cal.add_argument("--if-stale", action="store_true",
-                     help="do nothing when the calibrated set records the digest of the present inputs")
+                     help="do nothing when the calibrated set records the digest of the present inputs, "
+                          "or when the DEM tables of the calibration tests are not there yet")
     # -- end calibrate options --
 
     fig = sub.add_parser("figures", help="every figure and figures/REPORT.md")
@@ -73,6 +76,8 @@ def build_parser() -> argparse.ArgumentParser:
     fig.add_argument("--data", default=None, help="DEM tables of the preset (default: data/dem/PRESET)")
     fig.add_argument("--calibration", default=None, help="calibrated parameters (default: data/calibration/PRESET.toml)")
     fig.add_argument("--quick", action="store_true", help="smaller model sweeps for Figs. 1 and 19 (tests)")
+    fig.add_argument("--if-calibrated", action="store_true",
+                     help="without a calibration, only the contact-law figure and a REPORT.md saying what is missing")
     # -- end figures options --
     return p
 

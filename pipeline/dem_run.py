@@ -221,8 +221,39 @@ def run_all(campaign: Campaign, preset: str, name: str, lay: Layout, force: bool
     return out
 
 
+LAWCHECK_DIR = ROOT / "data" / "dem" / "lawcheck"
+LAWS = ("project", "ViscElMat")
+
+
+def lawcheck(campaign: Campaign, law: str, out: Path) -> dict:
+    """dem/yade_scripts/lawcheck.py for `law` ("project": common's material and engines, or
+    "ViscElMat", the control): two-sphere periodic invariance and binary restitution, written
+    to out (JSON) and returned."""
+    if law not in LAWS:
+        raise UserError(f"lawcheck: unknown law {law!r}; allowed: {', '.join(LAWS)}")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    spec = out.with_name(out.stem + ".spec.json")
+    spec.write_text(json.dumps({"micro": dataclasses.asdict(campaign.micro), "dem": dataclasses.asdict(campaign.dem),
+                                "law": law}, indent=1, sort_keys=True) + "\n")
+    try:
+        p = subprocess.run([yade_executable(), "-n", "-j1", "-x", str(SCRIPTS / "lawcheck.py"), str(spec), str(out)],
+                           capture_output=True, text=True, timeout=600, env=dict(os.environ, OMP_NUM_THREADS="1"))
+    finally:
+        spec.unlink(missing_ok=True)
+    if p.returncode != 0:
+        raise UserError(f"lawcheck {law}: YADE failed ({p.returncode}): {(p.stderr or p.stdout).strip().splitlines()[-1:]}")
+    return json.loads(out.read_text())
+
+
 def main(args) -> int:
     campaign = load_campaign(getattr(args, "campaign", None))
+    if args.dem_command == "lawcheck":
+        out = Path(args.out) if args.out else LAWCHECK_DIR
+        for law in LAWS:
+            r = lawcheck(campaign, law, out / f"{law}.json")
+            print(f"{law}: mismatch {r['invariance']['mismatch']:.2e}, restitution inside "
+                  f"{r['collision']['inside']:.4f}, across {r['collision']['across']:.4f}", file=sys.stderr)
+        return 0
     lay = Layout(args.preset)
     campaign.preset(args.preset)
     if args.dem_command == "specimen":
@@ -232,5 +263,5 @@ def main(args) -> int:
     elif args.dem_command == "run":
         run_all(campaign, args.preset, args.test, lay, args.force)
     else:
-        raise UserError(f"dem: unknown command {args.dem_command!r}; allowed: run, specimen, stage")
+        raise UserError(f"dem: unknown command {args.dem_command!r}; allowed: run, specimen, stage, lawcheck")
     return 0

@@ -2,16 +2,15 @@
 (-j1): periodic invariance in a deforming cell and the restitution of a binary collision, for
 the project's own material and engines (dem/yade_scripts/common.py), with YADE's ViscElMat law as
 the control the invariance check must reject (dem/README "Contact law")."""
-import dataclasses
 import json
 import math
 import shutil
-import subprocess
 from pathlib import Path
 
 import pytest
 
 from pipeline.campaign import load_campaign
+from pipeline.dem_run import LAWCHECK_DIR, lawcheck
 
 ROOT = Path(__file__).resolve().parent.parent
 CAMPAIGN = load_campaign(ROOT / "campaign.toml")
@@ -19,23 +18,14 @@ pytestmark = [pytest.mark.dem,
               pytest.mark.skipif(shutil.which("yade") is None, reason="YADE not installed (make setup)")]
 
 
-def lawcheck(tmp_path_factory, law):
-    d = tmp_path_factory.mktemp(f"law_{law}")
-    spec = {"micro": dataclasses.asdict(CAMPAIGN.micro), "dem": dataclasses.asdict(CAMPAIGN.dem), "law": law}
-    (d / "spec.json").write_text(json.dumps(spec))
-    subprocess.run(["yade", "-n", "-j1", "-x", str(ROOT / "dem" / "yade_scripts" / "lawcheck.py"),
-                    str(d / "spec.json"), str(d / "out.json")], check=True, capture_output=True, timeout=300)
-    return json.loads((d / "out.json").read_text())
-
-
 @pytest.fixture(scope="module")
 def project(tmp_path_factory):
-    return lawcheck(tmp_path_factory, "project")
+    return lawcheck(CAMPAIGN, "project", tmp_path_factory.mktemp("law") / "project.json")
 
 
 @pytest.fixture(scope="module")
 def viscel(tmp_path_factory):
-    return lawcheck(tmp_path_factory, "ViscElMat")
+    return lawcheck(CAMPAIGN, "ViscElMat", tmp_path_factory.mktemp("law") / "ViscElMat.json")
 
 
 def test_the_project_law_is_periodic_invariant(project):
@@ -73,3 +63,10 @@ def test_the_contact_record_is_read_from_the_physics(project):
     beta = -math.log(m.eps_n) / math.sqrt(math.pi ** 2 + math.log(m.eps_n) ** 2)
     assert c["cn"] == pytest.approx(beta * 2.0 * math.sqrt(0.5 * mass * c["kn"]), rel=1e-9)
     assert c["mu"] == pytest.approx(m.mu_p, rel=1e-12)
+
+
+def test_the_committed_law_check_is_current(project, viscel):
+    """data/dem/lawcheck/*.json (`phasebench dem lawcheck`, read by figures/contact_law.py) is what
+    the present scripts give, number for number (-j1)."""
+    for law, fresh in (("project", project), ("ViscElMat", viscel)):
+        assert json.loads((LAWCHECK_DIR / f"{law}.json").read_text()) == fresh

@@ -1,0 +1,36 @@
+"""`make all` while a preset's DEM campaign is incomplete (issue 19: the paper campaign is rebuilt
+on a new contact law over several sessions): the calibration waits for its DEM tables and the
+report says what it waits for, instead of failing; without --if-stale / --if-calibrated the same
+commands still stop with one line."""
+import shutil
+
+from pipeline.cli import main as cli_main
+from pipeline.tables import ROOT
+
+
+def test_calibrate_if_stale_waits_for_missing_calibration_tables(tmp_path, capsys):
+    out = tmp_path / "tiny.toml"
+    assert cli_main(["calibrate", "--preset", "tiny", "--out", str(out), "--if-stale"]) == 0
+    assert "waits for its DEM tables: H_0-10_1, H_0-10_5" in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == []
+    assert cli_main(["calibrate", "--preset", "tiny", "--out", str(out)]) == 2      # plain: one-line error
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no DEM table for calibration test" in err[0]
+
+
+def test_figures_if_calibrated_without_calibration_write_a_status_report(tmp_path, capsys):
+    data = tmp_path / "data"
+    data.mkdir()
+    for ext in ("csv", "json"):                              # one table of the old campaign will do
+        shutil.copy(ROOT / "data" / "dem" / "paper-viscel" / f"H_0-10_3.{ext}", data)
+    out = tmp_path / "fig"
+    args = ["figures", "--preset", "tiny", "--data", str(data), "--out", str(out),
+            "--calibration", str(tmp_path / "none.toml")]
+    assert cli_main(args) == 2                             # without the flag: no calibration is an error
+    assert not out.exists()
+    assert cli_main(args + ["--if-calibrated"]) == 0
+    report = (out / "REPORT.md").read_text()
+    assert "NO CALIBRATION YET" in report and "calibration tests H_0-10_1, H_0-10_5 are not in" in report
+    assert "DEM tables present: 1 of 17 (H_0-10_3)" in report
+    assert (out / "fig00_contact_law.png").stat().st_size > 0
+    assert sorted(p.name for p in out.iterdir()) == ["REPORT.md", "fig00_contact_law.png"]
