@@ -127,6 +127,42 @@ def table_is_current(out_csv: str | os.PathLike, digest: str) -> bool:
         return False
 
 
+END_STATES = "end_states"   # data/dem/P/end_states/TEST.yade.gz (+ .json): committed heating end states
+
+
+def end_state_path(data_dir: str | os.PathLike, test: str) -> Path:
+    """Where the committed end state of heating test `test` lives (a cooling test's start)."""
+    return Path(data_dir) / END_STATES / f"{test}.yade.gz"
+
+
+def store_end_state(run_dir: str | os.PathLike, data_dir: str | os.PathLike, test: str, digest: str) -> Path:
+    """Copy run_dir/end.yade.gz (YADE's gzip state, 3-4 MB at 5000 spheres) beside the tables,
+    with a JSON recording the test's inputs_hash and the file's sha256; each written atomically."""
+    dest = end_state_path(data_dir, test)
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    tmp = dest.with_name(dest.name + ".tmp")
+    shutil.copyfile(Path(run_dir) / "end.yade.gz", tmp)
+    os.replace(tmp, dest)
+    sha = hashlib.sha256(dest.read_bytes()).hexdigest()
+    side = dest.with_name(f"{test}.json")
+    side_tmp = side.with_name(side.name + ".tmp")
+    side_tmp.write_text(json.dumps({"test": test, "inputs_hash": digest, "sha256": sha}, indent=1) + "\n")
+    os.replace(side_tmp, side)
+    return dest
+
+
+def committed_end_state(data_dir: str | os.PathLike, test: str, digest: str) -> Path | None:
+    """The committed end state of `test` if it was made with the inputs of `digest` and its
+    bytes are those recorded; else None (the heating stage then runs for it)."""
+    state = end_state_path(data_dir, test)
+    try:
+        side = json.loads(state.with_name(f"{test}.json").read_text())
+        ok = side.get("inputs_hash") == digest and side.get("sha256") == hashlib.sha256(state.read_bytes()).hexdigest()
+    except (OSError, json.JSONDecodeError):
+        return None
+    return state if ok else None
+
+
 def mark_stale(marker: str | os.PathLike, out_csv: str | os.PathLike, digest: str) -> bool:
     """Make `marker` newer than out_csv if out_csv exists with another inputs_hash; True then.
 

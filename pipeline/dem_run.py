@@ -22,7 +22,7 @@ import sys
 from pathlib import Path
 
 from pipeline.campaign import Campaign, Cooling, Heating, load_campaign
-from pipeline.dem_engine import stage2_key
+from pipeline.dem_engine import committed_end_state, inputs_hash, run_inputs, stage2_key
 from pipeline.errors import UserError
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -50,8 +50,12 @@ class Layout:
     def spec(self, kind: str, name: str) -> Path:
         return self.work / "specs" / f"{kind}_{name}.json"
 
+    @property
+    def data(self) -> Path:
+        return self.root / "data" / "dem" / self.preset
+
     def table(self, test: str) -> Path:
-        return self.root / "data" / "dem" / self.preset / f"{test}.csv"
+        return self.data / f"{test}.csv"
 
 
 SPECIMEN_EXTS = ("yade.gz", "spherepack.txt", "json")
@@ -91,11 +95,20 @@ def program(test, preset) -> dict:
     return dict(common, Je_dot_0=test.Je_dot_0, decel=test.decel, rest_time=test.rest_time)
 
 
+def cooling_start(campaign: Campaign, preset: str, test: Cooling, lay: Layout) -> Path:
+    """The state a cooling test starts from: its heating test's committed end state
+    (data/dem/P/end_states/, dem_engine.committed_end_state) if that was made with the present
+    inputs, else the heating run's own end.yade.gz in work/."""
+    src = test.source.name
+    committed = committed_end_state(lay.data, src, inputs_hash(run_inputs(campaign, preset, test=src)))
+    return committed if committed is not None else lay.run_dir(src) / "end.yade.gz"
+
+
 def stage_spec(campaign: Campaign, preset: str, name: str, lay: Layout) -> dict:
     test = campaign.test(name)
     p = campaign.preset(preset)
     if isinstance(test, Cooling):
-        start = lay.run_dir(test.source.name) / "end.yade.gz"
+        start = cooling_start(campaign, preset, test, lay)
         if not start.exists():
             raise UserError(f"{start}: missing end state of {test.source.name} (the source of {name}); "
                             f"run `phasebench dem stage {test.source.name} --preset {preset}` first")

@@ -33,24 +33,6 @@ XFAIL = {
         "regularisation) is a stiff attractor; backward Euler does not converge for a 1e-5 volumetric "
         "increment, so C_100-0_7/8 stall with the calibration on the damping-0.7 DEM tables and `make "
         "calibrate` writes no set: this blocks the merge of branch e0-loose (issue 3's campaign)",
-    "tests/test_reference_data.py::test_lode_angle_held[H_0-100_2_CV]":
-        "the servo holds the mean (+0.13 deg after the ramp) but not each row: the constant-volume packing "
-        "liquefies (I1 150 -> 14-31 kPa after J_e 0.05, J_s 1.8-4.7 kPa) and the row-to-row stress noise of the "
-        "flow has a Lode std of 2.85 deg (53% of rows within 2 deg; means over 10 rows: 90%); issue 3",
-    "tests/test_reference_data.py::test_lode_angle_held[H_0-10_1_CV]":
-        "the servo holds the mean (-0.31 deg after the ramp) but not each row: the loose packing liquefies at "
-        "constant volume within J_e 0.003 (I1 150 kPa -> 0.11-0.33 kPa after J_e 0.05, J_s 12-60 Pa), where the "
-        "contact stress is noise: Lode std 11.2 deg (17% of rows within 2 deg; means over 10 rows: 40%); issue 3",
-    "tests/test_reference_data.py::test_lode_angle_held[S_300_150kPa]":
-        "the servo holds the mean (-0.36 deg after the ramp) but not each row: at 300/s (T 0.2 m^2/s^2) the "
-        "stress noise of the flow has a Lode std of 1.45 deg (80.1% of rows within 2 deg; means over 10 rows: "
-        "100%; H_0-100_2: std 0.82, 98.3%); issue 3",
-    "tests/test_reference_data.py::test_sweep_reaches_steady_states":
-        "one sweep point is not steady by the criterion at J_e 1 (its end, the paper's and the sweep's cap): "
-        "H_0-10_10 (15 kPa, loose e0 0.7194) compacts to e 0.6648 at J_e 0.81 and then dilates (e trend +0.0074 over the last 0.2 of J_e, "
-        "tolerance 0.005; J_s 2.6%, T 9.3% within theirs); the other 7 (H_0-10_1, H_0-100_2, S_3/30/300_150kPa, "
-        "S_10_50/500kPa) are steady (with the damping-0.2 specimens H_0-10_10 was and H_0-10_1, H_0-100_2 were "
-        "not); issue 4",
 }
 SKIP = {}
 

@@ -49,6 +49,42 @@ def test_initial_void_ratio(name, specimen):
     assert e0 == pytest.approx(CAMPAIGN.specimens[specimen].e0, abs=0.01), f"{specimen}: e0 = {e0:.4f}"
 
 
+LAW = "FrictViscoMat/Ip2_FrictViscoMat_FrictViscoMat_FrictViscoPhys/Law2_ScGeom_FrictViscoPhys_CundallStrackVisco"
+SPECIMENS = sorted({t.specimen.name for t in CAMPAIGN.tests.values() if not isinstance(t, Cooling)})
+
+
+def specimen_meta(name: str) -> dict:
+    path = DATA / "specimens" / f"{name}.json"
+    if not path.exists():
+        pytest.skip(f"{path} not there yet: the campaign (make dem) has not prepared it")
+    return json.loads(path.read_text())
+
+
+@pytest.mark.parametrize("name", SPECIMENS)
+def test_specimen_void_ratio_and_isotropic_start(name):
+    """Appendix A.1 and issue 19: every specimen at the paper's e0 (0.727 loose, at each of its
+    pressures, 0.657 dense) within 0.01, static, and isotropic: q/p below 0.01 when shearing
+    starts (the ViscElMat loose specimen started at 0.058)."""
+    meta, spec = specimen_meta(name), CAMPAIGN.specimens[name]
+    assert meta["e0"] == pytest.approx(spec.e0, abs=0.01), f"{name}: e0 = {meta['e0']:.4f}"
+    assert meta["I1"] == pytest.approx(spec.I1, rel=2e-3) and meta["unbalanced"] < 1e-5
+    assert meta["eta0"] < 0.01, f"{name}: eta0 = {meta['eta0']:.4f}"
+
+
+@pytest.mark.parametrize("name", list(CAMPAIGN.tests))
+def test_every_table_names_the_periodic_invariant_law(name):
+    """Issue 19: every table was made with FrictViscoMat, and its metadata holds the kn, ks, cn and
+    mu read from the contacts' physics: Table A1 (ERRATA A4, A5) and eps_n's dashpot."""
+    path = DATA / f"{name}.json"
+    if not path.exists():
+        pytest.skip(f"{path} not there yet: the campaign (make dem) has not produced it")
+    c = json.loads(path.read_text())["contact"]
+    assert c["law"] == LAW
+    for key in ("kn", "ks", "cn"):
+        assert c[key] == pytest.approx(c[f"{key}_expected"], rel=1e-9), key
+    assert c["mu"] == pytest.approx(CAMPAIGN.micro.mu_p, rel=1e-12)
+
+
 DRAINED = [n for n, t in CAMPAIGN.tests.items() if t.control == "drained"]
 
 

@@ -202,6 +202,31 @@ def test_committed_tables_are_final_without_work(campaign_copy):
                                           "finalize:C_10-0_6", "tables", "all"}
 
 
+def test_a_committed_end_state_spares_the_heating_stage(campaign_copy, tmp_path):
+    """Issue 19: a cooling test whose heating table is current and whose heating end state is
+    committed (data/dem/P/end_states/, with the same inputs_hash and sha256) reruns alone; an end
+    state recorded for other inputs, or whose bytes changed, is not used."""
+    work, path, _ = campaign_copy
+    c = load_campaign(path)
+    data = work / "data" / "dem" / PRESET
+    data.mkdir(parents=True)
+    scripts = eng.scripts_hash()
+    digests = {t: eng.inputs_hash(eng.run_inputs(c, PRESET, test=t, scripts=scripts)) for t in c.tests}
+    for t in c.tests:
+        (data / f"{t}.csv").write_text("t\n0.0\n")
+        (data / f"{t}.json").write_text(json.dumps({"inputs_hash": "older" if t == "C_10-0_6" else digests[t]}))
+    run = tmp_path / "heating_run"
+    run.mkdir()
+    (run / "end.yade.gz").write_bytes(b"state of H_0-10_1")
+    state = eng.store_end_state(run, data, "H_0-10_1", digests["H_0-10_1"])
+    assert eng.committed_end_state(data, "H_0-10_1", digests["H_0-10_1"]) == state
+    assert names(dry_run(work, path)) == {"stage:C_10-0_6", "finalize:C_10-0_6", "tables", "all"}
+    assert eng.committed_end_state(data, "H_0-10_1", "other inputs") is None
+    state.write_bytes(b"another state")
+    assert eng.committed_end_state(data, "H_0-10_1", digests["H_0-10_1"]) is None
+    assert "stage:H_0-10_1" in names(dry_run(work, path))
+
+
 def test_bad_preset_is_one_clear_error(campaign_copy):
     work, path, _ = campaign_copy
     res = snakemake(work, path, "-n", preset="huge")
