@@ -1,0 +1,43 @@
+"""Issue 20, admissible sets: the calibration tests' programs continued to J_e = 5 end at Psi ~ 0
+and eta_qs = M_cs(alpha) within 1% for a set whose critical state attracts, and not for one whose
+critical state repels (the calibration of the ViscElMat campaign: eta_qs/M_cs = 2.0 at J_e 5)."""
+import dataclasses
+
+import pytest
+
+from constitutive.params import Params, load_params
+from pipeline import admissible as adm
+from pipeline.campaign import load_campaign
+from pipeline.tables import ROOT
+
+CAMPAIGN = load_campaign()
+TESTS = ("H_0-10_1", "H_0-10_5")
+
+
+def test_table_3_reaches_an_attracting_critical_state():
+    p = Params()
+    ends = adm.check(p, CAMPAIGN, TESTS)
+    assert [e.test for e in ends] == list(TESTS) and all(e.Je == pytest.approx(adm.JE_END) for e in ends)
+    assert all(e.ok for e in ends), [e.describe() for e in ends]
+    assert adm.verdict(p, ends) is None
+    assert adm.stability_margin(p) > 0.0
+
+
+def test_the_viscelmat_calibration_is_rejected():
+    p = load_params(ROOT / "data" / "calibration" / "paper-viscel.toml")
+    ends = adm.check(p, CAMPAIGN, TESTS)
+    assert not any(e.ok for e in ends)
+    assert all(e.eta_ratio > 1.5 for e in ends)            # eta_qs stays near twice M_cs(alpha)
+    why = adm.verdict(p, ends)
+    assert why.startswith("the critical state does not attract (S = ") and "<= 0" in why
+    assert all(t in why for t in TESTS)
+    assert adm.stability_margin(p) < 0.0
+
+
+def test_a_repelling_xi_psi_fails_the_run_check_too():
+    """Table 3 with xi_psi = -3.4 (S = -2.52): the run check, not only the sign, rejects it."""
+    q = dataclasses.replace(Params().quasi_static, xi_psi=-3.4)
+    p = dataclasses.replace(Params(), quasi_static=q)
+    assert adm.stability_margin(p) < 0.0
+    end = adm.check(p, CAMPAIGN, TESTS[:1])[0]
+    assert not end.ok and abs(end.eta_ratio - 1.0) > adm.ETA_TOL
