@@ -1,0 +1,72 @@
+"""Critical-state parameters from the DEM's steady states (Section 4; issue 20, item 2).
+
+Critical state is the steady state at a vanishing inertial number. From the steady table of a
+preset (pipeline.postprocess.preset_tables), drained tests whose last window meets the steady
+criterion, at I <= I_QS (the quasi-static end of Fig. 1):
+  - each point's jamming void ratio from Eq. 22 at Psi = 0: e_c = e + 2 I1 / (3 a E_p), a(mu_p) of Eq. 23
+    (I1 of the total stress: the kinetic part is below 1e-3 of it at these I);
+  - compression (alpha 0): e_cc and M_cs(0) as the intercepts at I = 0 of straight lines through the
+    points in I (one point: its value); gamma from M_cs(0) by inverting Eq. 36;
+  - extension (alpha 60 deg): e_ce likewise, when a steady extension point exists.
+A quantity without a steady point is None, with the reason.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+from scipy.optimize import brentq
+
+from constitutive import critical_state as cs
+from constitutive.params import Micro
+
+I_QS = 0.01          # [-] largest inertial number taken as quasi-static
+GAMMA_MAX = 1.0e3    # Eq. 36 needs gamma > 3; M_cs(0) rises from 0 at gamma = 3 toward 3 as gamma grows
+
+
+@dataclasses.dataclass(frozen=True)
+class CriticalState:
+    """e_cc, e_ce [-], M_cs(0) [-] and gamma [-] (None where no steady point), the tests used, why not."""
+
+    e_cc: float | None
+    e_ce: float | None
+    M_cs0: float | None
+    gamma: float | None
+    used: dict
+    missing: dict
+
+
+def gamma_from_M(M0: float) -> float:
+    """gamma of Eq. 36 such that M_cs(0, gamma) = M0."""
+    lo, hi = 3.0 + 1e-9, GAMMA_MAX
+    f = lambda g: cs.M_cs(0.0, g) - M0   # noqa: E731
+    if f(lo) * f(hi) > 0:
+        raise ValueError(f"M_cs(0) = {M0:g} is outside Eq. 36's range [{cs.M_cs(0.0, hi):.4f}, {cs.M_cs(0.0, lo):.4f}]")
+    return brentq(f, lo, hi, xtol=1e-12)
+
+
+def _intercept(I: np.ndarray, y: np.ndarray) -> float:
+    return float(y[0]) if len(I) == 1 else float(np.polyval(np.polyfit(I, y, 1), 0.0))
+
+
+def from_steady(records: dict, micro: Micro) -> CriticalState:
+    """The critical-state parameters of a steady table (pipeline.postprocess.read_records)."""
+    a = cs.a(micro.mu_p)
+    rows = [i for i in range(len(records["test"]))
+            if records["control"][i] == "drained" and float(records["steady"][i]) == 1.0 and float(records["I"][i]) <= I_QS]
+    out, used, missing = {}, {}, {}
+    for key, lode in (("compression", 0.0), ("extension", 60.0)):
+        sel = [i for i in rows if abs(float(records["lode_deg"][i]) - lode) < 1e-6]
+        if not sel:
+            missing[key] = f"no steady drained test at alpha = {lode:g} deg and I <= {I_QS:g}"
+            continue
+        I = np.array([float(records["I"][i]) for i in sel])
+        ec = np.array([float(records["e"][i]) + 2.0 * float(records["I1"][i]) / (3.0 * a * micro.E_p) for i in sel])
+        eta = np.array([float(records["eta"][i]) for i in sel])
+        used[key] = [str(records["test"][i]) for i in sel]
+        out[key] = (_intercept(I, ec), _intercept(I, eta))
+    comp, ext = out.get("compression"), out.get("extension")
+    M0 = comp[1] if comp else None
+    return CriticalState(e_cc=comp[0] if comp else None, e_ce=ext[0] if ext else None, M_cs0=M0,
+                         gamma=gamma_from_M(M0) if M0 is not None else None, used=used, missing=missing)
