@@ -2,6 +2,7 @@
 model), and the identifiability of the real model on synthetic data (Table 3 tables as DEM)."""
 import dataclasses
 import math
+import shutil
 import tomllib
 
 import numpy as np
@@ -390,10 +391,18 @@ def test_the_digest_covers_every_pipeline_module_a_calibration_imports():
     assert {m.split(".")[1] for m in out} <= set(cal.PIPELINE_CODE)
 
 
-def test_if_stale_does_nothing_when_the_set_records_the_present_inputs(tmp_path, capsys):
+def test_if_stale_does_nothing_when_the_set_records_the_present_inputs(tmp_path, capsys, monkeypatch):
+    root = tmp_path / "root"   # a checkout whose paper preset has its calibration tests' tables
+    (root / "data" / "dem" / "paper").mkdir(parents=True)
+    for t in (cal.COMPRESSION, cal.EXTENSION):
+        for ext in ("csv", "json"):
+            shutil.copy(cal.ROOT / "data" / "dem" / "paper-viscel" / f"{t}.{ext}", root / "data" / "dem" / "paper")
+    monkeypatch.setattr(cal, "ROOT", root)
+    tmp_path = tmp_path / "out"
+    tmp_path.mkdir()
     out = tmp_path / "paper.toml"
-    digest = cal.inputs_digest(CAMPAIGN.path, cal.DEFAULT_SPEC, cal.ROOT / "data" / "dem" / "paper")
-    text = (cal.ROOT / "data" / "calibration" / "stages.toml").read_text()  # any content: not read
+    digest = cal.inputs_digest(CAMPAIGN.path, cal.DEFAULT_SPEC, root / "data" / "dem" / "paper")
+    text = cal.DEFAULT_SPEC.read_text()  # any content: not read
     out.write_text(f"# a calibrated set\n{cal.INPUTS_LINE}{digest}\n{text}")
     assert cal.recorded_digest(out) == digest
     before = out.read_bytes()
