@@ -18,6 +18,8 @@ SQRT3 = math.sqrt(3.0)
 SQRT2_3 = math.sqrt(2.0 / 3.0)
 SQRT3_2 = math.sqrt(1.5)
 TWO_PI_3 = 2.0 * math.pi / 3.0
+#: eta = ETA_FACTOR J_s / I1 = q/p (Eq. 24, ERRATA B10): q = sqrt(3/2) J_s, p = I1/3
+ETA_FACTOR = 3.0 * SQRT3_2
 
 #: 2nd-order identity (read-only).
 I2 = np.eye(3)
@@ -72,7 +74,7 @@ def q_from(A: np.ndarray) -> float:
 
 def eta(sig: np.ndarray) -> float:
     """Stress ratio eta = 3 sqrt(3/2) J_s / I1 = q/p (Eq. 24, ERRATA B10)."""
-    return 3.0 * SQRT3_2 * J_norm(sig) / I1(sig)
+    return ETA_FACTOR * J_norm(sig) / I1(sig)
 
 
 def lode_angle_principal(s_x: float, s_y: float, s_z: float) -> float:
@@ -83,6 +85,13 @@ def lode_angle_principal(s_x: float, s_y: float, s_z: float) -> float:
     Zero deviator gives 0.
     """
     return math.atan2(SQRT3 * (s_y - s_z), 2.0 * s_x - s_y - s_z)
+
+
+def lode_angle_deg(s_x, s_y, s_z):
+    """`lode_angle_principal` [deg] of arrays of principal values (table columns, stresses or
+    strains): degrees(arctan2(sqrt(3)(s_y - s_z), 2 s_x - s_y - s_z))."""
+    s_x, s_y, s_z = (np.asarray(v, dtype=float) for v in (s_x, s_y, s_z))
+    return np.degrees(np.arctan2(SQRT3 * (s_y - s_z), 2.0 * s_x - s_y - s_z))
 
 
 def lode_angle_invariant(sig: np.ndarray) -> float:
@@ -136,7 +145,7 @@ def principal_from_invariants(I1_: float, J_s: float, alpha: float) -> tuple[flo
     )
 
 
-def inertial_number(Je_dot: float, d: float, rho_p: float, I1_: float) -> float:
-    """Inertial number I = J_e-dot d sqrt(rho_p / p), p = I1/3 (DESIGN conventions).
-    Je_dot in 1/s, d in m, rho_p in kg/m^3, I1_ in Pa."""
-    return Je_dot * d * math.sqrt(3.0 * rho_p / I1_)
+def inertial_number(Je_dot, d: float, rho_p: float, I1_):
+    """Inertial number I = J_e-dot d sqrt(rho_p / p), p = I1/3 (DESIGN conventions), of numbers
+    or arrays. Je_dot in 1/s, d in m, rho_p in kg/m^3, I1_ in Pa."""
+    return np.asarray(Je_dot, dtype=float) * d * np.sqrt(rho_p / (np.asarray(I1_, dtype=float) / 3.0))

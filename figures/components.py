@@ -179,7 +179,7 @@ def _peak(table: dict) -> tuple[int, float, float]:
     """(row, J_e, J_s) of the J_s peak (point H of Fig. 14)."""
     js = np.asarray(table["J_s"], float)
     k = int(np.nanargmax(js))
-    return k, float(table["J_e"][k]), float(js[k])
+    return k, float(np.asarray(table["J_e"], float)[k]), float(js[k])
 
 
 def fig14(inp) -> Drawn:

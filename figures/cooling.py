@@ -47,7 +47,8 @@ def _rest_summary(inp, names, quantities) -> str:
             if table is None:
                 parts.append(f"{n} {src} n/a")
                 continue
-            qs = ", ".join(f"{q} {fmt(q, float(table[q][0]))} -> {fmt(q, float(table[q][-1]))}" for q in quantities)
+            ends = {q: np.asarray(table[q], float)[[0, -1]] for q in quantities}
+            qs = ", ".join(f"{q} {fmt(q, float(a))} -> {fmt(q, float(b))}" for q, (a, b) in ends.items())
             parts.append(f"{n} {src}: {qs}, eta at rest {at_rest(table)['eta']:.3f}")
     return "; ".join(parts)
 

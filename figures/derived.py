@@ -1,16 +1,14 @@
 """Quantities the figures read off a table (DESIGN schema): invariants of stress parts,
 strain Lode angle, energy fractions, the energetic transition, Z_T, the state at rest.
 
-Tables are dicts of 1-D arrays. Nothing here is part of the model or of the metrics of
+Tables are DataFrames (DEM) or dicts of 1-D arrays (model runs). Nothing here is part of the model or of the metrics of
 pipeline.compare; these are the read-outs that the paper's figures plot.
 """
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
-SQRT3 = math.sqrt(3.0)
+from constitutive.tensors import lode_angle_deg
 
 
 def invariants(table: dict, prefix: str) -> tuple[np.ndarray, np.ndarray]:
@@ -25,8 +23,7 @@ def invariants(table: dict, prefix: str) -> tuple[np.ndarray, np.ndarray]:
 def strain_lode_deg(table: dict) -> np.ndarray:
     """Lode angle of the total strain [deg]: atan2(sqrt(3)(e_y - e_z), 2 e_x - e_y - e_z),
     the stress formula of Section 3.1 applied to the strains (Fig. 7C)."""
-    ex, ey, ez = (np.asarray(table[f"eps_{a}"], float) for a in "xyz")
-    return np.degrees(np.arctan2(SQRT3 * (ey - ez), 2.0 * ex - ey - ez))
+    return lode_angle_deg(table["eps_x"], table["eps_y"], table["eps_z"])
 
 
 def model_elastic_energy(table: dict) -> np.ndarray:

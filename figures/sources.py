@@ -20,8 +20,7 @@ from constitutive.params import Params, load_params
 from pipeline.campaign import Campaign, Cooling, Heating, measured_start
 from pipeline.errors import UserError
 from pipeline.model_run import RunTimeout, time_limit
-from pipeline.postprocess import read_records
-from pipeline.tables import ROOT, read_table
+from pipeline.tables import ROOT, read_records, read_table
 
 DEM_ROOT = ROOT / "data" / "dem"
 CAL_ROOT = ROOT / "data" / "calibration"

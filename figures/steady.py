@@ -17,7 +17,8 @@ from figures import style
 from figures.derived import transition_Z
 from figures.drawn import Drawn, num
 from pipeline.campaign import Heating
-from pipeline.postprocess import detect_steady, inertial_number
+from constitutive.tensors import inertial_number
+from pipeline.postprocess import detect_steady
 
 #: the Fig. 1 sweep in campaign.toml, and the families it holds
 SWEEP_GROUP = "sweep"
@@ -72,7 +73,8 @@ def model_steady(inp, test, which="cal") -> dict | None:
         return None
     r = detect_steady(table)
     m = r.means
-    return {"I": float(inertial_number(m["Je_dot"], m["I1"], inp.campaign.micro)), "eta": m["eta"], "e": m["e"],
+    micro = inp.campaign.micro
+    return {"I": float(inertial_number(m["Je_dot"], micro.d, micro.rho_p, m["I1"])), "eta": m["eta"], "e": m["e"],
             "T": m["T"], "steady": r.steady}
 
 
@@ -82,12 +84,8 @@ def dem_steady_rows(inp) -> list[dict]:
     if st is None:
         return []
     names = {t.name: t for t in sweep_tests(inp)}
-    rows = []
-    for k, name in enumerate(st["test"]):
-        if name in names:
-            row = {c: (str(v[k]) if v.dtype.kind in "US" else float(v[k])) for c, v in st.items()}
-            rows.append(row | {"family": _family(inp, names[name])})
-    return rows
+    rows = st[st["test"].isin(list(names))]
+    return [row | {"family": _family(inp, names[row["test"]])} for row in rows.to_dict("records")]
 
 
 def fig01(inp) -> Drawn:
@@ -162,8 +160,8 @@ def z_transition(inp) -> tuple[float | None, int]:
     st = inp.steady
     if st is None:
         return None, 0
-    ok = np.asarray(st["steady"], float) > 0
-    return transition_Z(np.asarray(st["Z"], float)[ok], np.asarray(st["E_el_over_E_kf"], float)[ok]), int(ok.sum())
+    steady = st[st["steady"] > 0]
+    return transition_Z(steady["Z"].to_numpy(), steady["E_el_over_E_kf"].to_numpy()), len(steady)
 
 
 def fig02(inp) -> Drawn:
@@ -174,23 +172,24 @@ def fig02(inp) -> Drawn:
     names = []
     if ph is not None:
         heating = [t for t in inp.campaign.tests.values() if isinstance(t, Heating)]
+        paths = ph.groupby("test", sort=False)
         for t in heating:
-            sel = ph["test"] == t.name
-            if not sel.any():
+            if t.name not in paths.groups:
                 continue
-            z, r = ph["Z"][sel], ph["E_el_over_E_kf"][sel]
-            ok = np.isfinite(r) & (r > 0)
-            ax.plot(z[ok], r[ok], color=style.colour(t.name), lw=1.0, alpha=0.9)
+            path = paths.get_group(t.name)
+            r = path["E_el_over_E_kf"]
+            path = path[np.isfinite(r) & (r > 0)]
+            ax.plot(path["Z"].to_numpy(), path["E_el_over_E_kf"].to_numpy(), color=style.colour(t.name), lw=1.0,
+                    alpha=0.9)
             names.append(t.name)
     else:
         style.no_data(ax, "phase_diagram.csv")
     st = inp.steady
     zt, n_pts = z_transition(inp)
     if st is not None:
-        ok = (np.asarray(st["steady"], float) > 0) & np.isfinite(st["E_el_over_E_kf"])
-        order = np.argsort(st["Z"][ok], kind="stable")
-        ax.plot(st["Z"][ok][order], st["E_el_over_E_kf"][ok][order], color="k", ls=":", lw=1.6, marker="D", ms=5,
-                zorder=5)
+        locus = st[(st["steady"] > 0) & np.isfinite(st["E_el_over_E_kf"])].sort_values("Z", kind="stable")
+        ax.plot(locus["Z"].to_numpy(), locus["E_el_over_E_kf"].to_numpy(), color="k", ls=":", lw=1.6, marker="D",
+                ms=5, zorder=5)
     ax.axhline(1.0, color="k", lw=1.0)
     if zt is not None:
         ax.axvline(zt, color="k", lw=1.0, ls="-.")

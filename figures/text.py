@@ -74,9 +74,10 @@ def section2(inp, facts) -> str:
     st = inp.steady
     if st is None:
         return "No steady table (steady.csv) for this preset: Section 2 cannot be checked.\n"
-    n = len(st["test"])
-    steady_names = [str(t) for t, s in zip(st["test"], st["steady"]) if s > 0]
-    collisional = [str(t) for t, s, r in zip(st["test"], st["steady"], st["E_el_over_E_kf"]) if s > 0 and r < 1]
+    n = len(st)
+    steady = st[st["steady"] > 0]
+    steady_names = list(steady["test"])
+    collisional = list(steady.loc[steady["E_el_over_E_kf"] < 1, "test"])
     zt = f2["Z_T"]
     out = [f"{len(steady_names)} of the {n} DEM heating tests in the steady table meet the steady criterion by their end."]
     if f1["d_eta"]:

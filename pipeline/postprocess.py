@@ -12,9 +12,7 @@
 """
 from __future__ import annotations
 
-import csv
 import dataclasses
-import io
 import json
 import math
 import os
@@ -22,11 +20,13 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 
+from constitutive.tensors import inertial_number
 from pipeline.campaign import Campaign, Heating, load_campaign
 from pipeline.dem_engine import inputs_hash, run_inputs
 from pipeline.errors import UserError
-from pipeline.tables import COLUMNS, DEM_COLUMNS, atomic_write, provenance, read_table, write_table
+from pipeline.tables import COLUMNS, DEM_COLUMNS, csv_text, provenance, read_table, write_records, write_table
 
 MAX_ROWS = 3000          # rows kept per stored table
 MAX_BYTES = 5_000_000    # hard limit on a stored CSV [bytes]
@@ -64,15 +64,11 @@ def decimation_mask(n: int, protected: np.ndarray, max_rows: int) -> tuple[np.nd
     return keep, k
 
 
-def _row_bytes(columns: dict, names: list[str]) -> float:
+def _row_bytes(frame: pd.DataFrame) -> float:
     """Mean CSV bytes per row as write_table formats it (repr of floats), from a sample."""
-    n = len(columns[names[0]])
+    n = len(frame)
     idx = np.unique(np.linspace(0, n - 1, min(n, 200)).astype(int))
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    for i in idx:
-        w.writerow([repr(float(columns[c][i])) for c in names])
-    return len(buf.getvalue()) / len(idx)
+    return len(csv_text(frame.iloc[idx], header=False)) / len(idx)
 
 
 def finalize(run_dir: str | os.PathLike, out_csv: str | os.PathLike, *, test: str | None = None,
@@ -92,9 +88,9 @@ def finalize(run_dir: str | os.PathLike, out_csv: str | os.PathLike, *, test: st
     for p in (raw_csv, raw_meta_path):
         if not p.exists():
             raise UserError(f"{p}: no such file (the YADE stage has not finished)")
-    columns, _ = read_table(raw_csv)
+    frame, _ = read_table(raw_csv)
     raw_meta = json.loads(raw_meta_path.read_text())
-    missing = [c for c in COLUMNS + DEM_COLUMNS if c not in columns]
+    missing = [c for c in COLUMNS + DEM_COLUMNS if c not in frame]
     if missing:
         raise UserError(f"{raw_csv}: missing column(s) {', '.join(missing)} of the DEM schema")
     test = test or raw_meta.get("test")
@@ -104,17 +100,16 @@ def finalize(run_dir: str | os.PathLike, out_csv: str | os.PathLike, *, test: st
     if not isinstance(campaign, Campaign):
         campaign = load_campaign(campaign)
     definition = campaign.test(test)
-    n_raw = len(columns["t"])
+    n_raw = len(frame)
     if n_raw < 2:
         raise UserError(f"{raw_csv}: {n_raw} row(s); a run has at least its first and last output")
 
-    once = last_pass(columns["t"])
-    columns = {k: v[once] for k, v in columns.items()}
+    once = last_pass(frame["t"].to_numpy())
+    frame = frame[once].reset_index(drop=True)
     t1 = definition.t1  # end of the Eq. 37 ramp (heating) or of the Eq. 38 arrest (cooling) [s]
-    names = list(columns)
-    budget = int(0.95 * max_bytes / _row_bytes(columns, names)) - 1
-    keep, stride = decimation_mask(len(columns["t"]), columns["t"] <= t1, min(max_rows, budget))
-    table = {k: v[keep] for k, v in columns.items()}
+    budget = int(0.95 * max_bytes / _row_bytes(frame)) - 1
+    keep, stride = decimation_mask(len(frame), (frame["t"] <= t1).to_numpy(), min(max_rows, budget))
+    table = frame[keep]
 
     record = run_dir / "inputs.json"  # written by dem/Snakefile when the stage started
     if record.exists():
@@ -240,18 +235,13 @@ def detect_steady(columns: dict, criterion: SteadyCriterion = SteadyCriterion())
         while end - W - criterion.step_Je >= Je[0] - 1e-12 and window(end - criterion.step_Je)[1]:
             end -= criterion.step_Je
         onset = float(end - W)
-    means = {k: float(np.mean(np.asarray(v, dtype=float)[sel])) for k, v in columns.items()}
+    means = {k: float(np.mean(np.asarray(columns[k], dtype=float)[sel])) for k in columns}
     return SteadyResult(steady=bool(steady), Je_start=float(Je[sel][0]), Je_end=float(Je[-1]), rows=int(sel.sum()),
                         means=means, trend=trend, scatter=scatter, onset_Je=onset)
 
 
 # ---------------------------------------------------------------------------------------------
 # Tables of a preset: steady points (Fig. 1) and the phase-diagram series (Fig. 2)
-
-def inertial_number(Je_dot, I1, micro) -> np.ndarray:
-    """I = J_e-dot d sqrt(rho_p / p), p = I1 / 3 (DESIGN conventions; Section 2, after Jop et al.)."""
-    return np.asarray(Je_dot) * micro.d * np.sqrt(micro.rho_p / (np.asarray(I1) / 3.0))
-
 
 STEADY_COLUMNS = (
     "test", "control", "lode_deg", "I1_target", "Je_dot_target", "steady", "onset_Je", "Je_start", "Je_end", "rows",
@@ -273,7 +263,8 @@ def steady_point(test, columns: dict, micro, criterion: SteadyCriterion = Steady
         "Je_dot_target": test.Je_dot_f, "steady": int(r.steady), "onset_Je": math.nan if r.onset_Je is None else r.onset_Je,
         "Je_start": r.Je_start, "Je_end": r.Je_end,
         "rows": r.rows,
-        "I": float(np.mean(inertial_number(np.asarray(columns["Je_dot"])[sel], np.asarray(columns["I1"])[sel], micro))),
+        "I": float(np.mean(inertial_number(np.asarray(columns["Je_dot"])[sel], micro.d, micro.rho_p,
+                                           np.asarray(columns["I1"])[sel]))),
         "E_el_over_E_kf": m["E_el"] / m["E_kf"] if m["E_kf"] > 0 else math.inf,
     }
     row.update({k: m[k] for k in ("e", "eta", "T", "Z", "I1", "Je_dot", "alpha_sigma", "J_s", "E_el", "E_kf")})
@@ -283,44 +274,16 @@ def steady_point(test, columns: dict, micro, criterion: SteadyCriterion = Steady
 PHASE_COLUMNS = ("test", "kind", "control", "t", "J_e", "Z", "E_el_over_E_kf", "e", "T")
 
 
-def phase_rows(test, columns: dict, max_rows: int = PHASE_ROWS) -> list[dict]:
+def phase_rows(test, columns, max_rows: int = PHASE_ROWS) -> pd.DataFrame:
     """The E_el/E_kf-Z path of one test (Fig. 2), decimated to max_rows (first and last kept)."""
     n = len(columns["t"])
     keep, _ = decimation_mask(n, np.zeros(n, dtype=bool), max_rows)
     with np.errstate(divide="ignore", invalid="ignore"):
-        ratio = np.asarray(columns["E_el"]) / np.asarray(columns["E_kf"])
-    return [{"test": test.name, "kind": test.kind, "control": test.control, "t": columns["t"][i],
-             "J_e": columns["J_e"][i], "Z": columns["Z"][i], "E_el_over_E_kf": ratio[i],
-             "e": columns["e"][i], "T": columns["T"][i]} for i in np.flatnonzero(keep)]
-
-
-def write_records(path: str | os.PathLike, names, rows: list[dict], meta: dict) -> None:
-    """A CSV with text and number columns (+ JSON beside it), each written atomically."""
-    path = Path(path)
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    w.writerow(names)
-    for r in rows:
-        w.writerow([v if isinstance(v, str) else repr(float(v)) for v in (r[c] for c in names)])
-    meta = dict(meta, columns=list(names), rows=len(rows))
-    atomic_write(path.with_suffix(".json"), json.dumps(meta, indent=2, sort_keys=True, default=str) + "\n")
-    atomic_write(path, buf.getvalue())
-
-
-TEXT_COLUMNS = ("test", "kind", "control")
-
-
-def read_records(path: str | os.PathLike) -> tuple[dict[str, np.ndarray], dict]:
-    """Read a write_records table: text columns as str arrays, the others as float arrays."""
-    path = Path(path)
-    if not path.exists():
-        raise UserError(f"{path}: no such table")
-    with open(path, newline="") as fh:
-        rows = list(csv.reader(fh))
-    names, body = rows[0], rows[1:]
-    cols = {n: np.array([r[i] for r in body], dtype=str if n in TEXT_COLUMNS else float) for i, n in enumerate(names)}
-    meta_path = path.with_suffix(".json")
-    return cols, (json.loads(meta_path.read_text()) if meta_path.exists() else {})
+        ratio = np.asarray(columns["E_el"], dtype=float) / np.asarray(columns["E_kf"], dtype=float)
+    path = {c: np.asarray(columns[c], dtype=float)[keep] for c in ("t", "J_e", "Z")}
+    path.update(E_el_over_E_kf=ratio[keep], e=np.asarray(columns["e"], dtype=float)[keep],
+                T=np.asarray(columns["T"], dtype=float)[keep])
+    return pd.DataFrame(dict(test=test.name, kind=test.kind, control=test.control, **path), columns=PHASE_COLUMNS)
 
 
 def preset_tables(data_dir: str | os.PathLike, preset: str, *, campaign: Campaign | str | os.PathLike | None = None,
@@ -341,7 +304,7 @@ def preset_tables(data_dir: str | os.PathLike, preset: str, *, campaign: Campaig
             missing.append(test.name)
             continue
         columns, _ = read_table(path)
-        phase.extend(phase_rows(test, columns))
+        phase.append(phase_rows(test, columns))
         if isinstance(test, Heating):
             row, r = steady_point(test, columns, campaign.micro, criterion)
             steady.append(row)
@@ -353,7 +316,8 @@ def preset_tables(data_dir: str | os.PathLike, preset: str, *, campaign: Campaig
                 units={"I1": "Pa", "I1_target": "Pa", "J_s": "Pa", "T": "m^2/s^2", "E_el": "J/m^3",
                        "E_kf": "J/m^3", "Je_dot": "1/s", "Je_dot_target": "1/s", "lode_deg": "deg",
                        "alpha_sigma": "deg"})
-    write_records(data_dir / "steady.csv", STEADY_COLUMNS, steady, meta)
-    write_records(data_dir / "phase_diagram.csv", PHASE_COLUMNS, phase,
+    write_records(data_dir / "steady.csv", pd.DataFrame(steady, columns=STEADY_COLUMNS), meta)
+    write_records(data_dir / "phase_diagram.csv", pd.concat(phase, ignore_index=True) if phase else
+                  pd.DataFrame(columns=PHASE_COLUMNS),
                   dict(common, decimation=f"every k-th row of each stored table, at most {PHASE_ROWS} per test"))
     return meta

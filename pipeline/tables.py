@@ -1,13 +1,14 @@
-"""The table schema shared by DEM and model (DESIGN), and atomic CSV + JSON I/O.
+"""The table schema shared by DEM and model (DESIGN), and atomic CSV + JSON I/O through pandas.
 
-A table is a dict of equal-length 1-D float arrays keyed by column name; beside each CSV a
-JSON file records what produced it (test, preset, parameters, code version, wall time...).
+A table is a pandas DataFrame, one float64 column per schema column, with its metadata: the
+JSON file beside each CSV records what produced it (test, preset, parameters, code version,
+wall time...). `read_table` gives (frame, meta), `write_table` takes a frame or any mapping of
+equal-length columns. A record table (steady.csv, phase_diagram.csv) has text columns too.
+Text format and exactness: pipeline/NOTES.md, "Tables".
 """
 from __future__ import annotations
 
-import csv
 import datetime
-import io
 import json
 import os
 import platform
@@ -15,6 +16,7 @@ import subprocess
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 
 from constitutive.params import atomic_write  # noqa: F401 (re-exported: the one atomic writer)
 from pipeline.errors import UserError
@@ -32,6 +34,8 @@ MODEL_COLUMNS = (
     "sigqs_x", "sigqs_y", "sigqs_z", "sigcol_x", "sigcol_y", "sigcol_z",
     "r_c", "E_qs_el", "E_f_el", "E_f_k",
 )
+#: the text columns of a record table (every other column is a float)
+TEXT_COLUMNS = ("test", "kind", "control")
 
 
 def ordered_columns(names) -> list[str]:
@@ -41,44 +45,64 @@ def ordered_columns(names) -> list[str]:
     return schema + [c for c in names if c not in schema]
 
 
-def _cells(a: np.ndarray) -> list[str]:
-    """The CSV fields of a float column: repr of each value (shortest round-trip), "nan" for
-    a non-finite one."""
-    if np.isfinite(a).all():
-        return list(map(float.__repr__, a.tolist()))
-    return [float.__repr__(x) if f else "nan" for x, f in zip(a.tolist(), np.isfinite(a).tolist())]
-
-
-def write_table(path: str | os.PathLike, columns: dict, meta: dict) -> None:
-    """Write the table as CSV and `meta` as JSON beside it (same stem), each atomically.
-
-    The JSON is written first and the CSV last, so a CSV on disk always has its metadata.
-    """
-    path = Path(path)
+def as_frame(columns) -> pd.DataFrame:
+    """A table (DataFrame or mapping of 1-D columns) as a float64 DataFrame in schema order;
+    ValueError if the columns differ in length."""
     names = ordered_columns(columns)
-    arrays = [np.asarray(columns[n], dtype=float).ravel() for n in names]
-    n = {len(a) for a in arrays}
-    if len(n) != 1:
-        raise ValueError(f"columns of unequal length: {dict(zip(names, map(len, arrays)))}")
-    buf = io.StringIO()
-    csv.writer(buf, lineterminator="\n").writerow(names)
-    cells = [_cells(a) for a in arrays]  # the rows' fields need no quoting: ',' joins them as csv would
-    buf.writelines(",".join(row) + "\n" for row in zip(*cells))
-    meta = dict(meta, columns=names, rows=n.pop())
+    arrays = {n: np.asarray(columns[n], dtype=float).ravel() for n in names}
+    if len({len(a) for a in arrays.values()}) > 1:
+        raise ValueError(f"columns of unequal length: {({n: len(a) for n, a in arrays.items()})}")
+    return pd.DataFrame(arrays, columns=names)
+
+
+def csv_text(frame: pd.DataFrame, header: bool = True) -> str:
+    """CSV text: floats as repr (the shortest string that reads back to the same double), NaN
+    as "nan", text as it is; header and quoting as Python's csv module writes them."""
+    return frame.to_csv(index=False, header=header, lineterminator="\n", na_rep="nan", float_format=float.__repr__)
+
+
+def _write(path: Path, frame: pd.DataFrame, meta: dict) -> None:
+    """The JSON first, the CSV last (each atomically), so a CSV on disk always has its metadata."""
+    meta = dict(meta, columns=list(frame.columns), rows=len(frame))
     atomic_write(path.with_suffix(".json"), json.dumps(meta, indent=2, sort_keys=True, default=str) + "\n")
-    atomic_write(path, buf.getvalue())
+    atomic_write(path, csv_text(frame))
 
 
-def read_table(path: str | os.PathLike) -> tuple[dict[str, np.ndarray], dict]:
-    """Read a table written by write_table: (columns, meta). UserError if missing."""
+def _meta(path: Path) -> dict:
+    meta_path = path.with_suffix(".json")
+    return json.loads(meta_path.read_text()) if meta_path.exists() else {}
+
+
+def write_table(path: str | os.PathLike, columns, meta: dict) -> None:
+    """Write a table as CSV (non-finite values as nan) and `meta` as JSON beside it (same stem)."""
+    frame = as_frame(columns)
+    _write(Path(path), frame.where(np.isfinite(frame)), meta)
+
+
+def read_table(path: str | os.PathLike) -> tuple[pd.DataFrame, dict]:
+    """Read a table written by write_table: (float64 frame, meta). UserError if missing."""
     path = Path(path)
     if not path.exists():
         raise UserError(f"{path}: no such table")
-    data = np.genfromtxt(path, delimiter=",", names=True, dtype=float, deletechars="", ndmin=1)
-    columns = {n: np.asarray(data[n], dtype=float) for n in data.dtype.names}
-    meta_path = path.with_suffix(".json")
-    meta = json.loads(meta_path.read_text()) if meta_path.exists() else {}
-    return columns, meta
+    return pd.read_csv(path, dtype=float), _meta(path)
+
+
+def write_records(path: str | os.PathLike, frame: pd.DataFrame, meta: dict) -> None:
+    """A table with text columns (TEXT_COLUMNS) and float columns (inf kept), + JSON beside it."""
+    frame = frame.astype({c: float for c in frame.columns if c not in TEXT_COLUMNS})
+    _write(Path(path), frame, meta)
+
+
+def read_records(path: str | os.PathLike) -> tuple[pd.DataFrame, dict]:
+    """Read a write_records table: text columns as str, the others as float64."""
+    path = Path(path)
+    if not path.exists():
+        raise UserError(f"{path}: no such table")
+    names = pd.read_csv(path, nrows=0).columns
+    frame = pd.read_csv(path, keep_default_na=False, na_values={
+        c: ["nan"] for c in names if c not in TEXT_COLUMNS},
+        dtype={c: (str if c in TEXT_COLUMNS else float) for c in names})
+    return frame, _meta(path)
 
 
 def code_version(root: str | os.PathLike = ROOT) -> str:

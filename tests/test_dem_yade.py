@@ -54,16 +54,22 @@ def work(tmp_path_factory):
     return d
 
 
+def arrays(path):
+    """(columns as numpy arrays, meta) of a stored table."""
+    frame, meta = read_table(path)
+    return {c: frame[c].to_numpy() for c in frame}, meta
+
+
 def table(work, test):
     """Run `dem run TEST` once (module cache) and return (columns, meta) of data/dem/tiny/TEST."""
     out = work / "data" / "dem" / PRESET / f"{test}.csv"
     if not out.exists():
         phasebench(work, "dem", "run", test, "--preset", PRESET)
-    return read_table(out)
+    return arrays(out)
 
 
 def raw(work, test):
-    return read_table(work / "work" / "dem" / PRESET / "runs" / test / "raw.csv")[0]
+    return arrays(work / "work" / "dem" / PRESET / "runs" / test / "raw.csv")[0]
 
 
 def campaign(work):

@@ -35,7 +35,7 @@ def test_run_writes_table_and_metadata(campaign, tmp_path):
     assert main(["--campaign", str(campaign), "model", "run", "H_short", "--out", str(out)]) == 0
     cols, meta = read_table(out)
     assert set(COLUMNS + MODEL_COLUMNS) <= set(cols)
-    assert cols["J_e"][-1] >= 0.01 * (1 - 1e-9)
+    assert cols["J_e"].iloc[-1] >= 0.01 * (1 - 1e-9)
     assert meta["test"] == "H_short" and meta["control"]["I1_rel_max"] < 1e-3
     assert json.loads(out.with_suffix(".json").read_text())["rows"] == len(cols["t"])
 

@@ -7,11 +7,12 @@ import json
 import numpy as np
 import pytest
 
+from constitutive.tensors import inertial_number
 from pipeline import dem_engine as eng
 from pipeline import postprocess as pp
 from pipeline.campaign import load_campaign
 from pipeline.errors import UserError
-from pipeline.tables import COLUMNS, DEM_COLUMNS, read_table, write_table
+from pipeline.tables import COLUMNS, DEM_COLUMNS, read_records, read_table, write_table
 
 CAMPAIGN = load_campaign()
 MICRO = CAMPAIGN.micro
@@ -36,7 +37,7 @@ def series(n=2001, Je_end=1.0, Je_dot=10.0, Js=lambda j: 25e3 + 0 * j, e=lambda 
     c["Z"] = np.full(m, 4.0)
     c["E_kf"] = 1.5 * MICRO.rho_p * c["T"] / (1 + c["e"])      # A.3 (8)
     c["E_el"] = np.full(m, 2.0)
-    c["I"] = pp.inertial_number(c["Je_dot"], c["I1"], MICRO)
+    c["I"] = inertial_number(c["Je_dot"], MICRO.d, MICRO.rho_p, c["I1"])
     c["step"] = np.arange(m, dtype=float)
     return c
 
@@ -181,13 +182,13 @@ def test_preset_tables_from_the_stored_tables(tmp_path):
     cool = series(n=300, Je_end=0.01)
     write_table(data / "C_100-0_7.csv", cool, {})
     meta = pp.preset_tables(data, "tiny", campaign=CAMPAIGN)
-    steady, smeta = pp.read_records(data / "steady.csv")
+    steady, smeta = read_records(data / "steady.csv")
     assert list(steady["test"]) == ["H_0-10_1", "H_0-100_2"] and np.all(steady["steady"] == 1)
     assert list(steady) == list(pp.STEADY_COLUMNS)
     assert steady["I"][1] == pytest.approx(10 * steady["I"][0])
     assert "C_100-0_7" not in meta["missing_tests"] and "H_0-10_3" in meta["missing_tests"]
     assert smeta["criterion"]["window_Je"] == 0.2 and "trend" in smeta["criterion_text"]
-    phase, _ = pp.read_records(data / "phase_diagram.csv")
+    phase, _ = read_records(data / "phase_diagram.csv")
     counts = {str(t): int(np.sum(phase["test"] == t)) for t in set(phase["test"])}
     assert counts == {"H_0-10_1": 802, "H_0-100_2": 802, "C_100-0_7": 300}  # stride 5 of 4001; 300 whole
     assert set(phase["kind"]) == {"heating", "cooling"}

@@ -12,18 +12,19 @@ import os
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from pipeline import dem_engine, postprocess as pp
 from pipeline.campaign import Cooling, load_campaign
-from pipeline.tables import read_table
+from pipeline.tables import read_records, read_table
 
 ROOT = Path(__file__).resolve().parent.parent
 DATA = Path(os.environ.get("PHASEBENCH_DEM_DATA", ROOT / "data" / "dem" / "paper")).resolve()
 CAMPAIGN = load_campaign()
 
 
-def table(name: str) -> dict:
+def table(name: str) -> pd.DataFrame:
     path = DATA / f"{name}.csv"
     if not path.exists():
         pytest.skip(f"{path} not there yet: the campaign (make dem) has not produced it")
@@ -34,12 +35,11 @@ def steady(name: str) -> pp.SteadyResult:
     return pp.detect_steady(table(name))
 
 
-def after_ramp(name: str) -> dict:
+def after_ramp(name: str) -> pd.DataFrame:
     """Rows after the Eq. 37 ramp (heating) or from the start (cooling keeps the servo on)."""
     c = table(name)
     test = CAMPAIGN.test(name)
-    sel = c["t"] > test.t1 if not isinstance(test, Cooling) else np.ones(len(c["t"]), bool)
-    return {k: v[sel] for k, v in c.items()}
+    return c if isinstance(test, Cooling) else c[c["t"] > test.t1]
 
 
 @pytest.mark.parametrize("name, specimen", [("H_0-10_1", "loose"), ("H_0-10_3", "dense")])
@@ -111,11 +111,12 @@ def test_cooling_ends_at_rest(name):
     net 5e-5 over the 0.019 s of rest; C_100-0_7: 0.012/s, net 2e-8)."""
     c = table(name)
     test = CAMPAIGN.test(name)
-    rest = c["t"] > test.t1 + 1e-3
-    dJ, dt = c["J_e"][rest][-1] - c["J_e"][rest][0], c["t"][rest][-1] - c["t"][rest][0]
+    rest = c[c["t"] > test.t1 + 1e-3].iloc[[0, -1]]
+    dJ, dt = rest["J_e"].diff().iloc[-1], rest["t"].diff().iloc[-1]
     assert abs(dJ) / dt <= 1e-3 * test.Je_dot_0
     assert abs(dJ) < 1e-4
-    assert c["T"][-1] < 1e-2 * c["T"][0], f"T: {c['T'][0]:.3g} -> {c['T'][-1]:.3g} m^2/s^2"
+    T0, T1 = c["T"].iloc[[0, -1]]
+    assert T1 < 1e-2 * T0, f"T: {T0:.3g} -> {T1:.3g} m^2/s^2"
 
 
 @pytest.mark.parametrize("name", list(CAMPAIGN.tests))
@@ -144,7 +145,7 @@ def test_sweep_reaches_steady_states():
     path = DATA / "steady.csv"
     if not path.exists():
         pytest.skip(f"{path} not there yet")
-    rows, _ = pp.read_records(path)
+    rows, _ = read_records(path)
     sweep = [t.name for t in CAMPAIGN.in_group("sweep")]
     found = dict(zip(rows["test"], rows["steady"]))
     missing = [n for n in sweep if n not in found]

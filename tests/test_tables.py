@@ -1,12 +1,23 @@
 """Table I/O: schema order, metadata beside every CSV, atomic writes."""
+import csv
 import json
 import subprocess
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from pipeline.errors import UserError
-from pipeline.tables import COLUMNS, code_version, read_table, write_table
+from pipeline.tables import (
+    COLUMNS,
+    ROOT,
+    TEXT_COLUMNS,
+    code_version,
+    read_records,
+    read_table,
+    write_records,
+    write_table,
+)
 
 
 def test_round_trip_with_schema_order_and_metadata(tmp_path):
@@ -60,3 +71,37 @@ def test_code_version_dirty_ignores_data(tmp_path):
     assert code_version(tmp_path) == clean
     (tmp_path / "model.py").write_text("x = 2\n")
     assert code_version(tmp_path) == clean + "-dirty"
+
+
+COMMITTED = sorted((ROOT / "data" / "dem" / "paper-viscel").glob("*.csv"))
+
+
+@pytest.mark.parametrize("path", COMMITTED, ids=lambda p: p.name)
+def test_a_committed_table_reads_back_bit_for_bit_and_rewrites_to_the_same_text(path, tmp_path):
+    """Every float64 of a committed table (data/dem/paper-viscel) is the double Python's float()
+    makes of its CSV field (what np.genfromtxt gave before pandas), and writing the table back
+    gives the same bytes."""
+    rows = list(csv.reader(path.open()))
+    record = path.stem in ("steady", "phase_diagram")
+    frame, meta = (read_records if record else read_table)(path)
+    assert list(frame.columns) == rows[0]
+    for i, name in enumerate(rows[0]):
+        if record and name in TEXT_COLUMNS:
+            assert list(frame[name]) == [r[i] for r in rows[1:]]
+            continue
+        want = np.array([float(r[i]) for r in rows[1:]])
+        got = frame[name].to_numpy()
+        assert got.dtype == np.float64
+        assert np.array_equal(got, want, equal_nan=True) and np.array_equal(np.signbit(got), np.signbit(want)), name
+    out = tmp_path / path.name
+    (write_records if record else write_table)(out, frame, meta)
+    assert out.read_bytes() == path.read_bytes()
+
+
+def test_non_finite_values_are_written_as_nan_in_a_table_and_kept_in_records(tmp_path):
+    write_table(tmp_path / "T.csv", {"t": [0.0, 1.0], "e": [np.inf, -0.0]}, {})
+    assert (tmp_path / "T.csv").read_text() == "t,e\n0.0,nan\n1.0,-0.0\n"
+    write_records(tmp_path / "R.csv", pd.DataFrame({"test": ["a"], "rows": [3], "r": [np.inf]}), {})
+    assert (tmp_path / "R.csv").read_text() == "test,rows,r\na,3.0,inf\n"
+    back, _ = read_records(tmp_path / "R.csv")
+    assert back["test"].tolist() == ["a"] and back["r"].tolist() == [np.inf]
