@@ -166,17 +166,21 @@ def params_to_dict(params: Params) -> dict:
     return {s: dataclasses.asdict(getattr(params, s)) for s in _SECTIONS}
 
 
-def load_params(path: str | os.PathLike) -> Params:
-    """Read a complete parameter file (TOML); ParamsError names the file and the key."""
-    path = Path(path)
+def read_toml(path: str | os.PathLike, what: str, error: type[Exception] = ParamsError) -> dict:
+    """The TOML file at `path` as a dict; error(one line naming the file and `what` it should
+    be, e.g. "parameter file") if it is missing or unreadable. The project's one TOML reader."""
     try:
         with open(path, "rb") as fh:
-            data = tomllib.load(fh)
+            return tomllib.load(fh)
     except FileNotFoundError:
-        raise ParamsError(f"{path}: no such parameter file") from None
+        raise error(f"{path}: no such {what}") from None
     except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
-        raise ParamsError(f"{path}: cannot read parameter file: {exc}") from None
-    return params_from_dict(data, where=str(path))
+        raise error(f"{path}: cannot read {what}: {exc}") from None
+
+
+def load_params(path: str | os.PathLike) -> Params:
+    """Read a complete parameter file (TOML); ParamsError names the file and the key."""
+    return params_from_dict(read_toml(path, "parameter file"), where=str(path))
 
 
 def atomic_output(path: str | os.PathLike, write) -> None:

@@ -7,12 +7,11 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import tomllib
 from dataclasses import dataclass, fields
 from typing import get_type_hints
 from pathlib import Path
 
-from constitutive.params import Micro, ParamsError, section_from_dict
+from constitutive.params import Micro, ParamsError, read_toml, section_from_dict
 from pipeline.errors import UserError
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -392,11 +391,4 @@ def _parse(path: Path, data: dict) -> Campaign:
 def load_campaign(path: str | Path | None = None) -> Campaign:
     """Parse and validate campaign.toml (default: the repository's)."""
     path = Path(path) if path is not None else DEFAULT_CAMPAIGN
-    try:
-        with open(path, "rb") as fh:
-            data = tomllib.load(fh)
-    except FileNotFoundError:
-        raise CampaignError(f"{path}: no such campaign file") from None
-    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
-        raise CampaignError(f"{path}: cannot read campaign file: {exc}") from None
-    return _parse(path, data)
+    return _parse(path, read_toml(path, "campaign file", CampaignError))
