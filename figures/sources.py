@@ -19,7 +19,7 @@ from tqdm import tqdm
 from constitutive.params import Params, load_params
 from pipeline.campaign import Campaign, Cooling, Heating, measured_start
 from pipeline.errors import UserError
-from pipeline.model_run import RunTimeout, time_limit
+from pipeline.model_run import time_limit, with_retry
 from pipeline.tables import ROOT, read_records, read_table
 
 DEM_ROOT = ROOT / "data" / "dem"
@@ -64,16 +64,12 @@ class DriverRunner:
         return self._heating[key]
 
     def _retry(self, run, table=True):
-        """run(1.0), or run(0.5) if that fails; a RunTimeout (the run's wall-time limit,
-        `model_run.time_limit`, which is spent) is raised, not retried."""
-        try:
-            result = run(1.0)
-        except RunTimeout:
-            raise
-        except (ArithmeticError, ValueError, RuntimeError):
-            self.retried += 1
-            result = run(0.5)
+        """The run with the model's retry at halved steps (model_run.with_retry)."""
+        result = with_retry(run, on_retry=self._count_retry)
         return result.table if table else result
+
+    def _count_retry(self):
+        self.retried += 1
 
 
 def file_digest(paths) -> str:

@@ -29,6 +29,24 @@ class RunTimeout(RuntimeError):
     """A model run took longer than its wall-time limit (`time_limit`)."""
 
 
+#: the model's own failures to converge: the driver's RuntimeError (steps collapsed, a step not
+#: solvable, too many steps; RunTimeout is one) and overflow. Anything else is a bug or bad input.
+MODEL_FAILURES = (RuntimeError, ArithmeticError)
+
+
+def with_retry(run, refine: float = 1.0, on_retry=None):
+    """run(refine), or run(refine / 2) once if the model did not converge (MODEL_FAILURES), after
+    calling on_retry(); a RunTimeout (the run's wall-time limit, spent) is raised, not retried."""
+    try:
+        return run(refine)
+    except RunTimeout:
+        raise
+    except MODEL_FAILURES:
+        if on_retry is not None:
+            on_retry()
+        return run(refine / 2)
+
+
 @contextlib.contextmanager
 def time_limit(seconds: float):
     """Raise RunTimeout in the main thread after `seconds` of wall time (SIGALRM). The alarm

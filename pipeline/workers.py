@@ -5,14 +5,26 @@ handled when a compiled kernel returns to Python: a kernel that loops for minute
 (the quasi-static substeps of a stiff path) ignores it. `Workers.map` therefore also watches
 each job from the parent and kills a worker whose job runs past `kill_after` seconds, records
 `on_kill(job, seconds)` as that job's result and starts a fresh worker. Results keep the order
-of the jobs; a job's function must return its own errors as values (an exception that escapes
-it is returned as "Type: message").
+of the jobs; a job's function returns its expected failures as values, and an exception that
+escapes it (a bug) is raised again in the parent as JobError, once every job of the map is back.
 """
 from __future__ import annotations
 
 import multiprocessing as mp
 import time
+import traceback
 from multiprocessing.connection import wait
+
+
+class JobError(Exception):
+    """An exception escaped a job's function in a worker: "Type: message" and its traceback."""
+
+
+class _Escaped:
+    """What a worker sends back for a job whose function raised."""
+
+    def __init__(self, text: str):
+        self.text = text
 
 
 def _serve(conn, fn) -> None:
@@ -23,8 +35,8 @@ def _serve(conn, fn) -> None:
             return
         try:
             out = fn(job)
-        except Exception as exc:  # a bug in fn must not take the pool down: reported as the job's result
-            out = f"{type(exc).__name__}: {exc}"
+        except Exception as exc:  # the worker lives on; the parent raises it (Workers.map)
+            out = _Escaped(f"{type(exc).__name__}: {exc}\n{traceback.format_exc()}")
         conn.send(out)
 
 
@@ -71,6 +83,9 @@ class Workers:
                     self.killed += 1
                     out[k] = self.on_kill(jobs[k], now - t0)
                     self._idle.append(self._start())
+        escaped = [o for o in out if isinstance(o, _Escaped)]
+        if escaped:
+            raise JobError(f"{len(escaped)} of {len(jobs)} job(s) raised; the first: {escaped[0].text}")
         return out
 
     def close(self) -> None:

@@ -3,7 +3,7 @@ import time
 
 import pytest
 
-from pipeline.workers import Workers
+from pipeline.workers import JobError, Workers
 
 
 def job(x):
@@ -17,10 +17,12 @@ def job(x):
     return x
 
 
-def test_results_keep_the_order_of_the_jobs_and_errors_come_back_as_values():
+def test_results_keep_the_order_of_the_jobs_and_an_escaped_error_is_raised_in_the_parent():
     with Workers(job, 2, 30.0, lambda j, s: "killed") as w:
-        assert w.map([0.2, 0.0, -1, 0.1]) == [0.2, 0.0, "ValueError: negative", 0.1]
-        assert w.map([0.0]) == [0.0] and w.killed == 0
+        assert w.map([0.2, 0.0, 0.1]) == [0.2, 0.0, 0.1]
+        with pytest.raises(JobError, match="1 of 4 job.*ValueError: negative"):
+            w.map([0.2, 0.0, -1, 0.1])
+        assert w.map([0.0]) == [0.0] and w.killed == 0  # the workers live on
 
 
 def test_a_job_past_its_limit_is_killed_and_the_worker_replaced():
