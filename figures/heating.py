@@ -8,8 +8,8 @@ from figures import style
 from figures.derived import strain_lode_deg, tail_mean
 from figures.drawn import Drawn, kpa, num, order_word, steady
 from figures.panels import JE_LABEL, curves, describe_missing, legend
+from pipeline.calibrate.spec import calibration_tests
 
-CALIBRATION = ("H_0-10_1", "H_0-10_5")
 LODE = ("H_0-10_1", "H_0-10_4", "H_0-10_5")
 VOID = ("H_0-10_1", "H_0-10_3")
 RATE = ("H_0-10_1", "H_0-100_2")
@@ -39,15 +39,16 @@ def _finals(inp, names, q, which):
 
 
 def fig05(inp) -> Drawn:
-    """Fig. 5: the calibration tests (compression H_0-10_1 and extension H_0-10_5)."""
+    """Fig. 5: the calibration tests (compression and extension: data/calibration/stages.toml [tests])."""
     fig, axes = style.figure(2, 3)
     missing = []
-    for row, name in enumerate(CALIBRATION):
+    names = calibration_tests()
+    for row, name in enumerate(names):
         for col, q in enumerate(("J_s", "e", "chi_xx")):
             ax = axes[3 * row + col]
             missing += curves(ax, inp, [name], q)
             ax.set_title(f"({chr(65 + 3 * row + col)}) {name}", loc="left", fontweight="bold")
-    legend(fig, CALIBRATION, _labels(inp, CALIBRATION))
+    legend(fig, names, _labels(inp, names))
     caption = ("The two calibration tests of Section 4 (loose, 150 kPa, 10/s; compression and extension): "
                "J_s, e and chi_xx against J_e, DEM (solid) against the model calibrated on them (dashed) "
                "and the model with the paper's Table 3 parameters (dotted). Look at how closely the dashed "

@@ -8,6 +8,7 @@ from __future__ import annotations
 import math
 
 from figures.metrics import E_OK, JS_OK, NRMSE_OK
+from pipeline.calibrate.spec import calibration_tests
 from pipeline.campaign import Cooling
 
 SECTIONS = (
@@ -20,7 +21,6 @@ SECTIONS = (
                                     "fig18_cooling_10")),
     ("Section 5.3: stress at rest after heating and cooling", ("fig19_rest_ratio",)),
 )
-CALIBRATION_TESTS = ("H_0-10_1", "H_0-10_5")
 LABEL = {"cal": "calibrated model", "paper": "model with the paper's parameters"}
 
 
@@ -91,9 +91,9 @@ def section2(inp, facts) -> str:
 
 
 def section4(metrics) -> str:
-    out = []
+    out, names = [], calibration_tests()
     for which in ("cal", "paper"):
-        ms = [m for m in metrics[which] if m.name in CALIBRATION_TESTS]
+        ms = [m for m in metrics[which] if m.name in names]
         if not ms:
             return "The calibration tests have no DEM data.\n"
         parts = ", ".join(f"{m.name}: J_s {pct(m.nrmse['J_s'])}, e {pct(m.nrmse['e'])}, chi_xx {pct(m.nrmse['chi_xx'])}"

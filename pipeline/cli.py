@@ -22,7 +22,7 @@ _COMMANDS = {
     "campaign": "pipeline.campaign_cmd",
     "model": "pipeline.model_run",
     "dem": "pipeline.dem_run",
-    "calibrate": "pipeline.calibrate",
+    "calibrate": "pipeline.calibrate.cli",
     "figures": "figures.report",
 }
 

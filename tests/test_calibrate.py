@@ -13,8 +13,10 @@ from pipeline import calibrate as cal
 from pipeline.campaign import load_campaign, started_at
 from pipeline.cli import main as cli_main
 from pipeline.errors import UserError
+from pipeline.tables import ROOT
 
 CAMPAIGN = load_campaign()
+COMPRESSION, EXTENSION = cal.load_spec().calibration_tests
 
 
 def toy_model(params: Params, test, refine):
@@ -38,7 +40,7 @@ def toy_model(params: Params, test, refine):
 
 
 def toy_reference(params=Params()) -> cal.Reference:
-    tables = {t: toy_model(params, CAMPAIGN.test(t), None) for t in (cal.COMPRESSION, cal.EXTENSION)}
+    tables = {t: toy_model(params, CAMPAIGN.test(t), None) for t in (COMPRESSION, EXTENSION)}
     return cal.Reference("toy", tables, {t: cal.steady_point(tb) for t, tb in tables.items()},
                          {t: "toy" for t in tables})
 
@@ -161,7 +163,7 @@ def test_cli_bad_input_exits_2_with_one_line_and_writes_nothing(tmp_path, monkey
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "start.c_pc = 35 lies outside bounds.c_pc = [40, 500]" in err[0]
     # missing DEM data: a repository root without data/dem/<preset>
-    monkeypatch.setattr(cal, "ROOT", tmp_path)
+    monkeypatch.setattr("pipeline.calibrate.cli.ROOT", tmp_path)
     assert cli_main(["calibrate", "--preset", "tiny", "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "no DEM table for calibration test" in err[0]
@@ -193,7 +195,7 @@ def test_identifiability_fast_variant_on_the_real_model():
     data["start"].update({n: true[n] * f for n, f in factors.items()})
     spec = cal.spec_from_dict(data)
     truth = Params(micro=CAMPAIGN.micro)
-    ref = cal.synthetic_reference(truth, (cal.COMPRESSION, cal.EXTENSION), refine=1.0)  # the driver default
+    ref = cal.synthetic_reference(truth, (COMPRESSION, EXTENSION), refine=1.0)  # the driver default
     res = cal.calibrate(ref, spec, CAMPAIGN.micro, jobs=1, progress=False, final_refine=spec.refine)
     ident = res.identifiability()
     got = dataclasses.asdict(res.params.quasi_static)
@@ -205,10 +207,10 @@ def test_identifiability_fast_variant_on_the_real_model():
     assert all(st.rmse < 0.1 * st.rmse_start for st in res.stages)
 
 
-PAPER_DEM = cal.ROOT / "data" / "dem" / "paper"
-PAPER_CAL = cal.ROOT / "data" / "calibration" / "paper.toml"
+PAPER_DEM = ROOT / "data" / "dem" / "paper"
+PAPER_CAL = ROOT / "data" / "calibration" / "paper.toml"
 needs_paper = pytest.mark.skipif(
-    not (PAPER_CAL.exists() and all((PAPER_DEM / f"{t}.csv").exists() for t in (cal.COMPRESSION, cal.EXTENSION))),
+    not (PAPER_CAL.exists() and all((PAPER_DEM / f"{t}.csv").exists() for t in (COMPRESSION, EXTENSION))),
     reason="the committed paper-preset DEM data and calibration (data/dem/paper, data/calibration/paper.toml) are not there yet")
 
 
@@ -218,7 +220,7 @@ def test_calibrated_model_fits_the_calibration_tests():
     from pipeline.compare import nrmse
     from pipeline.tables import read_table
     params = load_params(PAPER_CAL)
-    for t in (cal.COMPRESSION, cal.EXTENSION):
+    for t in (COMPRESSION, EXTENSION):
         dem, _ = read_table(PAPER_DEM / f"{t}.csv")
         model = cal.model_table(params, started_at(CAMPAIGN.test(t), dem["e"][0]), 1.0)
         for column in ("J_s", "e"):
@@ -263,8 +265,8 @@ def test_model_runs_start_at_the_reference_initial_void_ratio():
     (the paper's 0.727; our loose specimen is at 0.718): under the other reading the e-J_e
     residual carries the initial gap all along the test."""
     ref = toy_reference()
-    test = CAMPAIGN.test(cal.COMPRESSION)
-    ref.tables[cal.COMPRESSION] = toy_model(Params(), started_at(test, test.specimen.e0 - 0.017), None)
+    test = CAMPAIGN.test(COMPRESSION)
+    ref.tables[COMPRESSION] = toy_model(Params(), started_at(test, test.specimen.e0 - 0.017), None)
     spec = cal.spec_from_dict(repo_spec(n_points=12))
     STARTS.clear()
     with cal.Pool(1) as pool:
@@ -386,14 +388,14 @@ def test_the_digest_covers_every_pipeline_module_a_calibration_imports():
     import sys
     out = subprocess.run([sys.executable, "-c", "import sys, pipeline.calibrate, pipeline.model_run; "
                           "print(' '.join(m for m in sys.modules if m.startswith('pipeline.')))"],
-                         cwd=cal.ROOT, capture_output=True, text=True, check=True).stdout.split()
+                         cwd=ROOT, capture_output=True, text=True, check=True).stdout.split()
     assert {m.split(".")[1] for m in out} <= set(cal.PIPELINE_CODE)
 
 
 def test_if_stale_does_nothing_when_the_set_records_the_present_inputs(tmp_path, capsys):
     out = tmp_path / "paper.toml"
-    digest = cal.inputs_digest(CAMPAIGN.path, cal.DEFAULT_SPEC, cal.ROOT / "data" / "dem" / "paper")
-    text = (cal.ROOT / "data" / "calibration" / "stages.toml").read_text()  # any content: not read
+    digest = cal.inputs_digest(CAMPAIGN.path, cal.DEFAULT_SPEC, ROOT / "data" / "dem" / "paper")
+    text = (ROOT / "data" / "calibration" / "stages.toml").read_text()  # any content: not read
     out.write_text(f"# a calibrated set\n{cal.INPUTS_LINE}{digest}\n{text}")
     assert cal.recorded_digest(out) == digest
     before = out.read_bytes()
@@ -417,3 +419,29 @@ def test_inputs_digest_is_the_same_in_every_checkout(tmp_path):
         (root / "stages.toml").write_bytes(cal.DEFAULT_SPEC.read_bytes())
         digests.append(cal.inputs_digest(root / "campaign.toml", root / "stages.toml", root / "dem"))
     assert digests[0] == digests[1]
+
+
+def buggy_toy(params, test, refine):
+    raise ValueError("a bug, not the model's non-convergence")
+
+
+def diverging_toy(params, test, refine):
+    raise RuntimeError(f"steps collapsed (refine {refine:g})")
+
+
+@pytest.mark.parametrize("jobs", [1, 2])
+def test_only_the_models_non_convergence_is_a_penalty_a_bug_stops_the_fit(jobs):
+    """A RuntimeError (the driver's non-convergence, retried once at halved steps) counts the
+    penalty; a ValueError is a bug: it stops the calibration, in a worker process too, instead
+    of becoming a residual the optimiser fits around."""
+    from pipeline.workers import JobError
+    spec = cal.spec_from_dict(repo_spec(n_points=12))
+    with cal.Pool(jobs) as pool:
+        prob = cal.Problem(spec.stages[1].curves, ("c_pc",), Params(), toy_reference(), spec, pool, diverging_toy,
+                           CAMPAIGN.path)
+        assert prob.curve_nrmse(prob.residuals([np.array([35.0])])[0]) == pytest.approx([cal.PENALTY])
+        assert pool.failures == 1
+        bug = cal.Problem(spec.stages[1].curves, ("c_pc",), Params(), toy_reference(), spec, pool, buggy_toy,
+                          CAMPAIGN.path)
+        with pytest.raises(JobError if jobs > 1 else ValueError, match="a bug"):
+            bug.residuals([np.array([35.0])])

@@ -1,0 +1,99 @@
+"""`phasebench calibrate --preset P [--out F] [--spec S] [--jobs N] [--if-stale]`: the staged
+calibration of Section 4 on the preset's DEM tables, its report, and the digest of its inputs."""
+from __future__ import annotations
+
+import hashlib
+import os
+import sys
+from pathlib import Path
+
+from constitutive.params import save_params
+from pipeline.calibrate.check import check_campaign
+from pipeline.calibrate.reference import dem_starts, load_reference
+from pipeline.calibrate.report import report
+from pipeline.calibrate.run import calibrate
+from pipeline.calibrate.spec import DEFAULT_SPEC, load_spec
+from pipeline.campaign import load_campaign
+from pipeline.errors import UserError
+from pipeline.tables import ROOT, atomic_write, provenance
+
+#: the header line of a calibrated set that records `inputs_digest`
+INPUTS_LINE = "# inputs sha256 "
+#: the pipeline modules a calibration runs (the package and what it imports; a test keeps the list whole)
+PIPELINE_CODE = ("calibrate", "campaign", "compare", "dem_engine", "errors", "model_run", "postprocess", "tables",
+                 "workers")
+#: the checkout holding this code (ROOT, the data's, may be another in tests)
+CODE_ROOT = Path(__file__).resolve().parents[2]
+
+
+def inputs_digest(campaign_path, spec_path, dem_dir) -> str:
+    """Short SHA-256 of what a calibration is computed from: the preset's DEM tables and their
+    metadata (dem_dir/*.csv, *.json), the stages file, the campaign file and the code (the
+    model, constitutive/*.py, and PIPELINE_CODE), each file by a label (dem/NAME, spec, ...,
+    the same in every checkout) and its bytes. File contents, not times: a fresh clone has every
+    file at its checkout time."""
+    dem = sorted(Path(dem_dir).glob("*.csv")) + sorted(Path(dem_dir).glob("*.json"))
+    pipeline = CODE_ROOT / "pipeline"
+    code = sorted((CODE_ROOT / "constitutive").glob("*.py")) + [
+        p for m in PIPELINE_CODE for p in ([pipeline / f"{m}.py"] if (pipeline / f"{m}.py").exists()
+                                           else sorted((pipeline / m).glob("*.py")))]
+    labelled = [(f"dem/{p.name}", p) for p in dem] + [("spec", Path(spec_path)), ("campaign", Path(campaign_path))] + [
+        (p.relative_to(CODE_ROOT).as_posix(), p) for p in code]  # labels, not paths: the same in every checkout
+    h = hashlib.sha256()
+    for label, path in labelled:
+        h.update(label.encode())
+        h.update(path.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def recorded_digest(path) -> str | None:
+    """The inputs digest in the header of the calibrated set at `path` (None: no file, or no such line)."""
+    if not Path(path).exists():
+        return None
+    for line in Path(path).read_text().splitlines():
+        if line.startswith(INPUTS_LINE):
+            return line[len(INPUTS_LINE):].strip()
+        if not line.startswith("#"):
+            return None
+    return None
+
+
+def main(args) -> int:
+    """`phasebench calibrate --preset P [--out F] [--if-stale]`: writes F (default
+    data/calibration/P.toml) and F's stem + _report.md beside it; nothing is written if the
+    input is bad. The calibrated set must then run every campaign test (check_campaign): if
+    one fails, the report goes to F's stem + _failed_report.md, F is not written and the exit
+    is a one-line error. With --if-stale nothing is done when F records the digest of the
+    present inputs (`inputs_digest`)."""
+    campaign = load_campaign(args.campaign)
+    campaign.preset(args.preset)
+    spec_path = Path(getattr(args, "spec", None) or DEFAULT_SPEC)
+    spec = load_spec(spec_path)
+    out = Path(args.out) if args.out else ROOT / "data" / "calibration" / f"{args.preset}.toml"
+    digest = inputs_digest(campaign.path, spec_path, ROOT / "data" / "dem" / args.preset)
+    if getattr(args, "if_stale", False) and recorded_digest(out) == digest:
+        print(f"calibration up to date: {out} (inputs sha256 {digest})", file=sys.stderr)
+        return 0
+    reference = load_reference(ROOT / "data" / "dem" / args.preset, spec.tests + spec.calibration_tests)
+    jobs = getattr(args, "jobs", None) or min(2, os.cpu_count() or 1)
+    starts = dem_starts(campaign, ROOT / "data" / "dem" / args.preset)
+    result = calibrate(reference, spec, campaign.micro, campaign.path, jobs=jobs,
+                       check=lambda p: check_campaign(p, campaign.path, jobs, spec.run_timeout, e0=starts))
+    checks = result.checks
+    failed = [n for n, (err, _) in checks.items() if err]
+    prov = provenance()
+    header = dict(prov, title=f"preset {args.preset}", command=f"phasebench calibrate --preset {args.preset}",
+                  spec=f"{spec_path.relative_to(ROOT) if spec_path.is_relative_to(ROOT) else spec_path} "
+                       f"(sha256 {hashlib.sha256(spec_path.read_bytes()).hexdigest()[:12]})",
+                  final_refine="1 (the driver's default steps)")
+    report_path = out.with_name(out.stem + ("_failed_report.md" if failed else "_report.md"))
+    atomic_write(report_path, report(result, header))
+    if failed:
+        raise UserError(f"the calibrated set fails on {', '.join(f'{n} ({checks[n][0][:60]})' for n in failed)}; "
+                        f"parameters not written; report: {report_path}")
+    save_params(result.params, out, header=(
+        f"Calibrated on data/dem/{args.preset} by `phasebench calibrate --preset {args.preset}`\n"
+        f"code version {prov['code_version']}, {prov['created_utc']}; report: {report_path.name}\n"
+        f"{INPUTS_LINE[2:]}{digest}"))
+    print(f"calibrated parameters: {out}\nreport: {report_path}", file=sys.stderr)
+    return 0

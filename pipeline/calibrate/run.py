@@ -1,0 +1,128 @@
+"""The whole calibration: every stage in order, the joint refinement (kept or not), the
+critical void ratios from the reference's steady states and the final fit of both tests."""
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from constitutive.params import Collisional, Micro, Params, QuasiStatic
+from pipeline.calibrate.fit import StageResult, fit_stage
+from pipeline.calibrate.problem import Pool, Problem, Simulate
+from pipeline.calibrate.reference import Reference, critical_void_ratio, model_table
+from pipeline.calibrate.spec import Spec, Stage
+from pipeline.campaign import Heating, load_campaign, started_at
+from pipeline.compare import CURVES, nrmse
+from pipeline.errors import UserError
+from pipeline.model_run import MODEL_FAILURES, with_retry
+
+
+@dataclass(frozen=True)
+class Result:
+    """A finished calibration: the parameters, every stage, the joint refinement (kept or
+    not), the critical-state derivation, the final fit per curve and the provenance."""
+
+    params: Params
+    staged: dict
+    stages: tuple
+    joint: StageResult | None
+    joint_kept: bool
+    joint_checks: dict | None  # check_campaign of the refined set (None: not checked)
+    checks: dict | None        # check_campaign of the calibrated set (None: no check given)
+    critical: dict
+    fit: dict
+    seconds: float
+    runs: int
+    jobs: int
+    reference: Reference
+    spec: Spec
+    campaign_e0: dict
+
+    def identifiability(self) -> dict[str, tuple[bool, float, float]]:
+        """name -> (identifiable?, profile rise at +-identify_tol, relative standard error), from
+        the kept joint refinement if any, else from the stage that fitted the parameter."""
+        out = {}
+        for st in self.stages + ((self.joint,) if self.joint_kept else ()):
+            for n, v, ok, w, s in zip(st.names, st.x, st.identifiable, st.rise, st.sigma):
+                out[n] = (ok, w, s / abs(v))
+        return out
+
+
+def calibrate(reference: Reference, spec: Spec, micro: Micro, campaign_path=None, jobs: int = 1,
+              simulate: Simulate = model_table, progress: bool = True, final_refine: float = 1.0,
+              check=None) -> Result:
+    """Run every stage of `spec` on `reference`, then the joint refinement, then the final fit.
+
+    check: None, or params -> {test: (error or None, wall [s])} (`check.check_campaign`). Given,
+    the joint refinement is kept only if its set passes it too, and the calibrated set is
+    checked. The final fit runs both calibration tests whole with the driver's step factor
+    final_refine (1: its default steps) and gives compare.nrmse of every curve of CURVES.
+    """
+    t0 = time.perf_counter()
+    campaign = load_campaign(campaign_path)
+    for t in spec.tests + spec.calibration_tests:
+        if t not in reference.tables:
+            raise UserError(f"{reference.source}: no reference table for calibration test {t}")
+        if not isinstance(campaign.test(t), Heating):
+            raise UserError(f"calibration test {t} must be a heating test")
+    critical = {}
+    for key, test in zip(("e_cc", "e_ce"), spec.calibration_tests):
+        e_ss, I1_ss, steady = reference.steady[test]
+        critical[key] = (critical_void_ratio(e_ss, I1_ss, micro), e_ss, I1_ss, steady, test)
+    base = Params(micro=micro,
+                  collisional=Collisional(e_cc=critical["e_cc"][0], e_ce=critical["e_ce"][0]),  # e_m: ERRATA A3
+                  quasi_static=QuasiStatic(**spec.start))
+    x = dict(spec.start)
+    all_stages = spec.stages + ((spec.joint,) if spec.joint else ())
+    with Pool(jobs, spec.run_timeout) as pool:
+        def run(k: int, stage: Stage) -> StageResult:
+            problem = Problem(stage.curves, stage.params, dataclasses.replace(base, quasi_static=QuasiStatic(**x)),
+                              reference, spec, pool, simulate, campaign.path)
+            bounds = np.array([spec.bounds[n] for n in stage.params], dtype=float)
+            return fit_stage(problem, stage, np.array([x[n] for n in stage.params], dtype=float),
+                             bounds[:, 0], bounds[:, 1], spec, f"stage {k}/{len(all_stages)} {stage.name}", progress)
+
+        results = []
+        for k, stage in enumerate(spec.stages, 1):
+            results.append(run(k, stage))
+            x.update(zip(stage.params, results[-1].x))
+        staged = dict(x)
+        joint = run(len(all_stages), spec.joint) if spec.joint else None
+        runs = pool.runs
+    kept, joint_checks, checks = bool(joint and joint.rmse < joint.rmse_start), None, None
+    if kept and check is not None:
+        trial = dict(x, **dict(zip(joint.names, joint.x)))
+        joint_checks = _checked(check, dataclasses.replace(base, quasi_static=QuasiStatic(**trial)), "joint refinement")
+        kept = not any(err for err, _ in joint_checks.values())
+    if kept:
+        x.update(zip(joint.names, joint.x))
+    params = dataclasses.replace(base, quasi_static=QuasiStatic(**x))
+    if check is not None:
+        checks = joint_checks if kept else _checked(check, params, "calibrated set")
+    fit = {}
+    for t in spec.calibration_tests:
+        test = started_at(campaign.test(t), reference.e0[t])
+        try:
+            table = with_retry(lambda refine: simulate(params, test, refine), final_refine)
+        except MODEL_FAILURES as exc:
+            print(f"calibrate: the final run of {t} failed ({type(exc).__name__}: {exc})", file=sys.stderr)
+            table = None
+        fit.update({(t, c): nrmse(table, reference.tables[t], c) if table is not None else math.nan for c in CURVES})
+    return Result(params, staged, tuple(results), joint, kept, joint_checks, checks, critical, fit,
+                  time.perf_counter() - t0,
+                  runs + 2, jobs, reference, spec,
+                  {t: campaign.test(t).specimen.e0 for t in reference.tables})
+
+
+def _checked(check, params: Params, what: str) -> dict:
+    """check(params), with a progress line before and the failures after."""
+    print(f"calibrate: the {what} on every campaign test ...", file=sys.stderr)
+    out = check(params)
+    failed = [f"{n} ({err})" for n, (err, _) in out.items() if err]
+    print(f"calibrate: the {what} " + (f"fails on {', '.join(failed)}" if failed else f"runs all {len(out)} tests"),
+          file=sys.stderr)
+    return out
