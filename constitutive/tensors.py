@@ -77,6 +77,11 @@ def eta(sig: np.ndarray) -> float:
     return ETA_FACTOR * J_norm(sig) / I1(sig)
 
 
+def _lode_arguments(s_x, s_y, s_z):
+    """(y, x) of the Lode angle's atan2: sqrt(3)(s_y - s_z), 2 s_x - s_y - s_z."""
+    return SQRT3 * (s_y - s_z), 2.0 * s_x - s_y - s_z
+
+
 def lode_angle_principal(s_x: float, s_y: float, s_z: float) -> float:
     """Lode angle (rad) of principal values: atan2(sqrt(3)(s_y - s_z), 2 s_x - s_y - s_z).
 
@@ -84,14 +89,14 @@ def lode_angle_principal(s_x: float, s_y: float, s_z: float) -> float:
     smoothly (through 0 in particular), which is what a controller on alpha needs.
     Zero deviator gives 0.
     """
-    return math.atan2(SQRT3 * (s_y - s_z), 2.0 * s_x - s_y - s_z)
+    return math.atan2(*_lode_arguments(s_x, s_y, s_z))
 
 
 def lode_angle_deg(s_x, s_y, s_z):
     """`lode_angle_principal` [deg] of arrays of principal values (table columns, stresses or
-    strains): degrees(arctan2(sqrt(3)(s_y - s_z), 2 s_x - s_y - s_z))."""
+    strains)."""
     s_x, s_y, s_z = (np.asarray(v, dtype=float) for v in (s_x, s_y, s_z))
-    return np.degrees(np.arctan2(SQRT3 * (s_y - s_z), 2.0 * s_x - s_y - s_z))
+    return np.degrees(np.arctan2(*_lode_arguments(s_x, s_y, s_z)))
 
 
 def lode_angle_invariant(sig: np.ndarray) -> float:

@@ -8,7 +8,8 @@ import math
 import numpy as np
 from matplotlib.lines import Line2D
 
-from constitutive.critical_state import ETA_FACTOR, M_cs
+from constitutive.critical_state import M_cs
+from constitutive.tensors import ETA_FACTOR
 from figures import style
 from figures.derived import at_rest, invariants, since_start
 from figures.drawn import Drawn, kpa, num

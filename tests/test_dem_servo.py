@@ -6,6 +6,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from constitutive import tensors
+
 _spec = importlib.util.spec_from_file_location(
     "servo", Path(__file__).resolve().parent.parent / "dem" / "yade_scripts" / "servo.py")
 servo = importlib.util.module_from_spec(_spec)
@@ -14,14 +16,11 @@ _spec.loader.exec_module(servo)
 
 def dev_norm(rates):
     """sqrt(e:e) of the deviator of diag(rates) (ERRATA B10)."""
-    r = np.asarray(rates, float)
-    d = r - r.mean()
-    return float(np.sqrt(d @ d))
+    return tensors.J_norm(np.diag(rates))
 
 
 def lode(s):
-    sx, sy, sz = s
-    return math.degrees(math.atan2(math.sqrt(3) * (sy - sz), 2 * sx - sy - sz))
+    return math.degrees(tensors.lode_angle_principal(*s))
 
 
 @pytest.mark.parametrize("lode_deg,b", [(0.0, 0.0), (30.0, 0.5), (60.0, 1.0)])

@@ -81,3 +81,11 @@ def test_inertial_number():
     assert t.inertial_number(10.0, 1e-3, 2600.0, 150e3) == pytest.approx(
         10.0 * 1e-3 * math.sqrt(2600.0 / 50e3)
     )
+
+
+def test_the_q_over_p_factor_has_one_value():
+    """critical_state keeps its own name for it (to become an import after issue 21's split)."""
+    from constitutive import critical_state
+    assert t.ETA_FACTOR == critical_state.ETA_FACTOR == 3.0 * math.sqrt(1.5)
+    sig = np.diag([200e3, 150e3, 100e3])
+    assert t.eta(sig) == t.ETA_FACTOR * t.J_norm(sig) / t.I1(sig)
