@@ -26,6 +26,7 @@ $(STAMP): pyproject.toml
 	@touch $@
 
 test: setup ## run the tests (model, pipeline and reduced-size YADE runs)
+	$(VENV)/bin/ruff check .
 	$(PY) -m pytest -q
 
 all: setup ## calibrate if missing or its inputs changed (by content), then every figure and figures/REPORT.md

@@ -16,7 +16,6 @@ import sys
 import time
 import tomllib
 
-
 from constitutive.params import Params
 from pipeline import calibrate as cal
 from pipeline.campaign import load_campaign
@@ -27,7 +26,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--seed", type=int, default=3)
-    ap.add_argument("--refine", type=float, default=None, help="driver step factor of the synthetic tables (default: the spec's)")
+    ap.add_argument("--refine", type=float, default=None,
+                    help="driver step factor of the synthetic tables (default: the spec's)")
     ap.add_argument("--campaign", default=None, help="campaign file (default: the repository's)")
     ap.add_argument("--out", default=str(ROOT / "data" / "calibration" / "synthetic_report.md"))
     args = ap.parse_args(argv)
@@ -38,7 +38,8 @@ def main(argv=None) -> int:
     truth = Params(micro=campaign.micro)
     t0 = time.perf_counter()
     ref = cal.synthetic_reference(truth, spec.tests, campaign.path, refine=args.refine or spec.refine)
-    res = cal.calibrate(ref, spec, campaign.micro, campaign.path, jobs=args.jobs, final_refine=args.refine or spec.refine)
+    res = cal.calibrate(ref, spec, campaign.micro, campaign.path, jobs=args.jobs,
+                        final_refine=args.refine or spec.refine)
     wall = time.perf_counter() - t0
     header = dict(provenance(), title="synthetic data (the model with Table 3 as the DEM)",
                   command=f"bench/bench_identifiability.py --jobs {args.jobs} --seed {args.seed}",

@@ -25,9 +25,9 @@ def _children_cpu() -> float:
 
 
 def main() -> int:
+    from constitutive.params import Params
     from pipeline.campaign import load_campaign
     from pipeline.model_run import run_test
-    from constitutive.params import Params
 
     camp, params = load_campaign(), Params()
     t0 = time.perf_counter()

@@ -226,7 +226,8 @@ def fig19(inp) -> Drawn:
     style.panel_letters(axes)
     handles = [Line2D([], [], color=rate_col[r], marker="o", ms=4, label=f"model, from {r:g}/s", **style.line("cal"))
                for r in rates]
-    handles.append(Line2D([], [], color="0.5", marker="s", mec="k", ms=8, ls="none", label="DEM (campaign cooling tests)"))
+    handles.append(Line2D([], [], color="0.5", marker="s", mec="k", ms=8, ls="none",
+                          label="DEM (campaign cooling tests)"))
     style.figure_legend(fig, handles)
     parts = []
     for (lode, rate), ratio in facts.items():
@@ -235,7 +236,8 @@ def fig19(inp) -> Drawn:
     failed = sum(1 for t in grid.values() if (t, "cal") in inp.failed)
     caption = ("Stress ratio at rest over the critical stress ratio M_cs(alpha) (Eq. 36, calibrated gamma) against the "
                "arrest time t1 of Eq. 38, for several initial strain rates: calibrated-model sweep (lines; "
-               f"{len(grid)} cooling runs, each from the steady end of its heating test, then {grid[next(iter(grid))].rest_time:g} s "
+               f"{len(grid)} cooling runs, each from the steady end of its heating test, then "
+               f"{grid[next(iter(grid))].rest_time:g} s "
                "at rest) and the DEM's cooling tests (squares). The paper expects fast arrests from high rates to "
                "leave an almost isotropic stress (small ratio) and the effect to fade at low rates. "
                + "; ".join(parts) + "." + (f" {failed} model runs failed and are left out." if failed else ""))

@@ -193,7 +193,8 @@ def load_inputs(campaign: Campaign, preset: str, dem_dir=None, calibration=None,
         raise UserError(f"no DEM tables for preset {preset!r} in {dem_dir}: run `make dem PRESET={preset}` first")
     campaign, e0_measured = measured_start(campaign, tables)
     if not calibration.exists():
-        raise UserError(f"{calibration}: no calibration for preset {preset!r}: run `make calibrate PRESET={preset}` first")
+        raise UserError(f"{calibration}: no calibration for preset {preset!r}: "
+                        f"run `make calibrate PRESET={preset}` first")
     steady, phase = (read_records(dem_dir / f)[0] if (dem_dir / f).exists() else None
                      for f in (STEADY_FILE, PHASE_FILE))
     params = {"cal": load_params(calibration), "paper": Params()}

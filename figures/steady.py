@@ -13,11 +13,11 @@ import dataclasses
 import numpy as np
 from matplotlib.lines import Line2D
 
+from constitutive.tensors import inertial_number
 from figures import style
 from figures.derived import transition_Z
 from figures.drawn import Drawn, num
 from pipeline.campaign import Heating
-from constitutive.tensors import inertial_number
 from pipeline.postprocess import detect_steady
 
 #: the Fig. 1 sweep in campaign.toml, and the families it holds
@@ -136,7 +136,8 @@ def fig01(inp) -> Drawn:
     failed = sorted({t.name for t, _w in inp.failed} & {t.name for ts in curves.values() for t in ts})
     if diffs["eta"]:
         agree = (f"At the {n_steady} steady DEM points the calibrated model's eta differs by "
-                 f"{np.mean(np.abs(diffs['eta'])):.3f} on average (largest {np.max(np.abs(diffs['eta'])):.3f}) and its e by "
+                 f"{np.mean(np.abs(diffs['eta'])):.3f} on average (largest {np.max(np.abs(diffs['eta'])):.3f}) "
+                 "and its e by "
                  f"{np.mean(np.abs(diffs['e'])):.4f} (largest {np.max(np.abs(diffs['e'])):.4f}).")
     else:
         agree = "No steady DEM point to compare with."

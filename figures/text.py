@@ -9,7 +9,6 @@ import math
 
 from figures.metrics import E_OK, JS_OK, NRMSE_OK
 from pipeline.calibrate.spec import calibration_tests
-from pipeline.campaign import Cooling
 
 SECTIONS = (
     ("Section 2: phase transitions in the DEM", ("fig01_steady_states", "fig02_phase_diagram")),
@@ -79,14 +78,17 @@ def section2(inp, facts) -> str:
     steady_names = list(steady["test"])
     collisional = list(steady.loc[steady["E_el_over_E_kf"] < 1, "test"])
     zt = f2["Z_T"]
-    out = [f"{len(steady_names)} of the {n} DEM heating tests in the steady table meet the steady criterion by their end."]
+    out = [f"{len(steady_names)} of the {n} DEM heating tests in the steady table meet the steady criterion "
+           "by their end."]
     if f1["d_eta"]:
         worst = max(abs(x) for x in f1["d_eta"])
         out.append(f"At the {f1['n_steady']} steady points of the Fig. 1 sweep the calibrated model's steady stress "
                    f"ratio is within {worst:.3f} of the DEM's and its void ratio within "
                    f"{max(abs(x) for x in f1['d_e']):.4f}.")
-    out.append(f"Steady points on the collisional side of the phase diagram (E_el/E_kf < 1): {', '.join(collisional) or 'none'}; "
-               + (f"Z_T = {zt:.2f}." if zt is not None else "the steady points do not bracket E_el/E_kf = 1, so Z_T is not defined here."))
+    out.append("Steady points on the collisional side of the phase diagram (E_el/E_kf < 1): "
+               f"{', '.join(collisional) or 'none'}; "
+               + (f"Z_T = {zt:.2f}." if zt is not None
+                  else "the steady points do not bracket E_el/E_kf = 1, so Z_T is not defined here."))
     return " ".join(out) + "\n"
 
 
@@ -101,7 +103,8 @@ def section4(metrics) -> str:
         verdict = ("within" if all(ok_fit(m) for m in ms) else "not all within")
         out.append(f"Normalised RMSE of the {LABEL[which]} on the calibration tests: {parts} ({verdict} the "
                    f"{NRMSE_OK:.0%} target on J_s-J_e and e-J_e).")
-    return " ".join(out) + " The calibration's own report (data/calibration/<preset>_report.md) gives the stages and uncertainties.\n"
+    return " ".join(out) + (" The calibration's own report (data/calibration/<preset>_report.md) gives the stages "
+                            "and uncertainties.\n")
 
 
 def section51(metrics, facts) -> str:

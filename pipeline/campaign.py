@@ -8,8 +8,8 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, fields
-from typing import get_type_hints
 from pathlib import Path
+from typing import get_type_hints
 
 from constitutive.params import Micro, ParamsError, read_toml, section_from_dict
 from pipeline.errors import UserError
@@ -360,7 +360,8 @@ def _parse(path: Path, data: dict) -> Campaign:
     preset_spec = _spec_of(Preset)
     presets = {n: Preset(name=n, **_typed(f"{path} [presets.{n}]", t, preset_spec)) for n, t in data["presets"].items()}
     spec_spec = _spec_of(Specimen)
-    specimens = {n: Specimen(name=n, **_typed(f"{path} [specimens.{n}]", t, spec_spec)) for n, t in data["specimens"].items()}
+    specimens = {n: Specimen(name=n, **_typed(f"{path} [specimens.{n}]", t, spec_spec))
+                 for n, t in data["specimens"].items()}
     tests: dict[str, Test] = {}
     raw = data["tests"]
     for name, t in raw.items():  # heating first: cooling tests refer to them
@@ -368,7 +369,8 @@ def _parse(path: Path, data: dict) -> Campaign:
             v = _typed(f"{path} [tests.{name}]", t, _HEATING, optional={"stop_when_steady": False, "Je_max": None})
             v.pop("kind")
             if v["specimen"] not in specimens:
-                raise CampaignError(f"{path} [tests.{name}]: unknown specimen {v['specimen']!r}; known: {', '.join(specimens)}")
+                raise CampaignError(f"{path} [tests.{name}]: unknown specimen {v['specimen']!r}; "
+                                    f"known: {', '.join(specimens)}")
             v["specimen"] = specimens[v["specimen"]]
             tests[name] = Heating(name=name, **v)
     for name, t in raw.items():

@@ -32,7 +32,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--campaign", default=None, help="campaign file (default: the repository's campaign.toml)")
     sub = p.add_subparsers(dest="command", required=True)
 
-    camp = sub.add_parser("campaign", help="what the campaign holds").add_subparsers(dest="campaign_command", required=True)
+    camp = sub.add_parser("campaign", help="what the campaign holds").add_subparsers(dest="campaign_command",
+                                                                                    required=True)
     cl = camp.add_parser("list", help="list the tests (and what a preset would run)")
     cl.add_argument("--preset", default=None)
 
@@ -60,7 +61,8 @@ def build_parser() -> argparse.ArgumentParser:
     cal.add_argument("--preset", required=True)
     cal.add_argument("--out", default=None)
     # -- calibrate options (helper "calibration", issue 5) --
-    cal.add_argument("--spec", default=None, help="stages, start values and bounds (default: data/calibration/stages.toml)")
+    cal.add_argument("--spec", default=None,
+                     help="stages, start values and bounds (default: data/calibration/stages.toml)")
     cal.add_argument("--jobs", type=int, default=None, help="model runs in parallel (default: min(2, cores))")
     cal.add_argument("--if-stale", action="store_true",
                      help="do nothing when the calibrated set records the digest of the present inputs")
@@ -71,7 +73,8 @@ def build_parser() -> argparse.ArgumentParser:
     fig.add_argument("--out", default=None)
     # -- figures options (helper "figures", issue 6) --
     fig.add_argument("--data", default=None, help="DEM tables of the preset (default: data/dem/PRESET)")
-    fig.add_argument("--calibration", default=None, help="calibrated parameters (default: data/calibration/PRESET.toml)")
+    fig.add_argument("--calibration", default=None,
+                     help="calibrated parameters (default: data/calibration/PRESET.toml)")
     fig.add_argument("--quick", action="store_true", help="smaller model sweeps for Figs. 1 and 19 (tests)")
     # -- end figures options --
     return p

@@ -207,10 +207,12 @@ def campaign_status(campaign: Campaign, preset: str, work: str | os.PathLike, da
     specimens = sorted({t.specimen.name for t in campaign.tests.values() if isinstance(t, Heating)})
     for s in specimens:
         if all((work / "specimens" / f"{s}.{x}").exists() for x in ("yade.gz", "spherepack.txt", "json")):
-            out.append((f"specimen {s}", "done", _wall(logs / f"specimen_{s}.benchmark.tsv", work / "specimens" / f"{s}.json")))
+            wall = _wall(logs / f"specimen_{s}.benchmark.tsv", work / "specimens" / f"{s}.json")
+            out.append((f"specimen {s}", "done", wall))
             continue
         state, detail = log_status(logs / f"specimen_{s}.log")
-        out.append((f"specimen {s}", {"ran": "incomplete (killed or interrupted)"}.get(state, state or "not run"), detail))
+        status = {"ran": "incomplete (killed or interrupted)"}.get(state, state or "not run")
+        out.append((f"specimen {s}", status, detail))
     for name, test in campaign.tests.items():
         digest = inputs_hash(run_inputs(campaign, preset, test=name, scripts=scripts))
         if table_is_current(data / f"{name}.csv", digest):

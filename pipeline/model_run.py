@@ -84,7 +84,8 @@ def control_accuracy(result) -> dict:
     return {
         "I1_rel_max": float(np.nanmax(s.I1_err)) if np.any(np.isfinite(s.I1_err)) else None,
         "alpha_deg_max": float(np.nanmax(s.alpha_err_deg)) if np.any(np.isfinite(s.alpha_err_deg)) else None,
-        "Je_dot_rel_max": float(np.max(np.abs(s.Je_dot[moving] / s.Je_dot_program[moving] - 1.0))) if moving.any() else None,
+        "Je_dot_rel_max": (float(np.max(np.abs(s.Je_dot[moving] / s.Je_dot_program[moving] - 1.0)))
+                           if moving.any() else None),
         "tr_eps_max": float(np.max(np.abs(s.tr_eps))) if s.tr_eps.size else None,
     }
 

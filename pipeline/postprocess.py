@@ -249,7 +249,7 @@ STEADY_COLUMNS = (
 )
 
 
-def steady_point(test, columns: dict, micro, criterion: SteadyCriterion = SteadyCriterion()) -> tuple[dict, SteadyResult]:
+def steady_point(test, columns, micro, criterion: SteadyCriterion = SteadyCriterion()) -> tuple[dict, SteadyResult]:
     """One row of the steady table for a heating test, and the detection behind it.
 
     I is the window mean of the per-row inertial number; E_el/E_kf the ratio of the window
@@ -260,7 +260,8 @@ def steady_point(test, columns: dict, micro, criterion: SteadyCriterion = Steady
     m = r.means
     row = {
         "test": test.name, "control": test.control, "lode_deg": test.lode_deg, "I1_target": test.I1,
-        "Je_dot_target": test.Je_dot_f, "steady": int(r.steady), "onset_Je": math.nan if r.onset_Je is None else r.onset_Je,
+        "Je_dot_target": test.Je_dot_f, "steady": int(r.steady),
+        "onset_Je": math.nan if r.onset_Je is None else r.onset_Je,
         "Je_start": r.Je_start, "Je_end": r.Je_end,
         "rows": r.rows,
         "I": float(np.mean(inertial_number(np.asarray(columns["Je_dot"])[sel], micro.d, micro.rho_p,

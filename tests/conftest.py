@@ -47,7 +47,8 @@ XFAIL = {
         "100%; H_0-100_2: std 0.82, 98.3%); issue 3",
     "tests/test_reference_data.py::test_sweep_reaches_steady_states":
         "one sweep point is not steady by the criterion at J_e 1 (its end, the paper's and the sweep's cap): "
-        "H_0-10_10 (15 kPa, loose e0 0.7194) compacts to e 0.6648 at J_e 0.81 and then dilates (e trend +0.0074 over the last 0.2 of J_e, "
+        "H_0-10_10 (15 kPa, loose e0 0.7194) compacts to e 0.6648 at J_e 0.81 and then dilates "
+        "(e trend +0.0074 over the last 0.2 of J_e, "
         "tolerance 0.005; J_s 2.6%, T 9.3% within theirs); the other 7 (H_0-10_1, H_0-100_2, S_3/30/300_150kPa, "
         "S_10_50/500kPa) are steady (with the damping-0.2 specimens H_0-10_10 was and H_0-10_1, H_0-100_2 were "
         "not); issue 4",

@@ -75,7 +75,9 @@ def test_profile_rise_reoptimises_the_others_within_their_bounds():
     Jc = np.column_stack([a, 2 * a])
     assert np.allclose(cal.profile_rise(Jc, 0.05, wide, narrow), 0.0, atol=1e-12)
     # ... unless its bounds forbid the compensation (p1 needs p2 to move 2.5%, allowed 1%)
-    box = lambda i: (np.where(np.arange(2) == i, -0.5, -0.01), np.where(np.arange(2) == i, 0.5, 0.01))
+    def box(i):
+        return np.where(np.arange(2) == i, -0.5, -0.01), np.where(np.arange(2) == i, 0.5, 0.01)
+
     assert cal.profile_rise(Jc, 0.05, *box(1))[1] == pytest.approx(np.linalg.norm(a) * (0.1 - 0.01), rel=1e-6)
     assert cal.profile_rise(Jc, 0.05, *box(0))[0] == pytest.approx(np.linalg.norm(a) * (0.05 - 0.02), rel=1e-6)
 
@@ -211,7 +213,8 @@ PAPER_DEM = ROOT / "data" / "dem" / "paper"
 PAPER_CAL = ROOT / "data" / "calibration" / "paper.toml"
 needs_paper = pytest.mark.skipif(
     not (PAPER_CAL.exists() and all((PAPER_DEM / f"{t}.csv").exists() for t in (COMPRESSION, EXTENSION))),
-    reason="the committed paper-preset DEM data and calibration (data/dem/paper, data/calibration/paper.toml) are not there yet")
+    reason="the committed paper-preset DEM data and calibration (data/dem/paper, data/calibration/paper.toml) "
+           "are not there yet")
 
 
 @needs_paper
@@ -351,6 +354,7 @@ def test_time_limit_names_an_alarm_that_fired_inside_a_compiled_kernel():
     """numba turns the alarm handler's RunTimeout into SystemError when it fires inside a kernel
     (seen on H_0-100_2); time_limit raises it again as RunTimeout, other SystemErrors pass."""
     import time
+
     from pipeline.model_run import RunTimeout, time_limit
 
     def kernel_like():

@@ -65,7 +65,8 @@ def test_collisional_stress_is_H_D_plus_h_and_frame_indifferent():
         D = _sym(rng) * 10
         s = col.collisional_stress(D, e, T, 0.0, P)
         np.testing.assert_allclose(s, t.ddot(H, D) + h, rtol=1e-12, atol=1e-9)
-        np.testing.assert_allclose(col.collisional_stress(q @ D @ q.T, e, T, 0.0, P), q @ s @ q.T, rtol=1e-10, atol=1e-8)
+        np.testing.assert_allclose(col.collisional_stress(q @ D @ q.T, e, T, 0.0, P), q @ s @ q.T,
+                                   rtol=1e-10, atol=1e-8)
 
 
 def test_stress_power_nonnegative():

@@ -2,8 +2,7 @@
 import numpy as np
 import pytest
 
-from pipeline.compare import (compare_test, curve_on_grid, je_grid, monotone_axis, nrmse, steady_errors,
-                              steady_values)
+from pipeline.compare import compare_test, curve_on_grid, je_grid, monotone_axis, nrmse, steady_errors, steady_values
 from pipeline.errors import UserError
 
 
@@ -13,7 +12,9 @@ def _table(Je, **cols):
 
 def test_interpolation_at_common_Je_on_differently_sampled_tables():
     # the same curve J_s = 1e5 (1 - exp(-J_e/0.05)) sampled at two different sets of J_e
-    f = lambda x: 1e5 * (1 - np.exp(-x / 0.05))
+    def f(x):
+        return 1e5 * (1 - np.exp(-x / 0.05))
+
     fine = np.linspace(0, 1, 4001)
     coarse = np.sort(np.random.default_rng(1).uniform(0, 1, 800))
     coarse[0], coarse[-1] = 0.0, 1.0

@@ -74,7 +74,8 @@ def test_theta_hat_and_xi_hat():
     qs = P.quasi_static
     assert cs.theta_hat(0.0, 0.0, qs.theta_cc, qs.theta_ce, qs.theta_psi) == pytest.approx(qs.theta_cc)
     assert cs.theta_hat(0.0, 60 * DEG, qs.theta_cc, qs.theta_ce, qs.theta_psi) == pytest.approx(qs.theta_ce)
-    assert cs.theta_hat(0.1, 0.0, qs.theta_cc, qs.theta_ce, qs.theta_psi) == pytest.approx(qs.theta_cc - 0.1 * qs.theta_psi)
+    assert cs.theta_hat(0.1, 0.0, qs.theta_cc, qs.theta_ce, qs.theta_psi) == pytest.approx(
+        qs.theta_cc - 0.1 * qs.theta_psi)
     # Eq. 33 is "obtained by imposing r_c-dot = 0 at critical state": with chi at angle
     # theta_hat from I/sqrt(3) towards the unit deviator m and a deviatoric plastic rate
     # along m, the bracket of Eq. 31 (ERRATA B7's sqrt(3) on the first term) vanishes.

@@ -105,7 +105,8 @@ def test_specimens_differing_in_I1_share_stage_II(work, tmp_path):
     loose, shared = (json.loads((spec_dir / f"{n}.json").read_text()) for n in ("loose", "loose_15kPa"))
     assert shared["stage_II_shared_from"] == "loose" and loose["stage_II_shared_from"] is None
     assert shared["e_after_stage_II"] == loose["e_after_stage_II"]
-    assert {k: shared["steps"][k] for k in ("IIa", "IIb", "IIc")} == {k: loose["steps"][k] for k in ("IIa", "IIb", "IIc")}
+    stages = ("IIa", "IIb", "IIc")
+    assert {k: shared["steps"][k] for k in stages} == {k: loose["steps"][k] for k in stages}
     assert shared["I1"] == pytest.approx(15e3, rel=2e-3)
     assert shared["e0"] > loose["e0"]                     # less compressed in stage III
     shutil.copy(work / "campaign.toml", tmp_path / "campaign.toml")

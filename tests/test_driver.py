@@ -81,6 +81,7 @@ def test_constant_volume_liquefaction_slides_to_the_apex_and_goes_on():
     isochoric shear whose elastic trial lies outside the surface keeps the stress at the apex
     (plasticity._at_apex). The values are a calibration on our DEM (session 5)."""
     import dataclasses
+
     from constitutive.params import Collisional
     qs = dataclasses.replace(P.quasi_static, E=2.853e9, nu=0.01702, beta=0.3967, gamma=3.063, delta_1=14.67,
                              delta_2=0.2878, theta_cc=0.1167, theta_ce=0.1132, theta_psi=1.391, c_pc=481.0,
@@ -294,6 +295,7 @@ def test_a_collapse_at_the_cap_tip_says_the_plastic_response_is_not_unique():
     and the note is empty."""
     import dataclasses
     from types import SimpleNamespace
+
     from constitutive.params import Collisional, QuasiStatic
     qs = QuasiStatic(E=749998380.5224015, nu=1.8471421607388002e-05, beta=0.595193055491388, gamma=3.0456071999713807,
                      delta_1=14.877478725636363, delta_2=0.03127437136068956, theta_cc=0.11499292084673413,

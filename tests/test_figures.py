@@ -18,8 +18,8 @@ import pytest
 import tomli_w
 
 from constitutive.params import Params, QuasiStatic, save_params
-from figures.sources import DriverRunner, scaled
 from figures.derived import energetic_transition_Je, first_crossing, strain_lode_deg, transition_Z
+from figures.sources import DriverRunner, scaled
 from pipeline.campaign import load_campaign, measured_start
 from pipeline.postprocess import preset_tables
 from pipeline.tables import ROOT, write_table
@@ -65,8 +65,8 @@ def fixture(tmp_path_factory):
     preset_tables(dem, "tiny", campaign=campaign_path)
     calibration = root / "calibration.toml"
     save_params(Params(), calibration, header="fixture: the paper's parameters as the 'calibrated' set")
-    return {"root": root, "campaign": campaign_path, "dem": dem, "calibration": calibration, "names": list(campaign.tests),
-            "campaign_obj": campaign}
+    return {"root": root, "campaign": campaign_path, "dem": dem, "calibration": calibration,
+            "names": list(campaign.tests), "campaign_obj": campaign}
 
 
 def _figures(fx, out, **over):
@@ -122,7 +122,8 @@ def test_missing_input_is_one_line_and_writes_nothing(fixture, tmp_path, what):
     r = _figures(fixture, out, **over)
     assert r.returncode == 2
     lines = r.stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("phasebench: error:") and ("make dem" in lines[0] or "make calibrate" in lines[0])
+    assert len(lines) == 1 and lines[0].startswith("phasebench: error:")
+    assert "make dem" in lines[0] or "make calibrate" in lines[0]
     assert not out.exists()
 
 
@@ -178,6 +179,7 @@ def test_full_sweep_adds_model_only_conditions_to_both_families():
     the base test's specimen at another I1 (every preparation field kept), the extra rates the
     base test at another rate."""
     from types import SimpleNamespace
+
     from figures import steady
     campaign = load_campaign()
     inp = SimpleNamespace(campaign=campaign, test=campaign.test, quick=False)

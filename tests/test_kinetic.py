@@ -82,7 +82,8 @@ def _f_literal(e):
     Q = 5 * math.pi / 128 * (1 + e) * Gam / G
     er = eps - 1.5 * MICRO.mu_p * math.exp(-3 * MICRO.mu_p)
     sp = math.sqrt(math.pi)
-    return 4 * G * F / (1 + e), 4 / (3 * sp) * Q * G / (1 + e), 8 / (5 * sp) * J * G / (1 + e), 12 * G * (1 - er**2) / (sp * (1 + e))
+    return (4 * G * F / (1 + e), 4 / (3 * sp) * Q * G / (1 + e), 8 / (5 * sp) * J * G / (1 + e),
+            12 * G * (1 - er**2) / (sp * (1 + e)))
 
 
 @pytest.mark.parametrize("e", [0.6901, 0.71, 0.8, 1.0, 1.3, 1.5, 2.5])
@@ -97,7 +98,8 @@ def test_f_matches_literal_appendix_B_with_B3_columns(e):
     assert kin.Q_fn(KC) == pytest.approx(m_bulk * 3 * math.sqrt(math.pi) * (1 + e) / (4 * Gv), rel=1e-11)
     assert kin.J_fn(e, E_C, KC) == pytest.approx(m_shear * 5 * math.sqrt(math.pi) * (1 + e) / (8 * Gv), rel=1e-11)
     ft = kin.f_tilde_all(e, E_C, KC)
-    np.testing.assert_allclose(ft, np.array([m1, m_shear, m_bulk, m4]) * 5 / 24 * math.sqrt(math.pi) / Gv * math.sqrt(MICRO.E_p), rtol=1e-12)
+    np.testing.assert_allclose(ft, np.array([m1, m_shear, m_bulk, m4]) * 5 / 24 * math.sqrt(math.pi) / Gv
+                               * math.sqrt(MICRO.E_p), rtol=1e-12)
 
 
 def test_dg0_de_against_finite_differences():

@@ -1,8 +1,16 @@
 """Parameters: the paper's defaults, TOML round trip, and bad input named precisely."""
 import pytest
 
-from constitutive.params import (Collisional, Micro, Params, ParamsError, QuasiStatic, load_params,
-                                 params_to_dict, save_params)
+from constitutive.params import (
+    Collisional,
+    Micro,
+    Params,
+    ParamsError,
+    QuasiStatic,
+    load_params,
+    params_to_dict,
+    save_params,
+)
 
 
 def test_defaults_are_the_papers_tables(tmp_path):
@@ -29,6 +37,7 @@ def test_atomic_output_gives_the_usual_permissions_and_leaves_nothing_on_error(t
     not mkstemp's 0600 (the report's PNGs were owner-only, session 7); a failing writer leaves
     no file and no temporary."""
     import os
+
     from constitutive.params import atomic_output
     umask = os.umask(0o022)
     try:

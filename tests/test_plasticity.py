@@ -421,6 +421,7 @@ def test_a_liquefied_skeleton_below_the_resolution_near_the_vertex_ends_at_the_a
     floor (the rule before) it is followed on the curvature (218 pieces here; along the
     whole run such updates took minutes each, inside one kernel call)."""
     import dataclasses
+
     from constitutive.params import Collisional, QuasiStatic
     cal = dataclasses.replace(P, collisional=Collisional(e_cc=0.6633, e_ce=0.6687), quasi_static=QuasiStatic(
         E=750e6, nu=1.536e-08, beta=0.1402, gamma=3.108, delta_1=13.62, delta_2=0.1552, theta_cc=0.1176,
@@ -454,6 +455,7 @@ def test_a_compacting_increment_reloads_a_liquefied_skeleton_off_the_vertex():
     arrest's steps collapse (dt 7e-11 s). The isochoric part of the same increment (a constant-
     volume shear) still ends at the apex."""
     import dataclasses
+
     from constitutive.params import Collisional, QuasiStatic
     cal = dataclasses.replace(P, collisional=Collisional(e_cc=0.6633, e_ce=0.6687), quasi_static=QuasiStatic(
         E=750e6, nu=1.847e-05, beta=0.5952, gamma=3.046, delta_1=14.88, delta_2=0.03127, theta_cc=0.115,

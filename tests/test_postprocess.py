@@ -46,7 +46,8 @@ def run_dir(tmp_path, columns, test="H_0-10_1", **meta):
     d = tmp_path / "runs" / test
     write_table(d / "raw.csv", columns, {})
     (d / "raw.json").unlink()
-    (d / "meta.json").write_text(json.dumps(dict({"test": test, "preset": "tiny", "n_particles": 300, "dt": 4.7e-7}, **meta)))
+    base = {"test": test, "preset": "tiny", "n_particles": 300, "dt": 4.7e-7}
+    (d / "meta.json").write_text(json.dumps(dict(base, **meta)))
     return d
 
 

@@ -15,7 +15,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from pipeline import dem_engine, postprocess as pp
+from pipeline import dem_engine
+from pipeline import postprocess as pp
 from pipeline.campaign import Cooling, load_campaign
 from pipeline.tables import read_records, read_table
 
@@ -81,7 +82,8 @@ def test_loose_compacts_dense_dilates_to_the_same_void_ratio():
     the same steady void ratio (within 0.01, against an initial gap of 0.07)."""
     loose, dense = table("H_0-10_1"), table("H_0-10_3")
     el, ed = steady("H_0-10_1").means["e"], steady("H_0-10_3").means["e"]
-    assert el < loose["e"][0] and ed > dense["e"][0], f"loose {loose['e'][0]:.3f}->{el:.3f}, dense {dense['e'][0]:.3f}->{ed:.3f}"
+    e0_loose, e0_dense = loose["e"].iloc[0], dense["e"].iloc[0]
+    assert el < e0_loose and ed > e0_dense, f"loose {e0_loose:.3f}->{el:.3f}, dense {e0_dense:.3f}->{ed:.3f}"
     assert abs(el - ed) < 0.01, f"steady e: loose {el:.4f}, dense {ed:.4f}"
 
 

@@ -178,8 +178,9 @@ def test_unchanged_skips_changed_reruns_with_its_descendants(campaign_copy):
     data["presets"][PRESET]["seed"] = 2
     path.write_text(tomli_w.dumps(data))
     c = load_campaign(path)
-    assert names(dry_run(work, path)) == ({f"specimen:{t.specimen.name}" for t in c.tests.values() if isinstance(t, Heating)}
-                                          | {f"{r}:{t}" for t in c.tests for r in ("stage", "finalize")} | {"tables", "all"})
+    specimens = {f"specimen:{t.specimen.name}" for t in c.tests.values() if isinstance(t, Heating)}
+    stages = {f"{r}:{t}" for t in c.tests for r in ("stage", "finalize")}
+    assert names(dry_run(work, path)) == specimens | stages | {"tables", "all"}
 
 
 def test_committed_tables_are_final_without_work(campaign_copy):
@@ -303,7 +304,9 @@ def test_specimen_stamp_ignores_the_servo_and_output_settings(tmp_path):
     assert eng.inputs_hash(eng.run_inputs(c2, PRESET, test="H_0-10_1", scripts="a")) != eng.inputs_hash(test)
     c3 = dataclasses.replace(c, dem=dataclasses.replace(c.dem, prep_nu0=0.5 * c.dem.prep_nu0))
     assert eng.inputs_hash(eng.run_inputs(c3, PRESET, specimen="loose")) != eng.inputs_hash(spec)
-    c4 = dataclasses.replace(c, specimens=dict(c.specimens, loose=dataclasses.replace(c.specimens["loose"], prep_rate=2.0 * c.specimens["loose"].prep_rate)))
+    loose = c.specimens["loose"]
+    c4 = dataclasses.replace(c, specimens=dict(c.specimens, loose=dataclasses.replace(loose,
+                                                                                      prep_rate=2.0 * loose.prep_rate)))
     assert eng.inputs_hash(eng.run_inputs(c4, PRESET, specimen="loose")) != eng.inputs_hash(spec)
     assert set(eng.SPECIMEN_SCRIPTS) <= {p.name for p in eng.SCRIPTS_DIR.glob("*.py")}
 

@@ -23,7 +23,16 @@ from pipeline.calibrate.reference import (
 )
 from pipeline.calibrate.report import report
 from pipeline.calibrate.run import Result, calibrate
-from pipeline.calibrate.spec import DEFAULT_SPEC, QS_NAMES, Curve, Spec, Stage, load_spec, perturbed_start, spec_from_dict
+from pipeline.calibrate.spec import (
+    DEFAULT_SPEC,
+    QS_NAMES,
+    Curve,
+    Spec,
+    Stage,
+    load_spec,
+    perturbed_start,
+    spec_from_dict,
+)
 
 __all__ = [
     "DEFAULT_SPEC", "DEM_START", "INPUTS_LINE", "PENALTY", "PIPELINE_CODE", "QS_NAMES", "REOPT", "Curve", "Pool",

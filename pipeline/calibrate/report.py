@@ -66,7 +66,8 @@ def report(result: Result, header: dict) -> str:
           "## Critical void ratios from the DEM steady states", "",
           f"At critical state Psi = 0 (Eqs. 22, 34): e_c = e + 2 I1/(3 a E_p), a = 0.75 mu_p + 1.23 = {a:.4g} "
           "(Eq. 23). Steady e and I1: the post-processing's steady point (pipeline.postprocess.detect_steady: "
-          "means over the last J_e window, steady if trend and scatter are within its tolerances). The DEM gives only the total I1, not its quasi-static part: "
+          "means over the last J_e window, steady if trend and scatter are within its tolerances). "
+          "The DEM gives only the total I1, not its quasi-static part: "
           "the pressure term is below 1e-4 at 150 kPa, so this choice moves e_c by less than 1e-4.", "",
           "| parameter | test | steady e | I1 [kPa] | steady by the criterion | e_c | ERRATA estimate |",
           "|---|---|---|---|---|---|---|"]
