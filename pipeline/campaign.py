@@ -44,7 +44,7 @@ class DemNumerics:
     output_dt: float
     checkpoint_every: int
     servo_sample_every: int
-    # -- specimen preparation (dem/yade_scripts/prepare.py, issue 3) --
+    # -- specimen preparation (dem/yade_scripts/prepare.py) --
     # prep_nu0 [-] solid fraction of the initial cloud; prep_fast_rate [1/s] damped compression
     # of the gas up to solid fraction prep_nu_switch [-]; then the specimen's prep_rate up to
     # I1 = prep_I1 [Pa] (A.1 stage II, 15 kPa).

@@ -60,23 +60,19 @@ def build_parser() -> argparse.ArgumentParser:
     cal = sub.add_parser("calibrate", help="staged calibration on the DEM (Section 4)")
     cal.add_argument("--preset", required=True)
     cal.add_argument("--out", default=None)
-    # -- calibrate options (helper "calibration", issue 5) --
     cal.add_argument("--spec", default=None,
                      help="stages, start values and bounds (default: data/calibration/stages.toml)")
     cal.add_argument("--jobs", type=int, default=None, help="model runs in parallel (default: min(2, cores))")
     cal.add_argument("--if-stale", action="store_true",
                      help="do nothing when the calibrated set records the digest of the present inputs")
-    # -- end calibrate options --
 
     fig = sub.add_parser("figures", help="every figure and figures/REPORT.md")
     fig.add_argument("--preset", required=True)
     fig.add_argument("--out", default=None)
-    # -- figures options (helper "figures", issue 6) --
     fig.add_argument("--data", default=None, help="DEM tables of the preset (default: data/dem/PRESET)")
     fig.add_argument("--calibration", default=None,
                      help="calibrated parameters (default: data/calibration/PRESET.toml)")
     fig.add_argument("--quick", action="store_true", help="smaller model sweeps for Figs. 1 and 19 (tests)")
-    # -- end figures options --
     return p
 
 

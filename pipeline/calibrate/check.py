@@ -43,10 +43,10 @@ def check_job(job: CheckJob) -> tuple[str, str | None, float]:
 
 def check_campaign(params: Params, campaign_path, jobs: int, timeout: float, names=None, e0=None) -> dict:
     """{label: (error or None, wall time [s])} of every campaign test (or `names`) run with
-    `params`, `jobs` at a time: a calibrated set must run all of them (issue: 'loads and runs
-    every test of campaign.toml'), each within `timeout` [s]. With e0 ({specimen: DEM e0}),
-    each test on those specimens runs from there too (label + DEM_START): the figures run
-    them so (pipeline.campaign.measured_start), and the two starts do not fail alike."""
+    `params`, `jobs` at a time: a calibrated set must run all of them, each within `timeout`
+    [s]. With e0 ({specimen: DEM e0}), each test on those specimens runs from there too (label
+    + DEM_START): the figures run them so (pipeline.campaign.measured_start), and the two
+    starts do not fail alike."""
     campaign = load_campaign(campaign_path)
     names = list(names or campaign.tests)
     todo = [CheckJob(n, params, campaign.test(n), timeout) for n in names]

@@ -197,7 +197,7 @@ def calibration_tests(path: str | os.PathLike = DEFAULT_SPEC) -> tuple[str, str]
 def perturbed_start(data: dict, seed: int, lo_frac: float = 0.2, hi_frac: float = 0.5) -> dict:
     """The spec `data` (as read from TOML) with its start values lo_frac-hi_frac off Table 3,
     random sign (seeded), kept strictly inside the spec's bounds: the identifiability check
-    of issue 5 (synthetic data made with Table 3, fitted from these starts)."""
+    (bench/bench_identifiability.py: synthetic data made with Table 3, fitted from these starts)."""
     rng = np.random.default_rng(seed)
     for n, v in dataclasses.asdict(QuasiStatic()).items():
         lo, hi = data["bounds"][n]
