@@ -129,7 +129,8 @@ def main(argv=None):
           f"(J_e {b['J_e_end']:.4f}, Z at end {b['Z_end']:.2f})")
     print(f"  the law alone (at rest)   {bare['steps_per_s']:8.1f} steps/s")
     print(f"  PeriTriaxController       {triax['steps_per_s']:8.1f} steps/s  (stress in C++ every step)")
-    print(f"  without Python            {b['steps_per_s_without_python']:8.1f} steps/s  (this test, Python time taken out)")
+    print(f"  without Python            {b['steps_per_s_without_python']:8.1f} steps/s  "
+          "(this test, Python time taken out)")
     print(f"  servo every step + rows   {b['steps_per_s']:8.1f} steps/s")
     print(f"  overhead                  {100 * b['overhead']:8.1f} %  (servo {b['servo_s']:.2f} s, "
           f"{b['rows']} rows x {row_ms:.1f} ms)")

@@ -12,27 +12,24 @@ from __future__ import annotations
 import json
 
 import matplotlib.pyplot as plt
-import numpy as np
 
 from figures import style
 from figures.drawn import Drawn, num
 from pipeline.dem_run import LAWCHECK_DIR
-from pipeline.postprocess import read_records
-from pipeline.tables import ROOT
+from pipeline.tables import ROOT, read_records
 
 VISCEL_DIR = ROOT / "data" / "dem" / "paper-viscel"
 STEADY_FILE = "steady.csv"
 LAWS = (("ViscElMat", "#888888", "s"), ("FrictViscoMat", "#1f77b4", "o"))
 
 
-def steady_points(dem_dir) -> dict | None:
-    """Drained compression rows of a steady table: {I, eta, e, steady, test} arrays, or None."""
+def steady_points(dem_dir):
+    """Drained compression rows of a steady table (a DataFrame: test, I, eta, e, steady), or None."""
     path = dem_dir / STEADY_FILE
     if not path.exists():
         return None
     rec = read_records(path)[0]
-    keep = [i for i, (c, a) in enumerate(zip(rec["control"], rec["lode_deg"])) if c == "drained" and float(a) == 0.0]
-    return {k: np.asarray([rec[k][i] for i in keep]) for k in ("I", "eta", "e", "steady", "test")}
+    return rec[(rec["control"] == "drained") & (rec["lode_deg"] == 0.0)].reset_index(drop=True)
 
 
 def draw(dem_dir) -> Drawn:
@@ -45,8 +42,9 @@ def draw(dem_dir) -> Drawn:
             continue
         for ax, q in zip(axes, ("eta", "e")):
             for ok, face in ((1.0, colour), (0.0, "none")):
-                sel = pts["steady"] == ok
-                ax.scatter(pts["I"][sel], pts[q][sel], marker=marker, facecolors=face, edgecolors=colour,
+                sel = (pts["steady"] == ok).to_numpy()
+                ax.scatter(pts["I"].to_numpy()[sel], pts[q].to_numpy()[sel], marker=marker, facecolors=face,
+                           edgecolors=colour,
                            label=f"{law}{'' if ok else ' (not steady)'}" if sel.any() else None)
     for ax, label in zip(axes, ("q/p", "e")):
         ax.set_xscale("log")
@@ -62,7 +60,8 @@ def draw(dem_dir) -> Drawn:
         "eta_base": _at(pts, "H_0-10_1", "eta"), "e_base": _at(pts, "H_0-10_1", "e")} for law, pts in data.items()}
     caption = ("Steady stress ratio q/p and void ratio e against the inertial number, drained compression at "
                "constant I1 (Fig. 1's sweep), for the campaign made with YADE's ViscElMat law (squares; "
-               f"data/dem/paper-viscel/) and with FrictViscoMat (circles; data/dem/{dem_dir.name}/); hollow: not steady "
+               f"data/dem/paper-viscel/) and with FrictViscoMat (circles; data/dem/{dem_dir.name}/); hollow: "
+               "not steady "
                "by the criterion. At 150 kPa and 10/s (H_0-10_1): q/p "
                + " against ".join(f"{num(facts[law] and facts[law]['eta_base'])} ({law})" for law, _, _ in LAWS)
                + ", e " + " against ".join(f"{num(facts[law] and facts[law]['e_base'], '.4f')} ({law})"
@@ -73,8 +72,8 @@ def draw(dem_dir) -> Drawn:
 
 
 def _at(pts, test, q):
-    hit = np.flatnonzero(pts["test"] == test)
-    return float(pts[q][hit[0]]) if hit.size else None
+    hit = pts.loc[pts["test"] == test, q]
+    return float(hit.iloc[0]) if len(hit) else None
 
 
 def two_sphere_sentence() -> str:

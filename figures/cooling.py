@@ -8,7 +8,8 @@ import math
 import numpy as np
 from matplotlib.lines import Line2D
 
-from constitutive.critical_state import ETA_FACTOR, M_cs
+from constitutive.critical_state import M_cs
+from constitutive.tensors import ETA_FACTOR
 from figures import style
 from figures.derived import at_rest, invariants, since_start
 from figures.drawn import Drawn, kpa, num
@@ -47,7 +48,8 @@ def _rest_summary(inp, names, quantities) -> str:
             if table is None:
                 parts.append(f"{n} {src} n/a")
                 continue
-            qs = ", ".join(f"{q} {fmt(q, float(table[q][0]))} -> {fmt(q, float(table[q][-1]))}" for q in quantities)
+            ends = {q: np.asarray(table[q], float)[[0, -1]] for q in quantities}
+            qs = ", ".join(f"{q} {fmt(q, float(a))} -> {fmt(q, float(b))}" for q, (a, b) in ends.items())
             parts.append(f"{n} {src}: {qs}, eta at rest {at_rest(table)['eta']:.3f}")
     return "; ".join(parts)
 
@@ -224,7 +226,8 @@ def fig19(inp) -> Drawn:
     style.panel_letters(axes)
     handles = [Line2D([], [], color=rate_col[r], marker="o", ms=4, label=f"model, from {r:g}/s", **style.line("cal"))
                for r in rates]
-    handles.append(Line2D([], [], color="0.5", marker="s", mec="k", ms=8, ls="none", label="DEM (campaign cooling tests)"))
+    handles.append(Line2D([], [], color="0.5", marker="s", mec="k", ms=8, ls="none",
+                          label="DEM (campaign cooling tests)"))
     style.figure_legend(fig, handles)
     parts = []
     for (lode, rate), ratio in facts.items():
@@ -233,7 +236,8 @@ def fig19(inp) -> Drawn:
     failed = sum(1 for t in grid.values() if (t, "cal") in inp.failed)
     caption = ("Stress ratio at rest over the critical stress ratio M_cs(alpha) (Eq. 36, calibrated gamma) against the "
                "arrest time t1 of Eq. 38, for several initial strain rates: calibrated-model sweep (lines; "
-               f"{len(grid)} cooling runs, each from the steady end of its heating test, then {grid[next(iter(grid))].rest_time:g} s "
+               f"{len(grid)} cooling runs, each from the steady end of its heating test, then "
+               f"{grid[next(iter(grid))].rest_time:g} s "
                "at rest) and the DEM's cooling tests (squares). The paper expects fast arrests from high rates to "
                "leave an almost isotropic stress (small ratio) and the effect to fade at low rates. "
                + "; ".join(parts) + "." + (f" {failed} model runs failed and are left out." if failed else ""))

@@ -254,7 +254,8 @@ def lawcheck(campaign: Campaign, law: str, out: Path) -> dict:
     finally:
         spec.unlink(missing_ok=True)
     if p.returncode != 0:
-        raise UserError(f"lawcheck {law}: YADE failed ({p.returncode}): {(p.stderr or p.stdout).strip().splitlines()[-1:]}")
+        last = (p.stderr or p.stdout).strip().splitlines()[-1:]
+        raise UserError(f"lawcheck {law}: YADE failed ({p.returncode}): {last}")
     return json.loads(out.read_text())
 
 

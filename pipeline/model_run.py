@@ -29,6 +29,24 @@ class RunTimeout(RuntimeError):
     """A model run took longer than its wall-time limit (`time_limit`)."""
 
 
+#: the model's own failures to converge: the driver's RuntimeError (steps collapsed, a step not
+#: solvable, too many steps; RunTimeout is one) and overflow. Anything else is a bug or bad input.
+MODEL_FAILURES = (RuntimeError, ArithmeticError)
+
+
+def with_retry(run, refine: float = 1.0, on_retry=None):
+    """run(refine), or run(refine / 2) once if the model did not converge (MODEL_FAILURES), after
+    calling on_retry(); a RunTimeout (the run's wall-time limit, spent) is raised, not retried."""
+    try:
+        return run(refine)
+    except RunTimeout:
+        raise
+    except MODEL_FAILURES:
+        if on_retry is not None:
+            on_retry()
+        return run(refine / 2)
+
+
 @contextlib.contextmanager
 def time_limit(seconds: float):
     """Raise RunTimeout in the main thread after `seconds` of wall time (SIGALRM). The alarm
@@ -66,7 +84,8 @@ def control_accuracy(result) -> dict:
     return {
         "I1_rel_max": float(np.nanmax(s.I1_err)) if np.any(np.isfinite(s.I1_err)) else None,
         "alpha_deg_max": float(np.nanmax(s.alpha_err_deg)) if np.any(np.isfinite(s.alpha_err_deg)) else None,
-        "Je_dot_rel_max": float(np.max(np.abs(s.Je_dot[moving] / s.Je_dot_program[moving] - 1.0))) if moving.any() else None,
+        "Je_dot_rel_max": (float(np.max(np.abs(s.Je_dot[moving] / s.Je_dot_program[moving] - 1.0)))
+                           if moving.any() else None),
         "tr_eps_max": float(np.max(np.abs(s.tr_eps))) if s.tr_eps.size else None,
     }
 

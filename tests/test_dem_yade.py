@@ -54,16 +54,22 @@ def work(tmp_path_factory):
     return d
 
 
+def arrays(path):
+    """(columns as numpy arrays, meta) of a stored table."""
+    frame, meta = read_table(path)
+    return {c: frame[c].to_numpy() for c in frame}, meta
+
+
 def table(work, test):
     """Run `dem run TEST` once (module cache) and return (columns, meta) of data/dem/tiny/TEST."""
     out = work / "data" / "dem" / PRESET / f"{test}.csv"
     if not out.exists():
         phasebench(work, "dem", "run", test, "--preset", PRESET)
-    return read_table(out)
+    return arrays(out)
 
 
 def raw(work, test):
-    return read_table(work / "work" / "dem" / PRESET / "runs" / test / "raw.csv")[0]
+    return arrays(work / "work" / "dem" / PRESET / "runs" / test / "raw.csv")[0]
 
 
 def campaign(work):
@@ -99,7 +105,8 @@ def test_specimens_differing_in_I1_share_stage_II(work, tmp_path):
     loose, shared = (json.loads((spec_dir / f"{n}.json").read_text()) for n in ("loose", "loose_15kPa"))
     assert shared["stage_II_shared_from"] == "loose" and loose["stage_II_shared_from"] is None
     assert shared["e_after_stage_II"] == loose["e_after_stage_II"]
-    assert {k: shared["steps"][k] for k in ("IIa", "IIb", "IIc")} == {k: loose["steps"][k] for k in ("IIa", "IIb", "IIc")}
+    stages = ("IIa", "IIb", "IIc")
+    assert {k: shared["steps"][k] for k in stages} == {k: loose["steps"][k] for k in stages}
     assert shared["I1"] == pytest.approx(15e3, rel=2e-3)
     assert shared["e0"] > loose["e0"]                     # less compressed in stage III
     shutil.copy(work / "campaign.toml", tmp_path / "campaign.toml")
