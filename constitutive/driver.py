@@ -524,7 +524,7 @@ def _consistency_note(params: Params, st) -> str:
     no increment, strain- or stress-controlled, has a unique plastic response (the flow of
     Eqs. 20-21 points into the surface, e.g. a dilating flow at the tip of the cap)."""
     sig, chi = np.asarray(st.sig_qs, float), np.asarray(st.chi, float)
-    fl = pl.flow(sig, chi, st.r_c, st.e, params, mdl._chi_weight(st.r_c, sig + np.asarray(st.sig_col, float)))
+    fl = pl.flow(sig, chi, st.r_c, st.e, params, mdl.chi_weight(st.r_c, sig + np.asarray(st.sig_col, float)))
     if not abs(fl["f"]) < 1e-6:
         return ""
     denominator = float(np.sum(fl["m"] * np.tensordot(pl.D_el(params), fl["n"]))) + fl["H"]

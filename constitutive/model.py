@@ -5,7 +5,7 @@ dt)` is pure and returns the state after the strain increment deps [-] (3x3, com
 positive) applied at the constant rate D = deps/dt over dt [s]:
 
 - quasi-static part: `plasticity` (Eqs. 13-33, Eqs. 25 and 31 integrated with substepping),
-  Eq. 25's rate weighted by how far the cap has collapsed (`_chi_weight`);
+  Eq. 25's rate weighted by how far the cap has collapsed (`chi_weight`);
 - void ratio: Eq. 3 integrated exactly, 1 + e = (1 + e_n) exp(-tr deps);
 - fluctuating energy: Eq. 4 by backward Euler (the collisional part is stiff: T relaxes in
   ~1e-5 s while a test lasts 1e-2 to 1e-1 s), E_f(e, T) - E_f,n = dt (sigma_col : D - Gamma),
@@ -199,12 +199,12 @@ def _solve_T(kc, e1, T0, Ef0, dt, D, Je_dot, ec, g2):
 
 
 #: the cap size, relative to the one of the isotropic solid state at the total mean stress
-#: (r_c = I1/sqrt(3) there), below which the back stress freezes (`_chi_weight`)
+#: (r_c = I1/sqrt(3) there), below which the back stress freezes (`chi_weight`)
 CHI_FREEZE = 0.01
 
 
 @njit(cache=True)
-def _chi_weight(rc, sig):
+def chi_weight(rc, sig):
     """The weight w of Eq. 25's rate (`plasticity._flow`): w = r_c / (r_c + CHI_FREEZE I1/sqrt(3)),
     I1 = tr(sigma) [Pa] of the total stress (w = 1 where I1 <= 0).
 
@@ -224,13 +224,13 @@ def _chi_weight(rc, sig):
 
 
 @njit(cache=True)
-def _step(k, sig_qs, chi, rc, epl, e, T, sig_prev, deps, dt, taus):
+def step_kernel(k, sig_qs, chi, rc, epl, e, T, sig_prev, deps, dt, taus):
     """One step (see the module docstring); taus as in `plasticity._update`; chi's rate
-    weighted by `_chi_weight` at the start of the step. Returns
+    weighted by `chi_weight` at the start of the step. Returns
     (sig_qs, chi, r_c, eps_pl, e, T, f_r, sig_col, taus_used, qs_ok, T_iterations)."""
     kq, kc, s_floor_rel = k
     s1, c1, rc1, p1, e1, taus, plastic, ok = _update(kq, sig_qs, chi, rc, epl, e, deps, taus,
-                                                     s_floor_rel * _norm(sig_prev), _chi_weight(rc, sig_prev))
+                                                     s_floor_rel * _norm(sig_prev), chi_weight(rc, sig_prev))
     D = _lin(1.0 / dt, deps, 0.0, deps)
     Dd = _dev(D)
     Je_dot = _norm(Dd)
@@ -260,7 +260,7 @@ def step_info(params: Params, state: State, deps, dt: float, consts: ModelConsts
         raise ValueError(f"dt = {dt!r} must be > 0 [s]")
     k = consts if consts is not None else model_consts(params)
     deps = np.ascontiguousarray(deps, dtype=float)
-    s1, c1, rc1, p1, e1, T1, fr, sc, taus, ok, it = _step(
+    s1, c1, rc1, p1, e1, T1, fr, sc, taus, ok, it = step_kernel(
         k, state.sig_qs, state.chi, state.r_c, state.eps_pl, state.e, state.T, state.sig, deps, dt, pl._NO_TAUS)
     new = State(t=state.t + dt, eps=state.eps + deps, sig_qs=s1, sig_col=sc, chi=c1, r_c=rc1, eps_pl=p1,
                 e=e1, T=T1, f_r=fr, D=deps / dt)

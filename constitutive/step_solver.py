@@ -1,6 +1,6 @@
 """The solve of one element-test step, compiled (numba): Newton's method with backtracking on
 the constraints of a principal step (`constitutive.driver`), in its reduced unknowns z,
-calling the model's step kernel (`model._step`) directly.
+calling the model's step kernel (`model.step_kernel`) directly.
 
 Constraints are rows (kind, a, b, c) of a float array, residuals of the principal strain
 increments x [-] and the end-of-step total stress s [Pa] (the driver's classes build them):
@@ -25,9 +25,9 @@ import math
 
 import numpy as np
 
-from constitutive import model as mdl
 from constitutive import plasticity as pl
 from constitutive.jit import njit
+from constitutive.model import step_kernel
 
 STRESS, STRAIN_RATE, MEAN_STRESS, LODE, DEV_RATE, ISOCHORIC, EQUAL = range(7)
 FREE, DEV, AXI, ISO = range(4)
@@ -38,7 +38,6 @@ CONVERGED, NO_BASE, NO_JACOBIAN, NOT_CONVERGED = range(4)
 _SQRT3 = math.sqrt(3.0)
 _SQRT2_3 = math.sqrt(2.0 / 3.0)
 _TWO_PI_3 = 2.0 * math.pi / 3.0
-_step = mdl._step
 _lin_solve = pl._lin_solve
 
 
@@ -85,7 +84,7 @@ def _residual(c, x, s, dt, dJ, strain_scale):
 
 @njit(cache=True)
 def _no_out():
-    """A placeholder of `model._step`'s output type (for evaluations that failed)."""
+    """A placeholder of `model.step_kernel`'s output type (for evaluations that failed)."""
     z = np.zeros((3, 3))
     return z, z.copy(), 1.0, z.copy(), 0.0, 0.0, 0.0, z.copy(), np.empty(0), False, 0
 
@@ -103,7 +102,7 @@ def evaluate(k, st, u, cons, dt, strain_scale, taus, z):
         deps[i, i] = x[i]
     r = np.empty(cons.shape[0])
     try:
-        out = _step(k, st[0], st[1], st[2], st[3], st[4], st[5], st[6], deps, dt, taus)
+        out = step_kernel(k, st[0], st[1], st[2], st[3], st[4], st[5], st[6], deps, dt, taus)
     except Exception:
         return False, r, _no_out()
     s = np.empty(3)

@@ -5,7 +5,7 @@ Section 1: "when solid to fluid phase transition occurs ... the second invariant
 back-stress is assumed not to evolve"; Section 5.2 (Fig. 16): kinetic theories have no
 anisotropy, so "in the collisional regime the model back stress tensor is 'freezed'". We weight
 Eq. 25's rate by w = r_c/(r_c + CHI_FREEZE I1/sqrt(3)) at the start of the step
-(`model._chi_weight`): ~1 while the skeleton holds, -> 0 once the cap has collapsed.
+(`model.chi_weight`): ~1 while the skeleton holds, -> 0 once the cap has collapsed.
 Three readings, told apart by two tests: Eqs. 25-26 everywhere (w = 1) fails Fig. 19's order
 (tests/test_paper_model_claims.py::test_cooling_ends_at_rest_and_faster_arrest_smaller_stress_ratio);
 w = the quasi-static share of the mean stress freezes chi before it has aligned and fails
@@ -64,10 +64,10 @@ def test_update_with_w_0_keeps_chi_over_a_plastic_increment_w_1_turns_it():
 def test_chi_weight_follows_the_cap_size_relative_to_the_total_stress():
     sig = np.diag([3.0, 2.0, 1.0]) * 1e4
     r_iso = np.trace(sig) / math.sqrt(3.0)  # r_c of the isotropic solid state at this I1
-    assert mdl._chi_weight(r_iso, sig) == pytest.approx(1.0 / (1.0 + mdl.CHI_FREEZE), rel=1e-14)
-    assert mdl._chi_weight(mdl.CHI_FREEZE * r_iso, sig) == pytest.approx(0.5, rel=1e-14)
-    assert mdl._chi_weight(1e-9 * r_iso, sig) < 1e-6
-    assert mdl._chi_weight(1.0, -sig) == 1.0
+    assert mdl.chi_weight(r_iso, sig) == pytest.approx(1.0 / (1.0 + mdl.CHI_FREEZE), rel=1e-14)
+    assert mdl.chi_weight(mdl.CHI_FREEZE * r_iso, sig) == pytest.approx(0.5, rel=1e-14)
+    assert mdl.chi_weight(1e-9 * r_iso, sig) < 1e-6
+    assert mdl.chi_weight(1.0, -sig) == 1.0
 
 
 def test_model_step_in_a_liquefied_state_barely_moves_chi():
@@ -79,7 +79,7 @@ def test_model_step_in_a_liquefied_state_barely_moves_chi():
     p_col = 50e3
     st = mdl.State(t=0.0, eps=np.zeros((3, 3)), sig_qs=sig, sig_col=p_col * np.eye(3), chi=CHI0, r_c=rc,
                    eps_pl=np.zeros((3, 3)), e=0.70, T=1e-3, f_r=0.5)
-    w = mdl._chi_weight(rc, st.sig)
+    w = mdl.chi_weight(rc, st.sig)
     assert 0.02 < w < 0.03
     new = mdl.step(P, st, DEPS, 1e-5)
     free = pl.update(sig, CHI0, rc, np.zeros((3, 3)), 0.70, DEPS, P, w=1.0)
