@@ -29,7 +29,7 @@ from typing import NamedTuple
 import numpy as np
 
 from constitutive import model as mdl
-from constitutive import plasticity as pl
+from constitutive import plastic_law as law
 from constitutive import step_solver as ss
 from constitutive.params import Params
 from constitutive.tensors import SQRT2_3, SQRT3
@@ -306,7 +306,7 @@ def _axisymmetric(cons, st: mdl.State):
 def _symmetrised(m, axi: int | None) -> np.ndarray:
     """A copy of the 3x3 m with the pair of _AXI[axi] set to its mean (m itself copied when
     axi is None): the round-off asymmetry of the last step (e.g. of the pivoting in
-    plasticity's backward-Euler solve) removed."""
+    the quasi-static backward-Euler solve) removed."""
     m = np.array(m)
     if axi is not None:
         i, j = _AXI[axi][1]
@@ -524,10 +524,10 @@ def _consistency_note(params: Params, st) -> str:
     no increment, strain- or stress-controlled, has a unique plastic response (the flow of
     Eqs. 20-21 points into the surface, e.g. a dilating flow at the tip of the cap)."""
     sig, chi = np.asarray(st.sig_qs, float), np.asarray(st.chi, float)
-    fl = pl.flow(sig, chi, st.r_c, st.e, params, mdl.chi_weight(st.r_c, sig + np.asarray(st.sig_col, float)))
+    fl = law.flow(sig, chi, st.r_c, st.e, params, mdl.chi_weight(st.r_c, sig + np.asarray(st.sig_col, float)))
     if not abs(fl["f"]) < 1e-6:
         return ""
-    denominator = float(np.sum(fl["m"] * np.tensordot(pl.D_el(params), fl["n"]))) + fl["H"]
+    denominator = float(np.sum(fl["m"] * np.tensordot(law.D_el(params), fl["n"]))) + fl["H"]
     if denominator > 0.0:
         return ""
     return (f"; m : D_el : n + H = {denominator:.3g} <= 0 there (Eqs. 13-14): the plastic response is not "
@@ -701,7 +701,7 @@ def table(params: Params, states, t0: float = 0.0) -> dict:
     T = np.array([s.T for s in states])
     E_f_k = 1.5 * rho * T / (1.0 + e)  # Eq. 7
     E_f_el = E_f_k * np.array([s.f_r for s in states])  # Eq. 8
-    E_qs_el = pl.elastic_energy(sqs_t, params)
+    E_qs_el = law.elastic_energy(sqs_t, params)
     cols = {
         "t": t, "eps_x": eps[:, 0], "eps_y": eps[:, 1], "eps_z": eps[:, 2],
         "sig_x": sig[:, 0], "sig_y": sig[:, 1], "sig_z": sig[:, 2],

@@ -24,19 +24,20 @@ import numpy as np
 
 HERE = Path(__file__).resolve().parent
 #: the modules whose functions are compiled (directly or through jit_kernels)
-KERNEL_SOURCES = ("critical_state.py", "kinetic.py", "collisional.py", "plasticity.py", "model.py", "step_solver.py")
+KERNEL_SOURCES = ("critical_state.py", "kinetic.py", "collisional.py", "kernels.py", "plastic_law.py",
+                  "backward_euler.py", "integrator.py", "model.py", "step_solver.py")
 AOT_NAME = "_aot_kernels"
 
 #: the kernels the driver calls from Python, compiled into the AOT module ("module.function",
 #: exported as module__function), with their argument types: f float64, i int64, b bool, A1/A2
 #: C-contiguous writable float64 arrays of 1/2 dimensions; MC/QS/KC the constants of
-#: model.model_consts / plasticity.qs_consts / kinetic.kinetic_consts; tuples as ST and U
+#: model.model_consts / plastic_law.qs_consts / kinetic.kinetic_consts; tuples as ST and U
 ENTRIES = {
     "step_solver.newton": ("MC", "ST", "U", "A2", "f", "f", "A1", "A2", "b", "f"),
     "step_solver.evaluate": ("MC", "ST", "U", "A2", "f", "f", "A1", "A1"),
     "step_solver.x_of_z": ("U", "A1"),
     "step_solver.fd_steps": ("i", "A1", "f"),
-    "plasticity._yield": ("QS", "A2", "A2", "f"),
+    "plastic_law.yield_qs": ("QS", "A2", "A2", "f"),
     "collisional.point_kc": ("f", "f", "f", "f", "f", "KC"),
     "kinetic.g2_kc": ("f", "f", "KC"),
 }
@@ -120,7 +121,7 @@ def _set_up_numba() -> None:
     """numba's first use (its target's registries, whether a kernel is compiled or loaded from
     the cache) imports scipy.linalg only to probe for BLAS (numba.np.arraymath._check_blas:
     0.25 s of CPU, a quarter of a model run's process), for its np.dot-family kernels. No
-    kernel here uses BLAS or LAPACK (`plasticity._lin_solve` is hand-written), so numba is set
+    kernel here uses BLAS or LAPACK (`kernels.lin_solve` is hand-written), so numba is set
     up here with that probe failing, as if scipy were absent (`import` of a None entry of
     sys.modules raises ImportError without importing the parent package); the entry is removed
     at once, so scipy.linalg stays importable (and numba's np.linalg too: it imports BLAS itself)."""

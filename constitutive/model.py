@@ -4,7 +4,7 @@
 dt)` is pure and returns the state after the strain increment deps [-] (3x3, compression
 positive) applied at the constant rate D = deps/dt over dt [s]:
 
-- quasi-static part: `plasticity` (Eqs. 13-33, Eqs. 25 and 31 integrated with substepping),
+- quasi-static part: `plastic_law` (Eqs. 13-33) integrated along the path by `integrator`,
   Eq. 25's rate weighted by how far the cap has collapsed (`chi_weight`);
 - void ratio: Eq. 3 integrated exactly, 1 + e = (1 + e_n) exp(-tr deps);
 - fluctuating energy: Eq. 4 by backward Euler (the collisional part is stiff: T relaxes in
@@ -30,34 +30,32 @@ import numpy as np
 from constitutive import collisional as col
 from constitutive import critical_state as cs
 from constitutive import kinetic as kin
-from constitutive import plasticity as pl
+from constitutive.integrator import NO_TAUS, update_qs
 from constitutive.jit import njit
+from constitutive.kernels import cos3, dev, iso, lin, lode_lin, norm, trace
 from constitutive.params import Params
+from constitutive.plastic_law import M_cs_compiled, QSConsts, elastic_energy, qs_consts, r_c_through
 
 _K = col.jit_kernels(njit(cache=True))  # the collisional and kinetic kernels, compiled
 _point = _K.point_kc
 _E_f = _K.E_f_kc
 _g2 = _K.g2_kc
-_update = pl._update
-_lin, _iso, _dev, _ddot, _norm, _tr, _cos3, _lode_lin = (
-    pl._lin, pl._iso, pl._dev, pl._ddot, pl._norm, pl._tr, pl._cos3, pl._lode_lin)
-_M_cs = pl._M_cs
 
 
 class ModelConsts(NamedTuple):
     """Kernel constants of a parameter set (`model_consts`)."""
 
-    qs: pl.QSConsts
+    qs: QSConsts
     kin: kin.KineticConsts
     s_floor_rel: float  # quasi-static error control relative to this fraction of |sigma|
 
 
 @functools.lru_cache(maxsize=64)
 def model_consts(params: Params, ftol: float = 1e-10, stol: float = 1e-5, s_floor_rel: float = 0.01) -> ModelConsts:
-    """Kernel constants of `params` (cached); ftol, stol as in `plasticity.qs_consts`;
+    """Kernel constants of `params` (cached); ftol, stol as in `plastic_law.qs_consts`;
     s_floor_rel: the quasi-static substeps control their stress error relative to
     max(|sigma_qs|, s_floor_rel |sigma|)."""
-    return ModelConsts(pl.qs_consts(params, ftol, stol), kin.kinetic_consts(params.micro, params.collisional),
+    return ModelConsts(qs_consts(params, ftol, stol), kin.kinetic_consts(params.micro, params.collisional),
                        s_floor_rel)
 
 
@@ -118,7 +116,7 @@ class State:
 
     def E_qs_el(self, params: Params) -> float:
         """Elastic energy of the force chains (1/2) D_el : eps_el : eps_el [J/m^3]."""
-        return pl.elastic_energy(self.sig_qs, params)
+        return elastic_energy(self.sig_qs, params)
 
 
 def initial_state(params: Params, e0: float, I1: float, T0: float = 0.0) -> State:
@@ -138,7 +136,7 @@ def initial_state(params: Params, e0: float, I1: float, T0: float = 0.0) -> Stat
     ec = k.qs.ec_0
     p, eta, kappa, gam, fr = _point(e0, T0, 0.0, ec, _g2(ec, cs.M_cs(0.0, params.quasi_static.gamma), k.kin), k.kin)
     return State(t=0.0, eps=np.zeros((3, 3)), sig_qs=sig - p * np.eye(3), sig_col=p * np.eye(3), chi=chi,
-                 r_c=pl.r_c_through(sig - p * np.eye(3), chi, params), eps_pl=np.zeros((3, 3)), e=e0, T=T0, f_r=fr)
+                 r_c=r_c_through(sig - p * np.eye(3), chi, params), eps_pl=np.zeros((3, 3)), e=e0, T=T0, f_r=fr)
 
 
 # --- the step kernel -------------------------------------------------------------------------
@@ -150,7 +148,7 @@ def _fluct_residual(kc, e1, u, Ef0, dt, D, Je_dot, ec, g2):
     (u >= 1e-30: kinetic.f_r_kc is 0/0 at T = 0 for e <= e_c)."""
     u = max(u, 1e-30)
     p, eta, kappa, gam, fr = _point(e1, u * u, Je_dot, ec, g2, kc)
-    trD = _tr(D)
+    trD = trace(D)
     power = 2.0 * eta * Je_dot * Je_dot + kappa * trD * trD + p * trD  # sigma_col : D
     return _E_f(e1, u * u, ec, kc) - Ef0 - dt * (power - gam), p, eta, kappa, fr
 
@@ -205,8 +203,8 @@ CHI_FREEZE = 0.01
 
 @njit(cache=True)
 def chi_weight(rc, sig):
-    """The weight w of Eq. 25's rate (`plasticity._flow`): w = r_c / (r_c + CHI_FREEZE I1/sqrt(3)),
-    I1 = tr(sigma) [Pa] of the total stress (w = 1 where I1 <= 0).
+    """The weight w of Eq. 25's rate (`plastic_law.flow_qs`, READINGS R1):
+    w = r_c / (r_c + CHI_FREEZE I1/sqrt(3)), I1 = tr(sigma) [Pa] of the total stress (w = 1 where I1 <= 0).
 
     Our reading of the paper's Sections 1 and 5.2 (not an ERRATA item): "when solid to fluid
     phase transition occurs ... the second invariant of the back-stress is assumed not to
@@ -217,7 +215,7 @@ def chi_weight(rc, sig):
     share of the mean stress instead freezes chi before it has aligned (share 0.14 at J_e 0.1
     in H_0-100_2): Eq. 31 then collapses r_c to 1e-30 Pa and the arrests C_100-0_7/8 cannot
     re-form the skeleton (tests/test_chi_frozen_collisional.py)."""
-    I1 = _tr(sig)
+    I1 = trace(sig)
     if not I1 > 0.0:
         return 1.0
     return rc / (rc + CHI_FREEZE * I1 / math.sqrt(3.0))
@@ -225,23 +223,23 @@ def chi_weight(rc, sig):
 
 @njit(cache=True)
 def step_kernel(k, sig_qs, chi, rc, epl, e, T, sig_prev, deps, dt, taus):
-    """One step (see the module docstring); taus as in `plasticity._update`; chi's rate
+    """One step (see the module docstring); taus as in `integrator.update_qs`; chi's rate
     weighted by `chi_weight` at the start of the step. Returns
     (sig_qs, chi, r_c, eps_pl, e, T, f_r, sig_col, taus_used, qs_ok, T_iterations)."""
     kq, kc, s_floor_rel = k
-    s1, c1, rc1, p1, e1, taus, plastic, ok = _update(kq, sig_qs, chi, rc, epl, e, deps, taus,
-                                                     s_floor_rel * _norm(sig_prev), chi_weight(rc, sig_prev))
-    D = _lin(1.0 / dt, deps, 0.0, deps)
-    Dd = _dev(D)
-    Je_dot = _norm(Dd)
-    sd = _dev(sig_prev)
-    c3 = _cos3(sd) if _norm(sd) > 1e-12 * abs(_tr(sig_prev)) else _cos3(Dd)
-    ec = _lode_lin(kq.ec_0, kq.ec_60, c3)  # Eq. 12 at the total stress' Lode angle
-    g2 = _g2(ec, _M_cs(math.acos(c3) / 3.0, kq.gamma), kc)
+    s1, c1, rc1, p1, e1, taus, plastic, ok = update_qs(kq, sig_qs, chi, rc, epl, e, deps, taus,
+                                                       s_floor_rel * norm(sig_prev), chi_weight(rc, sig_prev))
+    D = lin(1.0 / dt, deps, 0.0, deps)
+    Dd = dev(D)
+    Je_dot = norm(Dd)
+    sd = dev(sig_prev)
+    c3 = cos3(sd) if norm(sd) > 1e-12 * abs(trace(sig_prev)) else cos3(Dd)
+    ec = lode_lin(kq.ec_0, kq.ec_60, c3)  # Eq. 12 at the total stress' Lode angle
+    g2 = _g2(ec, M_cs_compiled(math.acos(c3) / 3.0, kq.gamma), kc)
     Ef0 = _E_f(e, T, ec, kc) if T > 0.0 else 0.0  # E_f(T = 0) = 0 (Eqs. 6-8)
     T1, it = _solve_T(kc, e1, T, Ef0, dt, D, Je_dot, ec, g2)
     r, p, eta, kappa, fr = _fluct_residual(kc, e1, math.sqrt(T1), Ef0, dt, D, Je_dot, ec, g2)
-    sig_col = _iso(_lin(2.0 * eta, D, 0.0, D), (kappa - 2.0 * eta / 3.0) * _tr(D) + p)  # Eqs. 9, 10
+    sig_col = iso(lin(2.0 * eta, D, 0.0, D), (kappa - 2.0 * eta / 3.0) * trace(D) + p)  # Eqs. 9, 10
     return s1, c1, rc1, p1, e1, T1, fr, sig_col, taus, ok, it
 
 
@@ -261,7 +259,7 @@ def step_info(params: Params, state: State, deps, dt: float, consts: ModelConsts
     k = consts if consts is not None else model_consts(params)
     deps = np.ascontiguousarray(deps, dtype=float)
     s1, c1, rc1, p1, e1, T1, fr, sc, taus, ok, it = step_kernel(
-        k, state.sig_qs, state.chi, state.r_c, state.eps_pl, state.e, state.T, state.sig, deps, dt, pl._NO_TAUS)
+        k, state.sig_qs, state.chi, state.r_c, state.eps_pl, state.e, state.T, state.sig, deps, dt, NO_TAUS)
     new = State(t=state.t + dt, eps=state.eps + deps, sig_qs=s1, sig_col=sc, chi=c1, r_c=rc1, eps_pl=p1,
                 e=e1, T=T1, f_r=fr, D=deps / dt)
     return new, StepInfo(int(taus.size), bool(ok), int(it))

@@ -25,8 +25,8 @@ import math
 
 import numpy as np
 
-from constitutive import plasticity as pl
 from constitutive.jit import njit
+from constitutive.kernels import lin_solve
 from constitutive.model import step_kernel
 
 STRESS, STRAIN_RATE, MEAN_STRESS, LODE, DEV_RATE, ISOCHORIC, EQUAL = range(7)
@@ -38,7 +38,6 @@ CONVERGED, NO_BASE, NO_JACOBIAN, NOT_CONVERGED = range(4)
 _SQRT3 = math.sqrt(3.0)
 _SQRT2_3 = math.sqrt(2.0 / 3.0)
 _TWO_PI_3 = 2.0 * math.pi / 3.0
-_lin_solve = pl._lin_solve
 
 
 @njit(cache=True)
@@ -194,7 +193,7 @@ def newton(k, st, u, cons, dt, strain_scale, z, J, fresh_jacobian, tol):
         res = np.max(np.abs(r))
         if res <= tol:
             return CONVERGED, z, out, it - 1, res, J, taus, n_eval, n_jac
-        solved, dz = _lin_solve(J, -r)
+        solved, dz = lin_solve(J, -r)
         nr, lam, accepted = _norm(r), 1.0, False
         while solved and lam > 1.0 / 64.0:
             zn = z + lam * dz

@@ -57,7 +57,7 @@ FAKE = (
     "m = types.ModuleType('constitutive._aot_kernels')\n"
     "m.digest = digest\n"
     "for n in ('step_solver__newton', 'step_solver__evaluate', 'step_solver__x_of_z', 'step_solver__fd_steps',\n"
-    "          'plasticity___yield', 'collisional__point_kc', 'kinetic__g2_kc'):\n"
+    "          'plastic_law__yield_qs', 'collisional__point_kc', 'kinetic__g2_kc'):\n"
     "    setattr(m, n, _fake)\n"
     "sys.modules[m.__name__] = m\n"
 )
@@ -98,7 +98,7 @@ def test_arguments_of_other_types_take_the_jit_path():
     types the module is called."""
     code = _fake(current=True) + (
         "import numpy as np\n"
-        "from constitutive import plasticity as pl, step_solver as ss, jit\n"
+        "from constitutive import plastic_law as law, step_solver as ss, jit\n"
         "from constitutive.params import Params\n"
         "assert jit._AOT is not None\n"
         "try:\n"
@@ -108,12 +108,12 @@ def test_arguments_of_other_types_take_the_jit_path():
         "    print('called')\n"
         "s, chi = np.diag([3.0, 2.0, 2.0]), np.eye(3) / 3 ** 0.5\n"
         "s.flags.writeable = False\n"
-        "print(repr(pl._yield(pl.qs_consts(Params()), s, chi, 4.0)), 'numba' in sys.modules)\n"
+        "print(repr(law.yield_qs(law.qs_consts(Params()), s, chi, 4.0)), 'numba' in sys.modules)\n"
     )
     p = _run(code, jit=False)
     assert p.returncode == 0, p.stderr
-    from constitutive import plasticity as pl
+    from constitutive import plastic_law as law
     from constitutive.params import Params
 
-    want = pl._yield(pl.qs_consts(Params()), np.diag([3.0, 2.0, 2.0]), np.eye(3) / 3 ** 0.5, 4.0)
+    want = law.yield_qs(law.qs_consts(Params()), np.diag([3.0, 2.0, 2.0]), np.eye(3) / 3 ** 0.5, 4.0)
     assert p.stdout.split() == ["called", repr(want), "True"]

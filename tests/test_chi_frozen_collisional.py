@@ -17,7 +17,8 @@ import numpy as np
 import pytest
 
 from constitutive import model as mdl
-from constitutive import plasticity as pl
+from constitutive import integrator as itg
+from constitutive import plastic_law as law
 from constitutive.params import Params
 from constitutive.tensors import principal_from_invariants
 
@@ -29,36 +30,36 @@ DEPS = np.diag([2e-4, -1e-4, -1e-4])  # isochoric compression [-], plastic from 
 def _sheared(I1=150e3, eta=0.3):
     """sigma_qs at stress ratio eta (compression, alpha = 0) on the surface of chi = I/sqrt(3)."""
     sig = np.diag(principal_from_invariants(I1, eta * I1 / (3.0 * math.sqrt(1.5)), 0.0))
-    return sig, pl.r_c_through(sig, CHI0, P)
+    return sig, law.r_c_through(sig, CHI0, P)
 
 
 def test_h_chi_is_w_times_Eq25_and_the_rest_of_the_flow_is_unchanged():
     """h_chi(w) = w h_chi(1) (Eq. 25 weighted); n and h_rc do not depend on w; H (Eq. 14) only
     through its kinematic term df/dchi : h_chi."""
     sig, rc = _sheared()
-    one = pl.flow(sig, CHI0, rc, 0.70, P)
+    one = law.flow(sig, CHI0, rc, 0.70, P)
     assert np.linalg.norm(one["h_chi"]) > 0.1  # Eq. 25 turns chi here
-    dchi = pl.yield_gradients(sig, CHI0, rc, P)[2]
+    dchi = law.yield_gradients(sig, CHI0, rc, P)[2]
     for w in (0.0, 0.3):
-        fl = pl.flow(sig, CHI0, rc, 0.70, P, w=w)
+        fl = law.flow(sig, CHI0, rc, 0.70, P, w=w)
         np.testing.assert_allclose(fl["h_chi"], w * one["h_chi"], rtol=0, atol=1e-15)
         np.testing.assert_array_equal(fl["n"], one["n"])
         assert fl["h_rc"] == one["h_rc"]
         assert fl["H"] == pytest.approx(one["H"] + (1.0 - w) * float(np.vdot(dchi, one["h_chi"])), rel=1e-12)
     with pytest.raises(ValueError):
-        pl.flow(sig, CHI0, rc, 0.70, P, w=1.5)
+        law.flow(sig, CHI0, rc, 0.70, P, w=1.5)
 
 
 def test_update_with_w_0_keeps_chi_over_a_plastic_increment_w_1_turns_it():
     """Over the same plastic increment chi stays put with w = 0 (while sigma_qs and r_c still
     harden, f = 0 at the end) and turns with w = 1 (Eqs. 25-26 as printed)."""
     sig, rc = _sheared()
-    frozen = pl.update(sig, CHI0, rc, np.zeros((3, 3)), 0.70, DEPS, P, w=0.0)
-    free = pl.update(sig, CHI0, rc, np.zeros((3, 3)), 0.70, DEPS, P, w=1.0)
+    frozen = itg.update(sig, CHI0, rc, np.zeros((3, 3)), 0.70, DEPS, P, w=0.0)
+    free = itg.update(sig, CHI0, rc, np.zeros((3, 3)), 0.70, DEPS, P, w=1.0)
     assert frozen.plastic and frozen.ok and free.plastic and free.ok
     assert np.linalg.norm(frozen.chi - CHI0) < 1e-14
     assert np.linalg.norm(free.chi - CHI0) > 1e-5
-    assert frozen.r_c != rc and abs(pl.yield_function(frozen.sig, frozen.chi, frozen.r_c, P)) < 1e-9
+    assert frozen.r_c != rc and abs(law.yield_function(frozen.sig, frozen.chi, frozen.r_c, P)) < 1e-9
 
 
 def test_chi_weight_follows_the_cap_size_relative_to_the_total_stress():
@@ -82,7 +83,7 @@ def test_model_step_in_a_liquefied_state_barely_moves_chi():
     w = mdl.chi_weight(rc, st.sig)
     assert 0.02 < w < 0.03
     new = mdl.step(P, st, DEPS, 1e-5)
-    free = pl.update(sig, CHI0, rc, np.zeros((3, 3)), 0.70, DEPS, P, w=1.0)
+    free = itg.update(sig, CHI0, rc, np.zeros((3, 3)), 0.70, DEPS, P, w=1.0)
     turn, turn_free = np.linalg.norm(new.chi - CHI0), np.linalg.norm(free.chi - CHI0)
     assert turn == pytest.approx(w * turn_free, rel=0.05)
 

@@ -79,7 +79,7 @@ def test_constant_volume_liquefaction_slides_to_the_apex_and_goes_on():
     the run go on (both failed it with 'steps collapsed' before): the stress change of a step
     is measured against at least 1e-3 of the initial stress (driver._Limits.sig_floor), and an
     isochoric shear whose elastic trial lies outside the surface keeps the stress at the apex
-    (plasticity._at_apex). The values are a calibration on our DEM (session 5)."""
+    (integrator.at_apex). The values are a calibration on our DEM (session 5)."""
     import dataclasses
     from constitutive.params import Collisional
     qs = dataclasses.replace(P.quasi_static, E=2.853e9, nu=0.01702, beta=0.3967, gamma=3.063, delta_1=14.67,
@@ -189,7 +189,7 @@ def test_component_control_triaxial():
     vertex regularisation at the isotropic start); (3) sigma_x rises monotonically, stays
     above sigma_y and below the critical state, q/p < M_cs(0) (Eq. 36), i.e. < 84.2 kPa."""
     from constitutive import critical_state as cs
-    from constitutive import plasticity as pl
+    from constitutive import plastic_law as law
 
     st0 = mdl.initial_state(P, 0.727, 150e3)
     rate, stol = 1.0, 1e-4
@@ -211,7 +211,7 @@ def test_component_control_triaxial():
 
     dex = 1e-10  # (2) the initial tangent, Eq. 13
     s = _lateral_step(st0, dex, dex / rate, mdl.model_consts(P), (0.0, 0.0))
-    Dq = pl.D_qs(st0.sig_qs, st0.chi, st0.r_c, st0.e, P)
+    Dq = law.D_qs(st0.sig_qs, st0.chi, st0.r_c, st0.e, P)
     C = np.array([[Dq[i, i, j, j] for j in range(3)] for i in range(3)])
     assert (s.sig[0, 0] - 50e3) / dex == pytest.approx(1.0 / np.linalg.inv(C)[0, 0], rel=1e-3)
 
@@ -245,7 +245,7 @@ def test_bad_loading_is_rejected():
 
 def test_a_heating_test_is_deterministic_across_fresh_processes(tmp_path):
     """The same run in two fresh processes writes the same table, bit for bit (an
-    uninitialised substep buffer in plasticity._update once made runs differ)."""
+    uninitialised substep buffer in the quasi-static update once made runs differ)."""
     import subprocess
     import sys
 

@@ -8,7 +8,7 @@ import pytest
 
 from constitutive import collisional as col
 from constitutive import model as mdl
-from constitutive import plasticity as pl
+from constitutive import plastic_law as law
 from constitutive.params import Params
 
 P = Params()
@@ -20,7 +20,7 @@ def test_initial_state_is_isotropic_at_rest_on_the_yield_surface():
     np.testing.assert_allclose(st.sig, np.eye(3) * 50e3)
     assert st.T == 0.0 and np.all(st.sig_col == 0.0)
     np.testing.assert_allclose(st.chi, np.eye(3) / math.sqrt(3.0))
-    assert abs(pl.yield_function(st.sig_qs, st.chi, st.r_c, P)) < 1e-14
+    assert abs(law.yield_function(st.sig_qs, st.chi, st.r_c, P)) < 1e-14
 
 
 def test_state_rejects_bad_values():
@@ -93,20 +93,20 @@ def test_small_initial_temperature_does_not_change_the_response():
 
 def test_a_model_process_never_imports_scipy_linalg():
     """Start-up: numba's BLAS probe would import scipy.linalg (0.25 s of CPU per process) and so
-    would a kernel calling LAPACK (`jit._set_up_numba`, `plasticity._lin_solve`). A fresh
+    would a kernel calling LAPACK (`jit._set_up_numba`, `kernels.lin_solve`). A fresh
     process running a heating test and a collapsed-cap backward-Euler step must not import it."""
     import subprocess
     import sys
 
     code = (
         "import sys, numpy as np\n"
-        "from constitutive import driver as dr, plasticity as pl\n"
+        "from constitutive import driver as dr, integrator as itg, plastic_law as law\n"
         "from constitutive.params import Params\n"
         "P = Params()\n"
         "dr.run_heating(P, 0.727, 150e3, 30.0, 'drained', 10.0, 1e6, 0.01)\n"
         "s, chi = np.diag([34.0, 19.8, 19.8]), np.diag([0.688, 0.5132, 0.5132])\n"
         "chi /= np.linalg.norm(chi)\n"
-        "u = pl.update(s, chi, pl.r_c_through(s, chi, P), np.zeros((3, 3)), 0.69, np.diag([8e-3, -4e-3, -4e-3]), P)\n"
+        "u = itg.update(s, chi, law.r_c_through(s, chi, P), np.zeros((3, 3)), 0.69, np.diag([8e-3, -4e-3, -4e-3]), P)\n"
         "assert u.taus[-1] == 2.0 and u.ok\n"
         "print(sorted(m for m in sys.modules if m.startswith('scipy.linalg')))\n"
     )

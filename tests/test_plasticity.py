@@ -10,14 +10,16 @@ import numpy as np
 import pytest
 
 from constitutive import critical_state as cs
-from constitutive import plasticity as pl
+from constitutive import integrator as itg
+from constitutive import plastic_law as law
+from constitutive.kernels import lin_solve, lode_lin
 from constitutive.params import Params, load_params
 from constitutive.tensors import eta, principal_from_invariants
 
 P = Params()
 #: the stage-wise calibration on the damping-0.7 DEM (session 11) that `make calibrate` rejects
 S11_STAGED = Path(__file__).parent / "data" / "calibration_s11_staged.toml"
-K = pl.qs_consts(P)
+K = law.qs_consts(P)
 CHI0 = np.eye(3) / math.sqrt(3.0)
 DEG = math.pi / 180.0
 
@@ -42,17 +44,17 @@ def _on_surface(seed):
     sig = _stress(150e3, rng.uniform(0.1, 0.5), rng.uniform(0, math.pi / 3))
     R = _rotation(seed)
     sig = R @ sig @ R.T
-    return sig, chi, pl.r_c_through(sig, chi, P)
+    return sig, chi, law.r_c_through(sig, chi, P)
 
 
 def test_surface_passes_through_the_isotropic_initial_state():
     sig = np.eye(3) * 50e3
-    r_c = pl.r_c_through(sig, CHI0, P)
+    r_c = law.r_c_through(sig, CHI0, P)
     assert r_c == pytest.approx(150e3 / math.sqrt(3.0), rel=1e-14)  # r = sigma:chi = I1/sqrt(3)
-    assert abs(pl.yield_function(sig, CHI0, r_c, P)) < 1e-14
+    assert abs(law.yield_function(sig, CHI0, r_c, P)) < 1e-14
     for seed in range(3):
         s, c, rc = _on_surface(seed)
-        assert abs(pl.yield_function(s, c, rc, P)) < 1e-12
+        assert abs(law.yield_function(s, c, rc, P)) < 1e-12
 
 
 @pytest.mark.parametrize("alpha_deg", [0.0, 30.0, 60.0])
@@ -65,14 +67,14 @@ def test_surface_is_closed_in_the_meridian_plane(alpha_deg):
     p_star = []
     for et in etas:
         s_hat = _stress(3.0, et, alpha_deg * DEG)  # p = 1
-        f1 = pl.yield_function(s_hat, CHI0, r_c, P)
+        f1 = law.yield_function(s_hat, CHI0, r_c, P)
         if math.isinf(f1):
             p_star.append(0.0)
             continue
         # f(lambda s_hat) = f(s_hat) + A ln(lambda): one crossing
         A = K.A
         lam = math.exp(-f1 / A)
-        assert abs(pl.yield_function(lam * s_hat, CHI0, r_c, P)) < 1e-10
+        assert abs(law.yield_function(lam * s_hat, CHI0, r_c, P)) < 1e-10
         p_star.append(lam)
     p_star = np.array(p_star)
     assert p_star[0] == pytest.approx(r_c / math.sqrt(3.0), rel=1e-12)
@@ -89,34 +91,34 @@ def test_gradients_match_finite_differences():
     for seed in range(4):
         sig, chi, rc = _on_surface(seed)
         sig = sig * 1.01
-        f, m, dchi, drc = pl.yield_gradients(sig, chi, rc, P)
+        f, m, dchi, drc = law.yield_gradients(sig, chi, rc, P)
         h = 1e-3
         for i in range(3):
             for j in range(3):
                 E = np.zeros((3, 3))
                 E[i, j] = 1.0
-                fd = (pl.yield_function(sig + h * E, chi, rc, P) - pl.yield_function(sig - h * E, chi, rc, P)) / (2 * h)
+                fd = (law.yield_function(sig + h * E, chi, rc, P) - law.yield_function(sig - h * E, chi, rc, P)) / (2 * h)
                 assert fd == pytest.approx(m[i, j], rel=1e-5, abs=1e-12)
                 hc = 1e-6
-                fd = (pl.yield_function(sig, chi + hc * E, rc, P) - pl.yield_function(sig, chi - hc * E, rc, P)) / (2 * hc)
+                fd = (law.yield_function(sig, chi + hc * E, rc, P) - law.yield_function(sig, chi - hc * E, rc, P)) / (2 * hc)
                 assert fd == pytest.approx(dchi[i, j], rel=1e-5, abs=1e-8)
-        fd = (pl.yield_function(sig, chi, rc + 1.0, P) - pl.yield_function(sig, chi, rc - 1.0, P)) / 2.0
+        fd = (law.yield_function(sig, chi, rc + 1.0, P) - law.yield_function(sig, chi, rc - 1.0, P)) / 2.0
         assert fd == pytest.approx(drc, rel=1e-6)
 
 
 def test_yield_function_is_homogeneous_of_degree_zero():
     sig, chi, rc = _on_surface(7)
-    f = pl.yield_function(1.1 * sig, chi, rc, P)
-    assert pl.yield_function(3.7 * 1.1 * sig, chi, 3.7 * rc, P) == pytest.approx(f, rel=1e-12)
+    f = law.yield_function(1.1 * sig, chi, rc, P)
+    assert law.yield_function(3.7 * 1.1 * sig, chi, 3.7 * rc, P) == pytest.approx(f, rel=1e-12)
 
 
 def test_small_unloading_step_is_elastic_with_D_el():
-    D = pl.D_el(P)
+    D = law.D_el(P)
     for seed in range(4):
         sig, chi, rc = _on_surface(seed)
-        m = pl.yield_gradients(sig, chi, rc, P)[1]
+        m = law.yield_gradients(sig, chi, rc, P)[1]
         deps = -1e-6 * m / np.linalg.norm(m)  # m : D : deps < 0: unloading
-        out = pl.update(sig, chi, rc, np.zeros((3, 3)), 0.7, deps, P)
+        out = itg.update(sig, chi, rc, np.zeros((3, 3)), 0.7, deps, P)
         assert not out.plastic
         np.testing.assert_allclose(out.sig - sig, np.tensordot(D, deps, 2), rtol=1e-12, atol=1e-9)
         assert out.r_c == rc and np.array_equal(out.chi, chi)
@@ -124,23 +126,23 @@ def test_small_unloading_step_is_elastic_with_D_el():
 
 
 def test_D_el_is_isotropic_linear_elasticity():
-    D = pl.D_el(P)
+    D = law.D_el(P)
     E, nu = P.quasi_static.E, P.quasi_static.nu
     eps = np.diag([1e-4, 0.0, 0.0])
     s = np.tensordot(D, eps, 2)
     # uniaxial strain: sigma_xx = E(1-nu)/((1+nu)(1-2nu)) eps
     assert s[0, 0] == pytest.approx(E * (1 - nu) / ((1 + nu) * (1 - 2 * nu)) * 1e-4, rel=1e-12)
-    assert pl.elastic_energy(s, P) == pytest.approx(0.5 * float(np.vdot(s, eps)), rel=1e-12)
+    assert law.elastic_energy(s, P) == pytest.approx(0.5 * float(np.vdot(s, eps)), rel=1e-12)
 
 
 def _random_loading(seed):
     """A state on the surface (`_on_surface`) and a random 2e-4 strain increment that loads it."""
     rng = np.random.default_rng(seed)
     sig, chi, rc = _on_surface(seed)
-    m = pl.yield_gradients(sig, chi, rc, P)[1]
+    m = law.yield_gradients(sig, chi, rc, P)[1]
     deps = rng.normal(size=(3, 3)) * 2e-4
     deps = 0.5 * (deps + deps.T)
-    if np.vdot(np.tensordot(pl.D_el(P), deps, 2), m) < 0:
+    if np.vdot(np.tensordot(law.D_el(P), deps, 2), m) < 0:
         deps = -deps  # loading
     return sig, chi, rc, deps
 
@@ -152,11 +154,11 @@ APEX_SEEDS = (1, 2, 3, 5, 6, 11)
 @pytest.mark.parametrize("seed", range(12))
 def test_plastic_step_ends_on_the_yield_surface(seed):
     sig, chi, rc, deps = _random_loading(seed)
-    out = pl.update(sig, chi, rc, np.zeros((3, 3)), 0.7, deps, P)
+    out = itg.update(sig, chi, rc, np.zeros((3, 3)), 0.7, deps, P)
     assert out.plastic and out.ok
-    assert abs(pl.yield_function(out.sig, out.chi, out.r_c, P)) <= 1e-9
+    assert abs(law.yield_function(out.sig, out.chi, out.r_c, P)) <= 1e-9
     assert np.linalg.norm(out.chi) == pytest.approx(1.0, abs=1e-12)
-    assert bool(np.any(out.taus > 3.0)) == (seed in APEX_SEEDS)  # ended at the apex (`_apex_rest`)
+    assert bool(np.any(out.taus > 3.0)) == (seed in APEX_SEEDS)  # ended at the apex (`apex_rest`)
 
 
 @pytest.mark.parametrize("seed", APEX_SEEDS)
@@ -168,54 +170,54 @@ def test_a_path_to_the_apex_agrees_with_the_same_path_in_pieces(seed):
     1e-5 to 1.2e-3 in these seeds) and eps_pl within the elastic strain the remaining stress
     holds, |sigma|/(2 mu); the recorded substeps replay the update."""
     sig, chi, rc, deps = _random_loading(seed)
-    one = pl.update(sig, chi, rc, np.zeros((3, 3)), 0.7, deps, P)
-    assert np.any(one.taus > 3.0) and np.vdot(one.sig, one.chi) < pl.APEX_RATIO * one.r_c
+    one = itg.update(sig, chi, rc, np.zeros((3, 3)), 0.7, deps, P)
+    assert np.any(one.taus > 3.0) and np.vdot(one.sig, one.chi) < itg.APEX_RATIO * one.r_c
     s, c, r, ep, e = sig, chi, rc, np.zeros((3, 3)), 0.7
     for _ in range(100):
-        o = pl.update(s, c, r, ep, e, deps / 100, P)
+        o = itg.update(s, c, r, ep, e, deps / 100, P)
         assert o.ok
         s, c, r, ep, e = o.sig, o.chi, o.r_c, o.eps_pl, o.e
     assert max(np.linalg.norm(one.sig), np.linalg.norm(s)) < 0.013 * np.linalg.norm(sig)
     assert one.r_c == pytest.approx(r, rel=2e-3)
     mu = P.quasi_static.E / (2.0 * (1.0 + P.quasi_static.nu))
     np.testing.assert_allclose(one.eps_pl, ep, rtol=0, atol=max(np.linalg.norm(one.sig), np.linalg.norm(s)) / (2 * mu))
-    again = pl.update(sig, chi, rc, np.zeros((3, 3)), 0.7, deps, P, taus=one.taus)
+    again = itg.update(sig, chi, rc, np.zeros((3, 3)), 0.7, deps, P, taus=one.taus)
     assert again.ok and again.r_c == pytest.approx(one.r_c, rel=1e-12)
     np.testing.assert_allclose(again.sig, one.sig, rtol=1e-9, atol=1e-12 * np.linalg.norm(sig))
 
 
 def test_update_from_inside_finds_the_crossing():
     sig = np.eye(3) * 50e3
-    rc = 1.2 * pl.r_c_through(sig, CHI0, P)  # inside
+    rc = 1.2 * law.r_c_through(sig, CHI0, P)  # inside
     deps = np.diag([2.0, -1.0, -1.0]) * 1e-3
-    out = pl.update(sig, CHI0, rc, np.zeros((3, 3)), 0.7, deps, P)
-    assert out.plastic and abs(pl.yield_function(out.sig, out.chi, out.r_c, P)) <= 1e-9
+    out = itg.update(sig, CHI0, rc, np.zeros((3, 3)), 0.7, deps, P)
+    assert out.plastic and abs(law.yield_function(out.sig, out.chi, out.r_c, P)) <= 1e-9
     # the same path cut at the crossing: first part elastic, up to f = 0
-    a = pl._elastic_fraction(K, sig, CHI0, rc, deps)
+    a = itg.elastic_fraction(K, sig, CHI0, rc, deps)
     assert 0.0 < a < 1.0
-    s_a = sig + a * np.tensordot(pl.D_el(P), deps, 2)
-    assert abs(pl.yield_function(s_a, CHI0, rc, P)) < 1e-9
+    s_a = sig + a * np.tensordot(law.D_el(P), deps, 2)
+    assert abs(law.yield_function(s_a, CHI0, rc, P)) < 1e-9
 
 
 def test_large_increment_cannot_jump_across_the_surface():
     """An elastic trial landing beyond the apex (spurious f < 0 branch) is plastic."""
     sig = np.eye(3) * 1e3
-    rc = pl.r_c_through(sig, CHI0, P)
+    rc = law.r_c_through(sig, CHI0, P)
     deps = np.diag([2.0, -1.0, -1.0]) * 1e-3  # D_el : deps ~ 4e5 Pa >> r_c
-    out = pl.update(sig, CHI0, rc, np.zeros((3, 3)), 0.7, deps, P)
+    out = itg.update(sig, CHI0, rc, np.zeros((3, 3)), 0.7, deps, P)
     assert out.plastic and out.ok
 
 
 def test_tangent_D_qs_is_the_limit_of_the_update():
     sig, chi, rc = _on_surface(3)
     e = 0.71
-    m = pl.yield_gradients(sig, chi, rc, P)[1]
+    m = law.yield_gradients(sig, chi, rc, P)[1]
     d = np.diag([2.0, -1.0, -1.0]) / math.sqrt(6.0)
-    if np.vdot(np.tensordot(pl.D_el(P), d, 2), m) < 0:
+    if np.vdot(np.tensordot(law.D_el(P), d, 2), m) < 0:
         d = -d
     h = 1e-9
-    out = pl.update(sig, chi, rc, np.zeros((3, 3)), e, h * d, P)
-    Dqs = pl.D_qs(sig, chi, rc, e, P)
+    out = itg.update(sig, chi, rc, np.zeros((3, 3)), e, h * d, P)
+    Dqs = law.D_qs(sig, chi, rc, e, P)
     np.testing.assert_allclose((out.sig - sig) / h, np.tensordot(Dqs, d, 2), rtol=1e-4, atol=1e-3 * np.linalg.norm(np.tensordot(Dqs, d, 2)))
 
 
@@ -228,11 +230,11 @@ def _critical_state(alpha):
     e = cs.e_c(alpha, col.e_cc, col.e_ce) - 2.0 * I1 / (3.0 * cs.a(P.micro.mu_p) * P.micro.E_p)
     chi = CHI0.copy()
     for _ in range(200):
-        fl = pl.flow(sig, chi, 1.0, e, P)
+        fl = law.flow(sig, chi, 1.0, e, P)
         step = fl["h_chi"] / (np.linalg.norm(fl["n"]) * (P.quasi_static.c_pc))  # = chi_hat - chi (chi:chi_hat)
         chi = chi + step
         chi /= np.linalg.norm(chi)
-    return sig, chi, pl.r_c_through(sig, chi, P), e
+    return sig, chi, law.r_c_through(sig, chi, P), e
 
 
 @pytest.mark.parametrize("alpha_deg", [0.0, 60.0])
@@ -241,9 +243,9 @@ def test_critical_state_is_stationary_ERRATA_B7(alpha_deg):
     chi-dot = 0 and r_c-dot = 0 with ERRATA B7's sqrt(3) (eps_p-dot : chi) in Eq. 31."""
     alpha = alpha_deg * DEG
     sig, chi, rc, e = _critical_state(alpha)
-    _, psi, phi = pl.state_functions(sig, e, P)
+    _, psi, phi = law.state_functions(sig, e, P)
     assert abs(psi) < 1e-12 and abs(phi) < 1e-12
-    fl = pl.flow(sig, chi, rc, e, P)
+    fl = law.flow(sig, chi, rc, e, P)
     n = fl["n"]
     assert abs(np.trace(n)) < 1e-12  # F_d = 0 (Eq. 21)
     assert np.linalg.norm(fl["h_chi"]) < 1e-10  # Eq. 25
@@ -260,10 +262,10 @@ def test_dilatancy_sign_ERRATA_B8():
     compacts, a dense one (Psi < 0) near it dilates; as printed (+delta_2 Phi) the loose one
     would dilate from the start (the paper's Fig. 8B shows it compacting)."""
     loose = _stress(150e3, 0.05, 0.0)
-    assert pl.dilatancy(loose, 0.727, P) > 0.0
-    assert pl.dilatancy(_stress(150e3, 0.55, 0.0), 0.657, P) < 0.0
-    printed = pl.qs_consts(P, b8_sign=1.0)
-    fl = pl._flow(printed, loose, CHI0, pl.r_c_through(loose, CHI0, P), 0.727, 1.0)
+    assert law.dilatancy(loose, 0.727, P) > 0.0
+    assert law.dilatancy(_stress(150e3, 0.55, 0.0), 0.657, P) < 0.0
+    printed = law.qs_consts(P, b8_sign=1.0)
+    fl = law.flow_qs(printed, loose, CHI0, law.r_c_through(loose, CHI0, P), 0.727, 1.0)
     assert np.trace(fl[2]) < 0.0  # the printed sign dilates the loose specimen at eta ~ 0
 
 
@@ -271,12 +273,12 @@ def test_kernel_lode_interpolations_equal_critical_state():
     qs, col = P.quasi_static, P.collisional
     for alpha in np.linspace(0, math.pi / 3, 7):
         c3 = math.cos(3 * alpha)
-        assert pl._lode_lin(K.ec_0, K.ec_60, c3) == pytest.approx(cs.e_c(alpha, col.e_cc, col.e_ce), rel=1e-14)
-        assert pl._lode_lin(K.th_0, K.th_60, c3) == pytest.approx(
+        assert lode_lin(K.ec_0, K.ec_60, c3) == pytest.approx(cs.e_c(alpha, col.e_cc, col.e_ce), rel=1e-14)
+        assert lode_lin(K.th_0, K.th_60, c3) == pytest.approx(
             cs.theta_hat(0.0, alpha, qs.theta_cc, qs.theta_ce, qs.theta_psi), rel=1e-14)
-        assert pl._lode_lin(K.xi_0, K.xi_60, c3) == pytest.approx(cs.xi_hat(alpha, qs.theta_cc, qs.theta_ce), rel=1e-14)
+        assert lode_lin(K.xi_0, K.xi_60, c3) == pytest.approx(cs.xi_hat(alpha, qs.theta_cc, qs.theta_ce), rel=1e-14)
         sig = _stress(150e3, 0.3, alpha)
-        a, psi, phi = pl.state_functions(sig, 0.7, P)
+        a, psi, phi = law.state_functions(sig, 0.7, P)
         assert a == pytest.approx(alpha, abs=1e-7)
         assert phi == pytest.approx(eta(sig) - cs.M_cs(alpha, qs.gamma), abs=1e-12)
 
@@ -285,20 +287,20 @@ def test_update_is_frame_indifferent():
     sig, chi, rc = _on_surface(5)
     deps = np.diag([3e-4, -1e-4, -2e-4])
     R = _rotation(11)
-    a = pl.update(sig, chi, rc, np.zeros((3, 3)), 0.7, deps, P)
-    b = pl.update(R @ sig @ R.T, R @ chi @ R.T, rc, np.zeros((3, 3)), 0.7, R @ deps @ R.T, P, taus=a.taus)
+    a = itg.update(sig, chi, rc, np.zeros((3, 3)), 0.7, deps, P)
+    b = itg.update(R @ sig @ R.T, R @ chi @ R.T, rc, np.zeros((3, 3)), 0.7, R @ deps @ R.T, P, taus=a.taus)
     np.testing.assert_allclose(b.sig, R @ a.sig @ R.T, rtol=1e-9, atol=1e-6)
     np.testing.assert_allclose(b.chi, R @ a.chi @ R.T, atol=1e-10)
     assert b.r_c == pytest.approx(a.r_c, rel=1e-10)
 
 
 def _split_reference(sig, chi, rc, e, deps, n, stol):
-    """`pl.update` over n equal pieces of deps at stol: a reference solution of the rate
+    """`itg.update` over n equal pieces of deps at stol: a reference solution of the rate
     equations along the path, checked to need no backward-Euler finish in any piece."""
-    k = pl.qs_consts(P, stol=stol)
+    k = law.qs_consts(P, stol=stol)
     epl = np.zeros((3, 3))
     for _ in range(n):
-        u = pl.update(sig, chi, rc, epl, e, deps / n, P, consts=k)
+        u = itg.update(sig, chi, rc, epl, e, deps / n, P, consts=k)
         assert not (u.taus.size and u.taus[-1] == 2.0), "reference piece finished by backward Euler"
         sig, chi, rc, epl, e = u.sig, u.chi, u.r_c, u.eps_pl, u.e
     return sig
@@ -319,7 +321,7 @@ def test_substep_error_control_converges():
     An earlier form (halving stol changes the 5e-3 result by < 1e-4) asked what the capped
     scheme cannot give; the present one asks only what any error control must give."""
     sig = np.eye(3) * 50e3
-    rc = pl.r_c_through(sig, CHI0, P)
+    rc = law.r_c_through(sig, CHI0, P)
     direction = np.diag([2.0, -1.0, -1.0]) / math.sqrt(6.0)
     stols = (1e-2, 1e-3, 1e-4, 1e-5, 1e-6)
     for amp, n_ref, stol_ref, capped in ((5e-5, 200, 1e-9, False), (5e-3, 3000, 1e-6, True)):
@@ -327,7 +329,7 @@ def test_substep_error_control_converges():
         ref = _split_reference(sig, CHI0, rc, 0.727, deps, n_ref, stol_ref)
         errs, finish = [], []
         for s in stols:
-            u = pl.update(sig, CHI0, rc, np.zeros((3, 3)), 0.727, deps, P, consts=pl.qs_consts(P, stol=s))
+            u = itg.update(sig, CHI0, rc, np.zeros((3, 3)), 0.727, deps, P, consts=law.qs_consts(P, stol=s))
             assert u.ok and (u.taus[-1] == 2.0 or not capped)
             errs.append(np.linalg.norm(u.sig - ref) / np.linalg.norm(ref))
             finish.append(u.taus[-1] == 2.0)
@@ -345,34 +347,34 @@ def test_backward_euler_pieces_are_error_controlled_and_replay_exactly():
     do) gives the adaptive result to round-off, since both start each piece's Newton solve
     by the same rule."""
     sig = np.eye(3) * 50e3
-    rc = pl.r_c_through(sig, CHI0, P)
+    rc = law.r_c_through(sig, CHI0, P)
     deps = 5e-3 * np.diag([2.0, -1.0, -1.0]) / math.sqrt(6.0)
     n_be = []
     for s in (1e-3, 1e-4):
-        k = pl.qs_consts(P, stol=s)
-        u = pl.update(sig, CHI0, rc, np.zeros((3, 3)), 0.727, deps, P, consts=k)
+        k = law.qs_consts(P, stol=s)
+        u = itg.update(sig, CHI0, rc, np.zeros((3, 3)), 0.727, deps, P, consts=k)
         be = u.taus[u.taus > 1.5]
         assert u.ok and u.taus[-1] == 2.0 and np.all(be < 3.0) and np.all(np.diff(3.0 - be) > 0.0)
         n_be.append(be.size)
-        v = pl.update(sig, CHI0, rc, np.zeros((3, 3)), 0.727, deps, P, consts=k, taus=u.taus)
+        v = itg.update(sig, CHI0, rc, np.zeros((3, 3)), 0.727, deps, P, consts=k, taus=u.taus)
         assert np.linalg.norm(v.sig - u.sig) <= 1e-13 * np.linalg.norm(u.sig)
         assert v.r_c == pytest.approx(u.r_c, rel=1e-13)
     assert 10 < n_be[0] < n_be[1]
 
 
 def test_lin_solve_is_gaussian_elimination_equal_to_lapack():
-    """`_lin_solve` (hand-written, so that no kernel needs LAPACK) agrees with numpy's LAPACK
+    """`lin_solve` (hand-written, so that no kernel needs LAPACK) agrees with numpy's LAPACK
     solve to round-off on a pivoting-heavy 14x14 system (the backward-Euler step's size), and
     reports a singular matrix instead of dividing by zero."""
     rng = np.random.default_rng(7)
     A = rng.normal(size=(14, 14)) * np.logspace(-6, 6, 14)[:, None]
     b = rng.normal(size=14)
-    ok, x = pl._lin_solve(A, b)
+    ok, x = lin_solve(A, b)
     assert ok
     np.testing.assert_allclose(x, np.linalg.solve(A, b), rtol=1e-9, atol=0.0)
     A[:, 3] = 2.0 * A[:, 5]
     A[:, 3] = A[:, 5] = 0.0
-    assert not pl._lin_solve(A, b)[0]
+    assert not lin_solve(A, b)[0]
 
 
 def test_collapsed_cap_takes_the_backward_euler_step_and_stays_on_the_surface():
@@ -383,12 +385,12 @@ def test_collapsed_cap_takes_the_backward_euler_step_and_stays_on_the_surface():
     chi = np.diag([0.688, 0.5132, 0.5132])
     chi /= np.linalg.norm(chi)
     sig = np.diag([34.0, 19.8, 19.8])
-    r_c = pl.r_c_through(sig, chi, P)
+    r_c = law.r_c_through(sig, chi, P)
     deps = np.diag([2.0, -1.0, -1.0]) * 4e-3
-    assert np.linalg.norm(pl._el(K, deps)) > pl.COLLAPSED_RATIO * np.linalg.norm(sig)
-    u = pl.update(sig, chi, r_c, np.zeros((3, 3)), 0.69, deps, P)
+    assert np.linalg.norm(law.elastic_qs(K, deps)) > itg.COLLAPSED_RATIO * np.linalg.norm(sig)
+    u = itg.update(sig, chi, r_c, np.zeros((3, 3)), 0.69, deps, P)
     assert u.ok and u.plastic and u.taus[-1] == 2.0
-    assert abs(pl.yield_function(u.sig, u.chi, u.r_c, P)) <= 10.0 * K.ftol
+    assert abs(law.yield_function(u.sig, u.chi, u.r_c, P)) <= 10.0 * K.ftol
 
 
 def test_a_dilating_path_on_an_elongated_surface_is_followed_not_cut_at_the_apex():
@@ -396,17 +398,17 @@ def test_a_dilating_path_on_an_elongated_surface_is_followed_not_cut_at_the_apex
     the apex (APEX_SHED: it has not shed its load): a plastic, dilating increment (chi : D_el :
     deps < 0) slides it down the surface, in one update as in 100 pieces (|sigma| 87 -> 43 kPa)."""
     sig, chi, rc = _on_surface(8)
-    assert np.vdot(sig, chi) < pl.APEX_RATIO * rc
-    D, m = pl.D_el(P), pl.yield_gradients(sig, chi, rc, P)[1]
+    assert np.vdot(sig, chi) < itg.APEX_RATIO * rc
+    D, m = law.D_el(P), law.yield_gradients(sig, chi, rc, P)[1]
     deps = np.random.default_rng(0).normal(size=(3, 3)) * 2e-4
     deps = 0.5 * (deps + deps.T)
     dsig = np.tensordot(D, deps, 2)
     assert np.vdot(dsig, m) > 0 and np.vdot(dsig, chi) < 0  # plastic, towards the vertex
-    one = pl.update(sig, chi, rc, np.zeros((3, 3)), 0.7, deps, P)
+    one = itg.update(sig, chi, rc, np.zeros((3, 3)), 0.7, deps, P)
     assert one.ok and not np.any(one.taus > 3.0)
     s, c, r, ep, e = sig, chi, rc, np.zeros((3, 3)), 0.7
     for _ in range(100):
-        o = pl.update(s, c, r, ep, e, deps / 100, P)
+        o = itg.update(s, c, r, ep, e, deps / 100, P)
         s, c, r, ep, e = o.sig, o.chi, o.r_c, o.eps_pl, o.e
     assert np.linalg.norm(one.sig) < 0.6 * np.linalg.norm(sig)
     np.testing.assert_allclose(one.sig, s, rtol=0, atol=1e-3 * np.linalg.norm(s))
@@ -431,20 +433,20 @@ def test_a_liquefied_skeleton_below_the_resolution_near_the_vertex_ends_at_the_a
     chi = np.diag([0.659809726914725, 0.5313431679567906, 0.5313431679567906])
     epl = np.diag([0.07761290662025222, -0.02745538963450325, -0.02745538963450325])
     deps = np.diag([0.00026178804867989, -0.00011721189590106, -0.00011721189590106])
-    assert pl.yield_function(sig, chi, rc, cal) == pytest.approx(0.0, abs=1e-8)
-    assert np.linalg.norm(sig) < 877.0 and np.sum(sig * chi) < pl.APEX_NEAR * rc
-    apex = pl.update(sig, chi, rc, epl, 0.6721389698683009, deps, cal, s_floor=877.0)
+    assert law.yield_function(sig, chi, rc, cal) == pytest.approx(0.0, abs=1e-8)
+    assert np.linalg.norm(sig) < 877.0 and np.sum(sig * chi) < itg.APEX_NEAR * rc
+    apex = itg.update(sig, chi, rc, epl, 0.6721389698683009, deps, cal, s_floor=877.0)
     assert apex.ok and apex.plastic and list(apex.taus) == [4.0]  # 4 - tau: the apex from tau = 0
     assert np.array_equal(apex.chi, chi)
     assert np.allclose(apex.sig, sig * apex.r_c / rc, rtol=1e-12)
-    followed = pl.update(sig, chi, rc, epl, 0.6721389698683009, deps, cal, s_floor=0.0)
+    followed = itg.update(sig, chi, rc, epl, 0.6721389698683009, deps, cal, s_floor=0.0)
     assert followed.ok and followed.taus.size > 100 and np.all(followed.taus <= 3.0)
     # the two differ by less than the floor they are resolved to
     assert np.linalg.norm(apex.sig - followed.sig) < 877.0
 
 
 def test_a_compacting_increment_reloads_a_liquefied_skeleton_off_the_vertex():
-    """`_returns_to_vertex`: C_100-0_7 (arrest from 100/s at constant I1) with a DEM-calibrated
+    """`returns_to_vertex`: C_100-0_7 (arrest from 100/s at constant I1) with a DEM-calibrated
     set (the one below, session 6), J_e 1.003 into the arrest. The skeleton sits at the vertex
     (|sigma_qs| 443 Pa, below the floor of 869 Pa; r_c 2.8e5 Pa); as T falls, the collisional
     pressure drops and the specimen compacts (tr deps > 0). The elastic trial lies outside the
@@ -463,14 +465,14 @@ def test_a_compacting_increment_reloads_a_liquefied_skeleton_off_the_vertex():
     rc, e, floor, w = 281020.8230238432, 0.6802815677083147, 869.238532927817, 0.9969277552018366
     epl = np.diag([0.8281662913038218, -0.4002715516029733, -0.4002715516029733])
     deps = np.diag([1.1212152126908204e-04, -3.9746842783475110e-05, -3.9746842783475110e-05])
-    trial = sig + np.tensordot(pl.D_el(cal), deps)
-    assert np.trace(deps) > 0.0 and pl.yield_function(trial, chi, rc, cal) > 0.0
-    assert np.linalg.norm(sig) < floor and np.sum(sig * chi) < pl.APEX_NEAR * rc
-    out = pl.update(sig, chi, rc, epl, e, deps, cal, s_floor=floor, w=w)
+    trial = sig + np.tensordot(law.D_el(cal), deps)
+    assert np.trace(deps) > 0.0 and law.yield_function(trial, chi, rc, cal) > 0.0
+    assert np.linalg.norm(sig) < floor and np.sum(sig * chi) < itg.APEX_NEAR * rc
+    out = itg.update(sig, chi, rc, epl, e, deps, cal, s_floor=floor, w=w)
     assert out.ok and out.plastic and out.taus[0] < 1.0  # followed from the start, not 4 - 0 (apex)
     assert np.linalg.norm(out.sig) > 1.4 * np.linalg.norm(sig)  # 672 Pa against 443 Pa
     shear = deps - np.trace(deps) / 3.0 * np.eye(3)
-    apex = pl.update(sig, chi, rc, epl, e, shear, cal, s_floor=floor, w=w)
+    apex = itg.update(sig, chi, rc, epl, e, shear, cal, s_floor=floor, w=w)
     assert apex.ok and list(apex.taus) == [4.0]
 
 
@@ -482,12 +484,12 @@ def test_the_backward_euler_rest_of_a_path_is_bounded_in_pieces():
     that one update cannot run for minutes inside a compiled call. At stol 1e-6 the same path
     is well within the limit and succeeds."""
     sig = np.eye(3) * 50e3
-    rc = pl.r_c_through(sig, CHI0, P)
+    rc = law.r_c_through(sig, CHI0, P)
     deps = 5e-3 * np.diag([2.0, -1.0, -1.0]) / math.sqrt(6.0)
-    u = pl.update(sig, CHI0, rc, np.zeros((3, 3)), 0.727, deps, P, consts=pl.qs_consts(P, stol=1e-10))
+    u = itg.update(sig, CHI0, rc, np.zeros((3, 3)), 0.727, deps, P, consts=law.qs_consts(P, stol=1e-10))
     pieces = np.sum((u.taus >= 2.0) & (u.taus < 3.0))  # backward-Euler half-step ends (3 - t)
-    assert not u.ok and pieces <= 2 * pl.MAX_IMPLICIT_TRIES
-    fine = pl.update(sig, CHI0, rc, np.zeros((3, 3)), 0.727, deps, P, consts=pl.qs_consts(P, stol=1e-6))
+    assert not u.ok and pieces <= 2 * itg.MAX_IMPLICIT_TRIES
+    fine = itg.update(sig, CHI0, rc, np.zeros((3, 3)), 0.727, deps, P, consts=law.qs_consts(P, stol=1e-6))
     assert fine.ok and fine.taus[-1] == 2.0
 
 
@@ -505,7 +507,7 @@ def test_a_compacting_increment_at_the_cap_tip_is_integrated():
     chi = np.diag([0.589230139606196, 0.5713177060881549, 0.5713177060881549])
     eps_pl = np.diag([1.2360890939197389, -0.5983595852894045, -0.5983595852894045])
     deps = np.diag(np.array([1.0, -0.5, -0.5]) * 4e-6 * math.sqrt(2.0 / 3.0) + 1e-5 / 3.0)
-    u = pl.update(sig, chi, 50824.90921236823, eps_pl, 0.6604657737374668, deps, params, s_floor=867.48,
+    u = itg.update(sig, chi, 50824.90921236823, eps_pl, 0.6604657737374668, deps, params, s_floor=867.48,
                   w=0.9832460873435583)
     assert u.ok
     assert u.n_substeps < 1000

@@ -1,0 +1,146 @@
+"""Small compiled kernels on 3x3 tensors (numpy arrays, any unit) and a dense linear solve.
+
+Explicit loops rather than array expressions: numba compiles them much faster. No kernel
+here needs BLAS or LAPACK (`lin_solve` is hand-written: see `jit._set_up_numba`).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from constitutive.jit import njit
+
+
+@njit(cache=True)
+def lin(a, x, b, y):
+    """a x + b y of 3x3 tensors x, y (new array)."""
+    o = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            o[i, j] = a * x[i, j] + b * y[i, j]
+    return o
+
+
+@njit(cache=True)
+def iso(x, c):
+    """x + c I (new array)."""
+    o = x.copy()
+    for i in range(3):
+        o[i, i] += c
+    return o
+
+
+@njit(cache=True)
+def ddot(a, b):
+    """a:b of 3x3 tensors."""
+    s = 0.0
+    for i in range(3):
+        for j in range(3):
+            s += a[i, j] * b[i, j]
+    return s
+
+
+@njit(cache=True)
+def norm(a):
+    """sqrt(a:a)."""
+    return math.sqrt(ddot(a, a))
+
+
+@njit(cache=True)
+def trace(a):
+    return a[0, 0] + a[1, 1] + a[2, 2]
+
+
+@njit(cache=True)
+def dev(a):
+    """Deviator of a 3x3 tensor (new array)."""
+    return iso(a, -trace(a) / 3.0)
+
+
+@njit(cache=True)
+def det(a):
+    return (a[0, 0] * (a[1, 1] * a[2, 2] - a[1, 2] * a[2, 1])
+            - a[0, 1] * (a[1, 0] * a[2, 2] - a[1, 2] * a[2, 0])
+            + a[0, 2] * (a[1, 0] * a[2, 1] - a[1, 1] * a[2, 0]))
+
+
+@njit(cache=True)
+def cof(a):
+    """d det(a) / d a for symmetric a: a.a - tr(a) a + (1/2)(tr^2 a - tr a.a) I (Cayley-Hamilton)."""
+    aa = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            aa[i, j] = a[i, 0] * a[0, j] + a[i, 1] * a[1, j] + a[i, 2] * a[2, j]
+    tr = trace(a)
+    return iso(lin(1.0, aa, -tr, a), 0.5 * (tr * tr - trace(aa)))
+
+
+@njit(cache=True)
+def normalised(a):
+    """a / |a| (new array)."""
+    return lin(1.0 / norm(a), a, 0.0, a)
+
+
+@njit(cache=True)
+def cos3(s):
+    """cos 3 alpha of a deviator s: (3 sqrt 3 / 2) det s / J2^(3/2), J2 = s:s/2; 1 if s = 0.
+    Evaluated on s/|s| (J2 = 1/2): det s would underflow for |s| < 1e-100 (a liquefied
+    quasi-static stress under constant volume falls that far)."""
+    n = norm(s)
+    if not n > 0.0:
+        return 1.0
+    c = 3.0 * math.sqrt(6.0) * det(lin(1.0 / n, s, 0.0, s))  # (3 sqrt 3 / 2) det(u) / (1/2)^(3/2)
+    return min(1.0, max(-1.0, c))
+
+
+@njit(cache=True)
+def lode_lin(x0, x60, c3):
+    """Value at cos 3 alpha = c3 of a quantity linear in cos 3 alpha, x0 at alpha = 0 and x60
+    at pi/3 (Eqs. 12, 30, 33)."""
+    return 0.5 * ((x0 + x60) + (x0 - x60) * c3)
+
+
+@njit(cache=True)
+def pack(a, v, off):
+    """The six components of the symmetric 3x3 a into v[off:off + 6] (xx, yy, zz, xy, yz, xz)."""
+    v[off], v[off + 1], v[off + 2] = a[0, 0], a[1, 1], a[2, 2]
+    v[off + 3], v[off + 4], v[off + 5] = a[0, 1], a[1, 2], a[0, 2]
+
+
+@njit(cache=True)
+def unpack(v, off):
+    """The symmetric 3x3 tensor of v[off:off + 6] (inverse of `pack`)."""
+    a = np.empty((3, 3))
+    a[0, 0], a[1, 1], a[2, 2] = v[off], v[off + 1], v[off + 2]
+    a[0, 1] = a[1, 0] = v[off + 3]
+    a[1, 2] = a[2, 1] = v[off + 4]
+    a[0, 2] = a[2, 0] = v[off + 5]
+    return a
+
+
+@njit(cache=True)
+def lin_solve(A, b):
+    """x with A x = b (Gaussian elimination with partial pivoting, as LAPACK's gesv);
+    (False, x) when A is singular."""
+    n = b.size
+    M = A.copy()
+    x = b.copy()
+    for p in range(n):
+        q = p + np.argmax(np.abs(M[p:, p]))
+        if M[q, p] == 0.0:
+            return False, x
+        if q != p:
+            for j in range(n):
+                M[p, j], M[q, j] = M[q, j], M[p, j]
+            x[p], x[q] = x[q], x[p]
+        for i in range(p + 1, n):
+            f = M[i, p] / M[p, p]
+            for j in range(p, n):
+                M[i, j] -= f * M[p, j]
+            x[i] -= f * x[p]
+    for i in range(n - 1, -1, -1):
+        for j in range(i + 1, n):
+            x[i] -= M[i, j] * x[j]
+        x[i] /= M[i, i]
+    return True, x
