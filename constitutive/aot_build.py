@@ -41,6 +41,7 @@ def _numba_types():
 
     mc = mdl.model_consts(Params())
     t = {"f": nt.float64, "i": nt.int64, "b": nt.boolean, "A1": nt.float64[::1], "A2": nt.float64[:, ::1],
+         "I1": nt.int64[::1],
          "MC": numba.typeof(mc), "QS": numba.typeof(mc.qs), "KC": numba.typeof(mc.kin)}
     for name, sub in jit.TUPLES.items():
         t[name] = nt.Tuple(tuple(t[s] for s in sub))

@@ -389,7 +389,7 @@ class _Solver:
         fresh = J is None or abs(math.log(dt / J_dt)) > math.log(1.5)
         if J is None:
             J = np.zeros((u.n, u.n))
-        status, z, out, its, res, J, taus, n_eval, n_jac = ss.newton(
+        status, z, out, its, res, J, substeps, n_eval, n_jac = ss.newton(
             self.k, sv, us, u.rows, dt, strain_scale, u.z(x0), J, fresh, self.tol)
         self.n_eval += n_eval
         self.n_jac += n_jac
@@ -403,7 +403,7 @@ class _Solver:
         def F(z):
             """(kernel output, residuals) at z, or (None, None) outside the model's domain."""
             self.n_eval += 1
-            ok, r, out = ss.evaluate(self.k, sv, us, u.rows, dt, strain_scale, taus, z)
+            ok, r, out = ss.evaluate(self.k, sv, us, u.rows, dt, strain_scale, substeps, z)
             return (out, r) if ok else (None, None)
 
         z0 = z if np.all(np.isfinite(z)) else u.z(x0)

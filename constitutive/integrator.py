@@ -12,6 +12,7 @@ r_c), chi is renormalised to unit norm. Why each rule and threshold: NUMERICS.md
 """
 from __future__ import annotations
 
+import enum
 import math
 from typing import NamedTuple
 
@@ -23,6 +24,14 @@ from constitutive.kernels import ddot, lin, norm, normalised, pack, trace
 from constitutive.params import Params
 from constitutive.plastic_law import (QSConsts, as_floats, chi_weight_arg, elastic_qs, flow_qs, gradients_qs,
                                       lnrc_rate_qs, qs_consts, state_fns_qs, yield_qs)
+
+
+class SubstepKind(enum.IntEnum):
+    """How a substep of the plastic path was integrated (the record of `update_qs`)."""
+
+    MODIFIED_EULER = 0  # explicit, error-controlled
+    BACKWARD_EULER = 1
+    APEX = 2  # the rest of the path, at the apex (`apex_rest`)
 
 
 #: when explicit substeps hand over to backward Euler (NUMERICS.md, "Explicit substeps"):
@@ -56,12 +65,27 @@ APEX_SAMPLES = 32
 
 
 @njit(cache=True)
-def record(used, nacc, v):
-    """used with v at index nacc (grown when full)."""
-    if nacc >= used.size:
-        used = np.concatenate((used, np.empty(used.size)))
-    used[nacc] = v
-    return used
+def no_substeps():
+    """The empty substep record (kinds, ends): adaptive substeps."""
+    return np.empty(0, np.int64), np.empty(0)
+
+
+@njit(cache=True)
+def record(kinds, ends, n, kind, t):
+    """The record (kinds, ends) with substep n set to (kind, t) (grown when full)."""
+    if n >= kinds.size:
+        kinds = np.concatenate((kinds, np.empty(kinds.size, np.int64)))
+        ends = np.concatenate((ends, np.empty(ends.size)))
+    kinds[n] = kind
+    ends[n] = t
+    return kinds, ends
+
+
+@njit(cache=True)
+def on_grid(t):
+    """t rounded to a multiple of 2^-51, the spacing of floats in [2, 3) (the backward-Euler
+    piece ends: NUMERICS.md, "Substep record")."""
+    return 3.0 - (3.0 - t)
 
 
 @njit(cache=True)
@@ -241,28 +265,26 @@ def implicit_piece(k, sig, chi, lnrc, epl, one_e, tr, a_el, deps, t0, t1, chain,
 
 
 @njit(cache=True)
-def implicit_rest(k, sig, chi, lnrc, epl, one_e, tr, a_el, deps, tau, s_floor, used, nacc, fall_back, chain, w,
-                  s_ref):
+def implicit_rest(k, sig, chi, lnrc, epl, one_e, tr, a_el, deps, tau, s_floor, kinds, ends, nacc, fall_back, chain,
+                  w, s_ref):
     """Backward Euler from tau to the end of the plastic path with step-doubling error control
     (NUMERICS.md, "Backward Euler"): a piece is one step against two half steps, accepted (the
-    two half steps, their ends t recorded in used as 3 - t) when they agree within k.stol
-    (stress relative to max(|sigma|, s_floor), ln r_c, chi). Returns early, unfinished, when a solve fails and
+    two half steps, recorded as BACKWARD_EULER) when they agree within k.stol (stress relative
+    to max(|sigma|, s_floor), ln r_c, chi). Returns early, unfinished, when a solve fails and
     fall_back (the caller goes on with explicit substeps), when the pieces stall, or at the apex
     (`at_apex`; s_ref [Pa] as there); gives up after MAX_IMPLICIT_TRIES pieces (gave_up: the
     update fails). chain: as in `implicit_piece`.
-    Returns (sig, chi, lnrc, epl, used, nacc, tau, finished, chain, gave_up)."""
+    Returns (sig, chi, lnrc, epl, kinds, ends, nacc, tau, finished, chain, gave_up)."""
     h, grow, tA, h_max, tries = 1.0 - tau, 2.0, -1.0, 0.0, 0
     while tau < 1.0 - 1e-14:
         tries += 1
         if tries > MAX_IMPLICIT_TRIES:
-            return sig, chi, lnrc, epl, used, nacc, tau, False, chain, True
+            return sig, chi, lnrc, epl, kinds, ends, nacc, tau, False, chain, True
         # pieces shrinking onto a singular point, or at the apex
         if h < STALL_RATIO * h_max or at_apex(k, sig, chi, lnrc, e_at(one_e, tr, a_el, tau), deps, s_ref, s_floor, w):
-            return sig, chi, lnrc, epl, used, nacc, tau, False, chain, False
-        v1 = 2.0 if h >= 1.0 - tau else 3.0 - (tau + h)
-        t1 = 3.0 - v1
-        vm = 3.0 - (tau + 0.5 * (t1 - tau))
-        tm = 3.0 - vm
+            return sig, chi, lnrc, epl, kinds, ends, nacc, tau, False, chain, False
+        t1 = 1.0 if h >= 1.0 - tau else on_grid(tau + h)
+        tm = on_grid(tau + 0.5 * (t1 - tau))
         if t1 != tA:  # else: A is the last attempt's first half step
             sA, cA, lA, pA, gA, _ = implicit_piece(k, sig, chi, lnrc, epl, one_e, tr, a_el, deps, tau, t1, chain, w)
         good = gA
@@ -274,7 +296,7 @@ def implicit_rest(k, sig, chi, lnrc, epl, one_e, tr, a_el, deps, tau, s_floor, u
         if good:
             err = max(norm(lin(1.0, sA, -1.0, sC)) / max(norm(sC), s_floor), abs(lA - lC), norm(lin(1.0, cA, -1.0, cC)))
         if not good and (fall_back or t1 - tau <= MIN_PIECE):
-            return sig, chi, lnrc, epl, used, nacc, tau, False, chain, False
+            return sig, chi, lnrc, epl, kinds, ends, nacc, tau, False, chain, False
         if not good or (err > k.stol and t1 - tau > MIN_PIECE):
             f = 0.25 if not good else max(0.9 * math.sqrt(k.stol / err), 0.1)
             tA = -1.0
@@ -285,32 +307,32 @@ def implicit_rest(k, sig, chi, lnrc, epl, one_e, tr, a_el, deps, tau, s_floor, u
             grow = 1.0
             continue
         sig, chi, lnrc, epl, chain = sC, cC, lC, pC, chC
-        used = record(used, nacc, vm)
-        used = record(used, nacc + 1, v1)
+        kinds, ends = record(kinds, ends, nacc, SubstepKind.BACKWARD_EULER, tm)
+        kinds, ends = record(kinds, ends, nacc + 1, SubstepKind.BACKWARD_EULER, t1)
         nacc += 2
         h_max = max(h_max, t1 - tau)
         h = (t1 - tau) * min(0.9 * math.sqrt(k.stol / max(err, 1e-300)), grow)  # BE's local error ~ h^2
         grow, tA = 2.0, -1.0
         tau = t1
-    return sig, chi, lnrc, epl, used, nacc, 1.0, True, chain, False
+    return sig, chi, lnrc, epl, kinds, ends, nacc, 1.0, True, chain, False
 
 
 # --- the update --------------------------------------------------------------------------------
 
 
 @njit(cache=True)
-def update_qs(k, sig, chi, rc, epl, e, deps, taus, s_floor, w):
+def update_qs(k, sig, chi, rc, epl, e, deps, substeps, s_floor, w):
     """Quasi-static update for a straight strain path deps from (sig, chi, rc, epl, e).
 
     w in [0, 1]: the weight of chi's rate (`flow_qs`), constant over the path.
     s_floor [Pa]: the local stress error is measured relative to max(|sigma|, s_floor).
-    taus: substep ends as fractions of the plastic part of the path; empty for adaptive
-    substeps (error control with k.stol), else replayed as given, so that the update is a
-    smooth function of deps (NUMERICS.md, "Substep record"). Adaptive substeps are explicit
-    (modified Euler), then backward Euler (`implicit_rest`) on a stiff, stalled or
-    collapsed-cap path, its substep ends t marked in taus as 3 - t (the final one 2), and end
-    at the apex (`apex_rest`) on a path that reaches it at t (`at_apex`), marked as 4 - t.
-    Returns (sig, chi, rc, epl, e, taus_used, plastic, ok). e follows Eq. 3 exactly:
+    substeps: a record (kinds, ends) of the plastic part of the path, kinds SubstepKind, ends
+    fractions of it; empty (`no_substeps`) for adaptive substeps (error control with k.stol),
+    else replayed as given, so that the update is a smooth function of deps (NUMERICS.md,
+    "Substep record"). Adaptive substeps are explicit (modified Euler), then backward Euler
+    (`implicit_rest`) on a stiff, stalled or collapsed-cap path, and end at the apex
+    (`apex_rest`) on a path that reaches it (`at_apex`).
+    Returns (sig, chi, rc, epl, e, substeps used, plastic, ok). e follows Eq. 3 exactly:
     1 + e = (1 + e_n) exp(-tr deps_partial) along the path.
     """
     one_e = 1.0 + e
@@ -318,10 +340,14 @@ def update_qs(k, sig, chi, rc, epl, e, deps, taus, s_floor, w):
     a_el = elastic_fraction(k, sig, chi, rc, deps)
     dsig_el = elastic_qs(k, deps)
     sig = lin(1.0, sig, a_el, dsig_el)
+    kinds, ends = substeps
     if a_el >= 1.0:
-        return sig, chi, rc, epl, one_e * math.exp(-tr) - 1.0, taus[:0], False, True
-    adaptive = taus.size == 0
-    used = np.empty(64 * MAX_EXPLICIT_SUBSTEPS + 1) if adaptive else taus.copy()
+        return sig, chi, rc, epl, one_e * math.exp(-tr) - 1.0, (kinds[:0], ends[:0]), False, True
+    adaptive = ends.size == 0
+    if adaptive:
+        kinds, ends = np.empty(64 * MAX_EXPLICIT_SUBSTEPS + 1, np.int64), np.empty(64 * MAX_EXPLICIT_SUBSTEPS + 1)
+    else:
+        kinds, ends = kinds.copy(), ends.copy()
     stiff = norm(dsig_el) > STIFF_RATIO * norm(sig)
     s_ref = max(norm(sig), norm(dsig_el))
     lnrc = math.log(rc)
@@ -331,10 +357,10 @@ def update_qs(k, sig, chi, rc, epl, e, deps, taus, s_floor, w):
     chain = (np.zeros(14), np.zeros(14), 0.0, np.zeros((14, 14)))  # the last backward-Euler piece (`implicit_piece`)
     while tau < 1.0 - 1e-14:
         if (at_apex(k, sig, chi, lnrc, e_at(one_e, tr, a_el, tau), deps, s_ref, s_floor, w) if adaptive else
-                nacc < used.size and used[nacc] > 3.0):
+                nacc < kinds.size and kinds[nacc] == SubstepKind.APEX):
             sig, chi, lnrc, epl = apex_rest(k, sig, chi, lnrc, epl, one_e, tr, a_el, deps, tau)
             if adaptive:
-                used = record(used, nacc, 4.0 - tau)
+                kinds, ends = record(kinds, ends, nacc, SubstepKind.APEX, tau)
             nacc += 1
             tau = 1.0
             break
@@ -345,14 +371,15 @@ def update_qs(k, sig, chi, rc, epl, e, deps, taus, s_floor, w):
             stalled = dtau < STALL_RATIO * dtau_max
             implicit = force_implicit or stiff_bound or (
                 many and (stiff or stalled or nacc >= 64 * MAX_EXPLICIT_SUBSTEPS))
-        elif nacc >= used.size:
+        elif nacc >= kinds.size:
             break
         else:
-            implicit = force_implicit or used[nacc] > 1.5
+            implicit = force_implicit or kinds[nacc] == SubstepKind.BACKWARD_EULER
         if implicit and adaptive:
             fall_back = stiff_bound and not force_implicit and not many
-            sig, chi, lnrc, epl, used, nacc, tau, done, chain, gave_up = implicit_rest(
-                k, sig, chi, lnrc, epl, one_e, tr, a_el, deps, tau, s_floor, used, nacc, fall_back, chain, w, s_ref)
+            sig, chi, lnrc, epl, kinds, ends, nacc, tau, done, chain, gave_up = implicit_rest(
+                k, sig, chi, lnrc, epl, one_e, tr, a_el, deps, tau, s_floor, kinds, ends, nacc, fall_back, chain, w,
+                s_ref)
             if done or gave_up:
                 ok = ok and done
                 break
@@ -362,15 +389,15 @@ def update_qs(k, sig, chi, rc, epl, e, deps, taus, s_floor, w):
             if at_apex(k, sig, chi, lnrc, e_at(one_e, tr, a_el, tau), deps, s_ref, s_floor, w):
                 continue
         if implicit:  # replayed backward-Euler substep, or the failed error-controlled one's rest
-            t1 = 3.0 - used[nacc] if not adaptive and used[nacc] > 1.5 else 1.0
+            t1 = ends[nacc] if not adaptive and kinds[nacc] == SubstepKind.BACKWARD_EULER else 1.0
             sig, chi, lnrc, epl, good, chain = implicit_piece(k, sig, chi, lnrc, epl, one_e, tr, a_el, deps, tau, t1,
                                                               chain, w)
-            used = record(used, nacc, 3.0 - t1)
+            kinds, ends = record(kinds, ends, nacc, SubstepKind.BACKWARD_EULER, t1)
             nacc += 1
             ok = ok and good
             tau = t1
             continue
-        dtau = min(dtau, 1.0 - tau) if adaptive else used[nacc] - tau
+        dtau = min(dtau, 1.0 - tau) if adaptive else ends[nacc] - tau
         T0 = a_el + tau * (1.0 - a_el)
         dT = dtau * (1.0 - a_el)
         de = lin(dT, deps, 0.0, deps)
@@ -404,7 +431,7 @@ def update_qs(k, sig, chi, rc, epl, e, deps, taus, s_floor, w):
         epl = lin(1.0, epl, 0.5, lin(1.0, dp1, 1.0, dp2))
         tau += dtau
         if adaptive:
-            used = record(used, nacc, tau)
+            kinds, ends = record(kinds, ends, nacc, SubstepKind.MODIFIED_EULER, tau)
         nacc += 1
         dtau_max = max(dtau_max, dtau)
         chain = (chain[0], chain[1], 0.0, chain[3])
@@ -413,14 +440,22 @@ def update_qs(k, sig, chi, rc, epl, e, deps, taus, s_floor, w):
         dtau *= min(0.9 * math.sqrt(k.stol / max(err, 1e-300)), 1.0 if rejected else 2.0)
         rejected = False
     ok = ok and tau >= 1.0 - 1e-12
-    return sig, chi, math.exp(lnrc), epl, one_e * math.exp(-tr) - 1.0, used[:nacc], True, ok
+    return sig, chi, math.exp(lnrc), epl, one_e * math.exp(-tr) - 1.0, (kinds[:nacc], ends[:nacc]), True, ok
 
 
 # --- the entry point (Params in, numpy out) ---------------------------------------------------
 
 
-#: no substep ends (adaptive substeps) for kernel calls from Python
-NO_TAUS = np.empty(0)
+class Substeps(NamedTuple):
+    """The substep record of an update: per substep of the plastic part of the path, how it
+    was integrated and where it ended."""
+
+    kind: np.ndarray  # SubstepKind values (int64)
+    t: np.ndarray  # its end, as a fraction of the plastic part of the path (for APEX: its start)
+
+
+#: the empty record (adaptive substeps) for kernel calls from Python
+NO_SUBSTEPS = no_substeps.py_func()
 
 
 class QSUpdate(NamedTuple):
@@ -431,22 +466,23 @@ class QSUpdate(NamedTuple):
     r_c: float  # [Pa]
     eps_pl: np.ndarray
     e: float
-    taus: np.ndarray  # substep ends, as fractions of the plastic part of the path
+    substeps: Substeps
     plastic: bool
     ok: bool  # every substep returned to |f| <= ftol
 
     @property
     def n_substeps(self) -> int:
-        return int(self.taus.size)
+        return int(self.substeps.t.size)
 
 
 def update(sig, chi, r_c: float, eps_pl, e: float, deps, params: Params, consts: QSConsts | None = None,
-           taus=None, s_floor: float = 0.0, w: float = 1.0) -> QSUpdate:
+           substeps: Substeps | None = None, s_floor: float = 0.0, w: float = 1.0) -> QSUpdate:
     """Quasi-static state after the strain increment deps (straight path; Eqs. 3, 13-33).
-    taus: substep ends to reuse, None for adaptive substeps; s_floor [Pa], w (the weight of
+    substeps: a record to replay, None for adaptive substeps; s_floor [Pa], w (the weight of
     chi's rate, 1: the quasi-static regime): see `update_qs`."""
     k = consts if consts is not None else qs_consts(params)
-    t = NO_TAUS if taus is None else as_floats(taus)
-    out = update_qs(k, as_floats(sig), as_floats(chi), float(r_c), as_floats(eps_pl), float(e), as_floats(deps), t,
-                    float(s_floor), chi_weight_arg(w))
-    return QSUpdate(*out)
+    rec = NO_SUBSTEPS if substeps is None else (np.ascontiguousarray(substeps[0], dtype=np.int64),
+                                                as_floats(substeps[1]))
+    out = update_qs(k, as_floats(sig), as_floats(chi), float(r_c), as_floats(eps_pl), float(e), as_floats(deps),
+                    rec, float(s_floor), chi_weight_arg(w))
+    return QSUpdate(*out[:5], Substeps(*out[5]), *out[6:])

@@ -30,19 +30,20 @@ AOT_NAME = "_aot_kernels"
 
 #: the kernels the driver calls from Python, compiled into the AOT module ("module.function",
 #: exported as module__function), with their argument types: f float64, i int64, b bool, A1/A2
-#: C-contiguous writable float64 arrays of 1/2 dimensions; MC/QS/KC the constants of
-#: model.model_consts / plastic_law.qs_consts / kinetic.kinetic_consts; tuples as ST and U
+#: C-contiguous writable float64 arrays of 1/2 dimensions, I1 of int64; MC/QS/KC the constants of
+#: model.model_consts / plastic_law.qs_consts / kinetic.kinetic_consts; tuples as ST, U and SS
 ENTRIES = {
     "step_solver.newton": ("MC", "ST", "U", "A2", "f", "f", "A1", "A2", "b", "f"),
-    "step_solver.evaluate": ("MC", "ST", "U", "A2", "f", "f", "A1", "A1"),
+    "step_solver.evaluate": ("MC", "ST", "U", "A2", "f", "f", "SS", "A1"),
     "step_solver.x_of_z": ("U", "A1"),
     "step_solver.fd_steps": ("i", "A1", "f"),
     "plastic_law.yield_qs": ("QS", "A2", "A2", "f"),
     "collisional.point_kc": ("f", "f", "f", "f", "f", "KC"),
     "kinetic.g2_kc": ("f", "f", "KC"),
 }
-#: composite argument types: the state tuple of step_solver.evaluate, its unknowns' description
-TUPLES = {"ST": ("A2", "A2", "f", "A2", "f", "f", "A2"), "U": ("i", "b", "f", "A1")}
+#: composite argument types: the state tuple of step_solver.evaluate, its unknowns' description,
+#: a substep record of integrator.update_qs
+TUPLES = {"ST": ("A2", "A2", "f", "A2", "f", "f", "A2"), "U": ("i", "b", "f", "A1"), "SS": ("I1", "A1")}
 #: constant tuples: class name, fields' types (floats unless named)
 CONSTS = {"MC": ("ModelConsts", ("QS", "KC", "f")), "QS": ("QSConsts", None), "KC": ("KineticConsts", None)}
 
@@ -162,8 +163,9 @@ def _ok(spec: str, x) -> bool:
     """Whether x has the AOT argument type `spec` (the module docstring of ENTRIES)."""
     if spec == "f":
         return type(x) is float or type(x) is np.float64
-    if spec == "A1" or spec == "A2":
-        return (type(x) is np.ndarray and x.dtype == np.float64 and x.ndim == int(spec[1])
+    if spec == "A1" or spec == "A2" or spec == "I1":
+        dtype = np.int64 if spec == "I1" else np.float64
+        return (type(x) is np.ndarray and x.dtype == dtype and x.ndim == int(spec[1])
                 and x.flags.c_contiguous and x.flags.writeable and x.flags.aligned)
     if spec == "i":
         return type(x) is np.int64 or type(x) is int and -2 ** 63 <= x < 2 ** 63

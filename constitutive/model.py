@@ -30,7 +30,7 @@ import numpy as np
 from constitutive import collisional as col
 from constitutive import critical_state as cs
 from constitutive import kinetic as kin
-from constitutive.integrator import NO_TAUS, update_qs
+from constitutive.integrator import NO_SUBSTEPS, update_qs
 from constitutive.jit import njit
 from constitutive.kernels import cos3, dev, iso, lin, lode_lin, norm, trace
 from constitutive.params import Params
@@ -222,13 +222,13 @@ def chi_weight(rc, sig):
 
 
 @njit(cache=True)
-def step_kernel(k, sig_qs, chi, rc, epl, e, T, sig_prev, deps, dt, taus):
-    """One step (see the module docstring); taus as in `integrator.update_qs`; chi's rate
+def step_kernel(k, sig_qs, chi, rc, epl, e, T, sig_prev, deps, dt, substeps):
+    """One step (see the module docstring); substeps as in `integrator.update_qs`; chi's rate
     weighted by `chi_weight` at the start of the step. Returns
-    (sig_qs, chi, r_c, eps_pl, e, T, f_r, sig_col, taus_used, qs_ok, T_iterations)."""
+    (sig_qs, chi, r_c, eps_pl, e, T, f_r, sig_col, substeps used, qs_ok, T_iterations)."""
     kq, kc, s_floor_rel = k
-    s1, c1, rc1, p1, e1, taus, plastic, ok = update_qs(kq, sig_qs, chi, rc, epl, e, deps, taus,
-                                                       s_floor_rel * norm(sig_prev), chi_weight(rc, sig_prev))
+    s1, c1, rc1, p1, e1, substeps, plastic, ok = update_qs(kq, sig_qs, chi, rc, epl, e, deps, substeps,
+                                                           s_floor_rel * norm(sig_prev), chi_weight(rc, sig_prev))
     D = lin(1.0 / dt, deps, 0.0, deps)
     Dd = dev(D)
     Je_dot = norm(Dd)
@@ -240,7 +240,7 @@ def step_kernel(k, sig_qs, chi, rc, epl, e, T, sig_prev, deps, dt, taus):
     T1, it = _solve_T(kc, e1, T, Ef0, dt, D, Je_dot, ec, g2)
     r, p, eta, kappa, fr = _fluct_residual(kc, e1, math.sqrt(T1), Ef0, dt, D, Je_dot, ec, g2)
     sig_col = iso(lin(2.0 * eta, D, 0.0, D), (kappa - 2.0 * eta / 3.0) * trace(D) + p)  # Eqs. 9, 10
-    return s1, c1, rc1, p1, e1, T1, fr, sig_col, taus, ok, it
+    return s1, c1, rc1, p1, e1, T1, fr, sig_col, substeps, ok, it
 
 
 class StepInfo(NamedTuple):
@@ -258,11 +258,11 @@ def step_info(params: Params, state: State, deps, dt: float, consts: ModelConsts
         raise ValueError(f"dt = {dt!r} must be > 0 [s]")
     k = consts if consts is not None else model_consts(params)
     deps = np.ascontiguousarray(deps, dtype=float)
-    s1, c1, rc1, p1, e1, T1, fr, sc, taus, ok, it = step_kernel(
-        k, state.sig_qs, state.chi, state.r_c, state.eps_pl, state.e, state.T, state.sig, deps, dt, NO_TAUS)
+    s1, c1, rc1, p1, e1, T1, fr, sc, substeps, ok, it = step_kernel(
+        k, state.sig_qs, state.chi, state.r_c, state.eps_pl, state.e, state.T, state.sig, deps, dt, NO_SUBSTEPS)
     new = State(t=state.t + dt, eps=state.eps + deps, sig_qs=s1, sig_col=sc, chi=c1, r_c=rc1, eps_pl=p1,
                 e=e1, T=T1, f_r=fr, D=deps / dt)
-    return new, StepInfo(int(taus.size), bool(ok), int(it))
+    return new, StepInfo(int(substeps[1].size), bool(ok), int(it))
 
 
 def step(params: Params, state: State, deps, dt: float) -> State:

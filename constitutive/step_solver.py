@@ -25,6 +25,7 @@ import math
 
 import numpy as np
 
+from constitutive.integrator import no_substeps
 from constitutive.jit import njit
 from constitutive.kernels import lin_solve
 from constitutive.model import step_kernel
@@ -85,13 +86,14 @@ def _residual(c, x, s, dt, dJ, strain_scale):
 def _no_out():
     """A placeholder of `model.step_kernel`'s output type (for evaluations that failed)."""
     z = np.zeros((3, 3))
-    return z, z.copy(), 1.0, z.copy(), 0.0, 0.0, 0.0, z.copy(), np.empty(0), False, 0
+    return z, z.copy(), 1.0, z.copy(), 0.0, 0.0, 0.0, z.copy(), no_substeps(), False, 0
 
 
 @njit(cache=True)
-def evaluate(k, st, u, cons, dt, strain_scale, taus, z):
+def evaluate(k, st, u, cons, dt, strain_scale, substeps, z):
     """(ok, residuals, kernel output) of the step to the unknowns z from the state
-    st = (sig_qs, chi, r_c, eps_pl, e, T, sig) over dt [s]; ok is False outside the model's
+    st = (sig_qs, chi, r_c, eps_pl, e, T, sig) over dt [s], replaying the quasi-static substep
+    record `substeps` (`integrator.update_qs`; empty: adaptive); ok is False outside the model's
     domain (the kernel raised, or its stress update did not end on f = 0, or the stress or T
     is not finite)."""
     x = x_of_z(u, z)
@@ -101,7 +103,7 @@ def evaluate(k, st, u, cons, dt, strain_scale, taus, z):
         deps[i, i] = x[i]
     r = np.empty(cons.shape[0])
     try:
-        out = step_kernel(k, st[0], st[1], st[2], st[3], st[4], st[5], st[6], deps, dt, taus)
+        out = step_kernel(k, st[0], st[1], st[2], st[3], st[4], st[5], st[6], deps, dt, substeps)
     except Exception:
         return False, r, _no_out()
     s = np.empty(3)
@@ -139,7 +141,7 @@ def fd_steps(mode, z, strain_scale):
 
 
 @njit(cache=True)
-def _jacobian(k, st, u, cons, dt, strain_scale, taus, z, r, h):
+def _jacobian(k, st, u, cons, dt, strain_scale, substeps, z, r, h):
     """(ok, forward-difference Jacobian dr/dz, evaluations made); a column whose forward point
     lies outside the model's domain is taken backwards."""
     n = z.size
@@ -149,12 +151,12 @@ def _jacobian(k, st, u, cons, dt, strain_scale, taus, z, r, h):
         zp = z.copy()
         zp[j] += h[j]
         hj = h[j]
-        ok, rp, _ = evaluate(k, st, u, cons, dt, strain_scale, taus, zp)
+        ok, rp, _ = evaluate(k, st, u, cons, dt, strain_scale, substeps, zp)
         n_eval += 1
         if not ok:
             zp[j] -= 2.0 * h[j]
             hj = -h[j]
-            ok, rp, _ = evaluate(k, st, u, cons, dt, strain_scale, taus, zp)
+            ok, rp, _ = evaluate(k, st, u, cons, dt, strain_scale, substeps, zp)
             n_eval += 1
             if not ok:
                 return False, J, n_eval
@@ -173,31 +175,31 @@ def newton(k, st, u, cons, dt, strain_scale, z, J, fresh_jacobian, tol):
 
     Returns (outcome, z, kernel output at z, iterations, max |residual|, J, substeps of the
     first evaluation, evaluations, Jacobians)."""
-    ok, r, out = evaluate(k, st, u, cons, dt, strain_scale, np.empty(0), z)
+    ok, r, out = evaluate(k, st, u, cons, dt, strain_scale, no_substeps(), z)
     n_eval, n_jac = 1, 0
     if not ok:
-        return NO_BASE, z, out, 0, 0.0, J, np.empty(0), n_eval, n_jac
-    taus = out[8] if np.any(x_of_z(u, z) != 0.0) else np.empty(0)
+        return NO_BASE, z, out, 0, 0.0, J, no_substeps(), n_eval, n_jac
+    substeps = out[8] if np.any(x_of_z(u, z) != 0.0) else no_substeps()
     if z.size == 0:
-        return CONVERGED, z, out, 0, 0.0, J, taus, n_eval, n_jac
+        return CONVERGED, z, out, 0, 0.0, J, substeps, n_eval, n_jac
     h = fd_steps(u[0], z, strain_scale)
     fresh = fresh_jacobian
     if fresh:
-        ok, J, ne = _jacobian(k, st, u, cons, dt, strain_scale, taus, z, r, h)
+        ok, J, ne = _jacobian(k, st, u, cons, dt, strain_scale, substeps, z, r, h)
         n_eval += ne
         n_jac += ok
         if not ok:
-            return NO_JACOBIAN, z, out, 0, 0.0, J, taus, n_eval, n_jac
+            return NO_JACOBIAN, z, out, 0, 0.0, J, substeps, n_eval, n_jac
     zn, r_n, out_n = z, r, out
     for it in range(1, 25):
         res = np.max(np.abs(r))
         if res <= tol:
-            return CONVERGED, z, out, it - 1, res, J, taus, n_eval, n_jac
+            return CONVERGED, z, out, it - 1, res, J, substeps, n_eval, n_jac
         solved, dz = lin_solve(J, -r)
         nr, lam, accepted = _norm(r), 1.0, False
         while solved and lam > 1.0 / 64.0:
             zn = z + lam * dz
-            ok, r_n, out_n = evaluate(k, st, u, cons, dt, strain_scale, taus, zn)
+            ok, r_n, out_n = evaluate(k, st, u, cons, dt, strain_scale, substeps, zn)
             n_eval += 1
             if ok and _norm(r_n) < (1.0 - 1e-4 * lam) * nr:
                 accepted = True
@@ -208,7 +210,7 @@ def newton(k, st, u, cons, dt, strain_scale, z, J, fresh_jacobian, tol):
         if not accepted:
             if fresh:
                 break
-            ok, J, ne = _jacobian(k, st, u, cons, dt, strain_scale, taus, z, r, h)
+            ok, J, ne = _jacobian(k, st, u, cons, dt, strain_scale, substeps, z, r, h)
             n_eval += ne
             n_jac += ok
             fresh = True
@@ -218,4 +220,4 @@ def newton(k, st, u, cons, dt, strain_scale, z, J, fresh_jacobian, tol):
         sz = zn - z
         J = J + np.outer(r_n - r - _matvec(J, sz), sz) / np.sum(sz * sz)  # Broyden
         z, out, r, fresh = zn, out_n, r_n, False
-    return NOT_CONVERGED, z, out, 0, 0.0, J, taus, n_eval, n_jac
+    return NOT_CONVERGED, z, out, 0, 0.0, J, substeps, n_eval, n_jac

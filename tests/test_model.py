@@ -107,7 +107,7 @@ def test_a_model_process_never_imports_scipy_linalg():
         "s, chi = np.diag([34.0, 19.8, 19.8]), np.diag([0.688, 0.5132, 0.5132])\n"
         "chi /= np.linalg.norm(chi)\n"
         "u = itg.update(s, chi, law.r_c_through(s, chi, P), np.zeros((3, 3)), 0.69, np.diag([8e-3, -4e-3, -4e-3]), P)\n"
-        "assert u.taus[-1] == 2.0 and u.ok\n"
+        "assert u.substeps.kind[-1] == itg.SubstepKind.BACKWARD_EULER and u.substeps.t[-1] == 1.0 and u.ok\n"
         "print(sorted(m for m in sys.modules if m.startswith('scipy.linalg')))\n"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)

@@ -12,6 +12,7 @@ import pytest
 from constitutive import critical_state as cs
 from constitutive import integrator as itg
 from constitutive import plastic_law as law
+from constitutive.integrator import SubstepKind
 from constitutive.kernels import lin_solve, lode_lin
 from constitutive.params import Params, load_params
 from constitutive.tensors import eta, principal_from_invariants
@@ -22,6 +23,13 @@ S11_STAGED = Path(__file__).parent / "data" / "calibration_s11_staged.toml"
 K = law.qs_consts(P)
 CHI0 = np.eye(3) / math.sqrt(3.0)
 DEG = math.pi / 180.0
+APEX, BACKWARD_EULER, MODIFIED_EULER = SubstepKind.APEX, SubstepKind.BACKWARD_EULER, SubstepKind.MODIFIED_EULER
+
+
+def _finished_by_backward_euler(u) -> bool:
+    """Whether the update's last substep is backward Euler and ends the path (t = 1)."""
+    kind, t = u.substeps
+    return bool(t.size) and kind[-1] == BACKWARD_EULER and t[-1] == 1.0
 
 
 def _rotation(seed: int) -> np.ndarray:
@@ -158,7 +166,7 @@ def test_plastic_step_ends_on_the_yield_surface(seed):
     assert out.plastic and out.ok
     assert abs(law.yield_function(out.sig, out.chi, out.r_c, P)) <= 1e-9
     assert np.linalg.norm(out.chi) == pytest.approx(1.0, abs=1e-12)
-    assert bool(np.any(out.taus > 3.0)) == (seed in APEX_SEEDS)  # ended at the apex (`apex_rest`)
+    assert bool(np.any(out.substeps.kind == APEX)) == (seed in APEX_SEEDS)  # ended at the apex (`apex_rest`)
 
 
 @pytest.mark.parametrize("seed", APEX_SEEDS)
@@ -171,7 +179,7 @@ def test_a_path_to_the_apex_agrees_with_the_same_path_in_pieces(seed):
     holds, |sigma|/(2 mu); the recorded substeps replay the update."""
     sig, chi, rc, deps = _random_loading(seed)
     one = itg.update(sig, chi, rc, np.zeros((3, 3)), 0.7, deps, P)
-    assert np.any(one.taus > 3.0) and np.vdot(one.sig, one.chi) < itg.APEX_RATIO * one.r_c
+    assert np.any(one.substeps.kind == APEX) and np.vdot(one.sig, one.chi) < itg.APEX_RATIO * one.r_c
     s, c, r, ep, e = sig, chi, rc, np.zeros((3, 3)), 0.7
     for _ in range(100):
         o = itg.update(s, c, r, ep, e, deps / 100, P)
@@ -181,7 +189,7 @@ def test_a_path_to_the_apex_agrees_with_the_same_path_in_pieces(seed):
     assert one.r_c == pytest.approx(r, rel=2e-3)
     mu = P.quasi_static.E / (2.0 * (1.0 + P.quasi_static.nu))
     np.testing.assert_allclose(one.eps_pl, ep, rtol=0, atol=max(np.linalg.norm(one.sig), np.linalg.norm(s)) / (2 * mu))
-    again = itg.update(sig, chi, rc, np.zeros((3, 3)), 0.7, deps, P, taus=one.taus)
+    again = itg.update(sig, chi, rc, np.zeros((3, 3)), 0.7, deps, P, substeps=one.substeps)
     assert again.ok and again.r_c == pytest.approx(one.r_c, rel=1e-12)
     np.testing.assert_allclose(again.sig, one.sig, rtol=1e-9, atol=1e-12 * np.linalg.norm(sig))
 
@@ -288,7 +296,7 @@ def test_update_is_frame_indifferent():
     deps = np.diag([3e-4, -1e-4, -2e-4])
     R = _rotation(11)
     a = itg.update(sig, chi, rc, np.zeros((3, 3)), 0.7, deps, P)
-    b = itg.update(R @ sig @ R.T, R @ chi @ R.T, rc, np.zeros((3, 3)), 0.7, R @ deps @ R.T, P, taus=a.taus)
+    b = itg.update(R @ sig @ R.T, R @ chi @ R.T, rc, np.zeros((3, 3)), 0.7, R @ deps @ R.T, P, substeps=a.substeps)
     np.testing.assert_allclose(b.sig, R @ a.sig @ R.T, rtol=1e-9, atol=1e-6)
     np.testing.assert_allclose(b.chi, R @ a.chi @ R.T, atol=1e-10)
     assert b.r_c == pytest.approx(a.r_c, rel=1e-10)
@@ -301,7 +309,7 @@ def _split_reference(sig, chi, rc, e, deps, n, stol):
     epl = np.zeros((3, 3))
     for _ in range(n):
         u = itg.update(sig, chi, rc, epl, e, deps / n, P, consts=k)
-        assert not (u.taus.size and u.taus[-1] == 2.0), "reference piece finished by backward Euler"
+        assert not _finished_by_backward_euler(u), "reference piece finished by backward Euler"
         sig, chi, rc, epl, e = u.sig, u.chi, u.r_c, u.eps_pl, u.e
     return sig
 
@@ -316,7 +324,7 @@ def test_substep_error_control_converges():
       1e-6 and stay below stol |sigma_ref| (modified Euler's error estimate is that of the
       embedded Euler step: the accepted result is more accurate than stol);
     - 5e-3 (22 elastic ranges; the mean stress collapses to ~50 Pa): the path ends with the
-      backward-Euler step by design (taus[-1] = 2), but its error must not grow as stol
+      backward-Euler step by design (the last substep), but its error must not grow as stol
       tightens (within 10%: the cap moves with the substeps' layout).
     An earlier form (halving stol changes the 5e-3 result by < 1e-4) asked what the capped
     scheme cannot give; the present one asks only what any error control must give."""
@@ -330,9 +338,9 @@ def test_substep_error_control_converges():
         errs, finish = [], []
         for s in stols:
             u = itg.update(sig, CHI0, rc, np.zeros((3, 3)), 0.727, deps, P, consts=law.qs_consts(P, stol=s))
-            assert u.ok and (u.taus[-1] == 2.0 or not capped)
+            assert u.ok and (_finished_by_backward_euler(u) or not capped)
             errs.append(np.linalg.norm(u.sig - ref) / np.linalg.norm(ref))
-            finish.append(u.taus[-1] == 2.0)
+            finish.append(_finished_by_backward_euler(u))
         errs = np.array(errs)
         if capped:
             assert np.all(errs[1:] <= 1.1 * errs[0]), (amp, errs)
@@ -342,7 +350,7 @@ def test_substep_error_control_converges():
 
 def test_backward_euler_pieces_are_error_controlled_and_replay_exactly():
     """The capped 5e-3 path of the test above at stol 1e-4 goes on by backward Euler in
-    error-controlled pieces (their ends t recorded as 3 - t in [2, 3), the last 2), more of
+    error-controlled pieces (recorded as BACKWARD_EULER with their ends t, the last 1), more of
     them at a tighter stol; replaying the recorded substeps (as a driver's Newton iterations
     do) gives the adaptive result to round-off, since both start each piece's Newton solve
     by the same rule."""
@@ -353,10 +361,12 @@ def test_backward_euler_pieces_are_error_controlled_and_replay_exactly():
     for s in (1e-3, 1e-4):
         k = law.qs_consts(P, stol=s)
         u = itg.update(sig, CHI0, rc, np.zeros((3, 3)), 0.727, deps, P, consts=k)
-        be = u.taus[u.taus > 1.5]
-        assert u.ok and u.taus[-1] == 2.0 and np.all(be < 3.0) and np.all(np.diff(3.0 - be) > 0.0)
+        kind, t = u.substeps
+        be = t[kind == BACKWARD_EULER]
+        assert u.ok and _finished_by_backward_euler(u) and not np.any(kind == APEX)
+        assert np.all(np.diff(np.concatenate(([0.0], be))) > 0.0)
         n_be.append(be.size)
-        v = itg.update(sig, CHI0, rc, np.zeros((3, 3)), 0.727, deps, P, consts=k, taus=u.taus)
+        v = itg.update(sig, CHI0, rc, np.zeros((3, 3)), 0.727, deps, P, consts=k, substeps=u.substeps)
         assert np.linalg.norm(v.sig - u.sig) <= 1e-13 * np.linalg.norm(u.sig)
         assert v.r_c == pytest.approx(u.r_c, rel=1e-13)
     assert 10 < n_be[0] < n_be[1]
@@ -381,7 +391,7 @@ def test_collapsed_cap_takes_the_backward_euler_step_and_stays_on_the_surface():
     """A strain increment spanning far more than the elastic range (|D_el : deps| > COLLAPSED_RATIO
     |sigma|: the liquefied material's collapsed cap, here a state like H_0-100_2's end, with
     sigma and r_c scaled up together, which leaves f unchanged) is one backward-Euler step
-    (taus ends with 2), which ends on f = 0."""
+    (the last substep backward Euler), which ends on f = 0."""
     chi = np.diag([0.688, 0.5132, 0.5132])
     chi /= np.linalg.norm(chi)
     sig = np.diag([34.0, 19.8, 19.8])
@@ -389,7 +399,7 @@ def test_collapsed_cap_takes_the_backward_euler_step_and_stays_on_the_surface():
     deps = np.diag([2.0, -1.0, -1.0]) * 4e-3
     assert np.linalg.norm(law.elastic_qs(K, deps)) > itg.COLLAPSED_RATIO * np.linalg.norm(sig)
     u = itg.update(sig, chi, r_c, np.zeros((3, 3)), 0.69, deps, P)
-    assert u.ok and u.plastic and u.taus[-1] == 2.0
+    assert u.ok and u.plastic and _finished_by_backward_euler(u)
     assert abs(law.yield_function(u.sig, u.chi, u.r_c, P)) <= 10.0 * K.ftol
 
 
@@ -405,7 +415,7 @@ def test_a_dilating_path_on_an_elongated_surface_is_followed_not_cut_at_the_apex
     dsig = np.tensordot(D, deps, 2)
     assert np.vdot(dsig, m) > 0 and np.vdot(dsig, chi) < 0  # plastic, towards the vertex
     one = itg.update(sig, chi, rc, np.zeros((3, 3)), 0.7, deps, P)
-    assert one.ok and not np.any(one.taus > 3.0)
+    assert one.ok and not np.any(one.substeps.kind == APEX)
     s, c, r, ep, e = sig, chi, rc, np.zeros((3, 3)), 0.7
     for _ in range(100):
         o = itg.update(s, c, r, ep, e, deps / 100, P)
@@ -436,11 +446,11 @@ def test_a_liquefied_skeleton_below_the_resolution_near_the_vertex_ends_at_the_a
     assert law.yield_function(sig, chi, rc, cal) == pytest.approx(0.0, abs=1e-8)
     assert np.linalg.norm(sig) < 877.0 and np.sum(sig * chi) < itg.APEX_NEAR * rc
     apex = itg.update(sig, chi, rc, epl, 0.6721389698683009, deps, cal, s_floor=877.0)
-    assert apex.ok and apex.plastic and list(apex.taus) == [4.0]  # 4 - tau: the apex from tau = 0
+    assert apex.ok and apex.plastic and list(apex.substeps.kind) == [APEX] and list(apex.substeps.t) == [0.0]
     assert np.array_equal(apex.chi, chi)
     assert np.allclose(apex.sig, sig * apex.r_c / rc, rtol=1e-12)
     followed = itg.update(sig, chi, rc, epl, 0.6721389698683009, deps, cal, s_floor=0.0)
-    assert followed.ok and followed.taus.size > 100 and np.all(followed.taus <= 3.0)
+    assert followed.ok and followed.n_substeps > 100 and not np.any(followed.substeps.kind == APEX)
     # the two differ by less than the floor they are resolved to
     assert np.linalg.norm(apex.sig - followed.sig) < 877.0
 
@@ -469,11 +479,11 @@ def test_a_compacting_increment_reloads_a_liquefied_skeleton_off_the_vertex():
     assert np.trace(deps) > 0.0 and law.yield_function(trial, chi, rc, cal) > 0.0
     assert np.linalg.norm(sig) < floor and np.sum(sig * chi) < itg.APEX_NEAR * rc
     out = itg.update(sig, chi, rc, epl, e, deps, cal, s_floor=floor, w=w)
-    assert out.ok and out.plastic and out.taus[0] < 1.0  # followed from the start, not 4 - 0 (apex)
+    assert out.ok and out.plastic and out.substeps.kind[0] == MODIFIED_EULER and out.substeps.t[0] < 1.0  # not APEX
     assert np.linalg.norm(out.sig) > 1.4 * np.linalg.norm(sig)  # 672 Pa against 443 Pa
     shear = deps - np.trace(deps) / 3.0 * np.eye(3)
     apex = itg.update(sig, chi, rc, epl, e, shear, cal, s_floor=floor, w=w)
-    assert apex.ok and list(apex.taus) == [4.0]
+    assert apex.ok and list(apex.substeps.kind) == [APEX] and list(apex.substeps.t) == [0.0]
 
 
 def test_the_backward_euler_rest_of_a_path_is_bounded_in_pieces():
@@ -487,10 +497,10 @@ def test_the_backward_euler_rest_of_a_path_is_bounded_in_pieces():
     rc = law.r_c_through(sig, CHI0, P)
     deps = 5e-3 * np.diag([2.0, -1.0, -1.0]) / math.sqrt(6.0)
     u = itg.update(sig, CHI0, rc, np.zeros((3, 3)), 0.727, deps, P, consts=law.qs_consts(P, stol=1e-10))
-    pieces = np.sum((u.taus >= 2.0) & (u.taus < 3.0))  # backward-Euler half-step ends (3 - t)
+    pieces = np.sum(u.substeps.kind == BACKWARD_EULER)  # backward-Euler half steps
     assert not u.ok and pieces <= 2 * itg.MAX_IMPLICIT_TRIES
     fine = itg.update(sig, CHI0, rc, np.zeros((3, 3)), 0.727, deps, P, consts=law.qs_consts(P, stol=1e-6))
-    assert fine.ok and fine.taus[-1] == 2.0
+    assert fine.ok and _finished_by_backward_euler(fine)
 
 
 def test_a_compacting_increment_at_the_cap_tip_is_integrated():
