@@ -105,10 +105,12 @@ def test_gradients_match_finite_differences():
             for j in range(3):
                 E = np.zeros((3, 3))
                 E[i, j] = 1.0
-                fd = (law.yield_function(sig + h * E, chi, rc, P) - law.yield_function(sig - h * E, chi, rc, P)) / (2 * h)
+                fd = (law.yield_function(sig + h * E, chi, rc, P)
+                      - law.yield_function(sig - h * E, chi, rc, P)) / (2 * h)
                 assert fd == pytest.approx(m[i, j], rel=1e-5, abs=1e-12)
                 hc = 1e-6
-                fd = (law.yield_function(sig, chi + hc * E, rc, P) - law.yield_function(sig, chi - hc * E, rc, P)) / (2 * hc)
+                fd = (law.yield_function(sig, chi + hc * E, rc, P)
+                      - law.yield_function(sig, chi - hc * E, rc, P)) / (2 * hc)
                 assert fd == pytest.approx(dchi[i, j], rel=1e-5, abs=1e-8)
         fd = (law.yield_function(sig, chi, rc + 1.0, P) - law.yield_function(sig, chi, rc - 1.0, P)) / 2.0
         assert fd == pytest.approx(drc, rel=1e-6)
