@@ -22,8 +22,18 @@ from constitutive.backward_euler import be_step
 from constitutive.jit import njit
 from constitutive.kernels import ddot, lin, norm, normalised, pack, trace
 from constitutive.params import Params
-from constitutive.plastic_law import (QSConsts, as_floats, chi_weight_arg, elastic_qs, flow_qs, gradients_qs,
-                                      lnrc_rate_qs, qs_consts, state_fns_qs, yield_qs)
+from constitutive.plastic_law import (
+    QSConsts,
+    as_floats,
+    chi_weight_arg,
+    elastic_qs,
+    flow_qs,
+    gradients_qs,
+    lnrc_rate_qs,
+    qs_consts,
+    state_fns_qs,
+    yield_qs,
+)
 
 
 class SubstepKind(enum.IntEnum):
@@ -244,24 +254,24 @@ def apex_rest(k, sig, chi, lnrc, epl, one_e, tr, a_el, deps, tau):
 @njit(cache=True)
 def implicit_piece(k, sig, chi, lnrc, epl, one_e, tr, a_el, deps, t0, t1, chain, w):
     """Backward-Euler step over the plastic path's fractions [t0, t1] (e at t1, Eq. 3).
-    chain (y0, y1, l, J): the unknowns of `be_residual` at the start and end of the piece
-    just before, of length l (0: none, or not backward Euler), and its last Jacobian; Newton
+    chain (y0, y1, length, J): the unknowns of `be_residual` at the start and end of the piece
+    just before, of that length (0: none, or not backward Euler), and its last Jacobian; Newton
     starts from their linear extrapolation with that Jacobian (a replay repeats it exactly).
     Returns (sig, chi, lnrc, epl, converged, chain of this piece)."""
-    l = t1 - t0
+    length = t1 - t0
     y0 = np.empty(14)
     pack(lin(1.0 / math.exp(lnrc), sig, 0.0, sig), y0, 0)
     pack(chi, y0, 6)
     y0[12], y0[13] = lnrc, 0.0
     guess, J0 = np.empty(0), np.empty((0, 14))
     if chain[2] > 0.0:
-        guess = chain[1] + (l / chain[2]) * (chain[1] - chain[0])
+        guess = chain[1] + (length / chain[2]) * (chain[1] - chain[0])
         guess[13] = chain[1][13]
         J0 = chain[3].copy()
     e1 = e_at(one_e, tr, a_el, t1)
-    s1, c1, l1, p1, good, y1, J1 = be_step(k, sig, chi, lnrc, epl, e1, lin(l * (1.0 - a_el), deps, 0.0, deps),
+    s1, c1, l1, p1, good, y1, J1 = be_step(k, sig, chi, lnrc, epl, e1, lin(length * (1.0 - a_el), deps, 0.0, deps),
                                            guess, J0, w)
-    return s1, c1, l1, p1, good, (y0, y1, l, J1)
+    return s1, c1, l1, p1, good, (y0, y1, length, J1)
 
 
 @njit(cache=True)
@@ -302,7 +312,7 @@ def implicit_rest(k, sig, chi, lnrc, epl, one_e, tr, a_el, deps, tau, s_floor, k
             tA = -1.0
             if good and f >= 0.5:  # halved: the first half step is the next whole one
                 f, tA = 0.5, tm
-                sA, cA, lA, pA = sB, cB, lB, pB
+                sA, cA, lA = sB, cB, lB
             h = (t1 - tau) * f
             grow = 1.0
             continue

@@ -16,8 +16,8 @@ import math
 import numpy as np
 import pytest
 
-from constitutive import model as mdl
 from constitutive import integrator as itg
+from constitutive import model as mdl
 from constitutive import plastic_law as law
 from constitutive.params import Params
 from constitutive.tensors import principal_from_invariants
