@@ -5,11 +5,12 @@ PY := $(VENV)/bin/python
 PRESET ?= paper
 JOBS ?= $(shell nproc)
 STAMP := $(VENV)/.installed
+SLURM_STAMP := $(VENV)/.installed-slurm
 
-.PHONY: help setup test all dem calibrate figures bench clean
+.PHONY: help setup test cluster-test all dem calibrate figures bench clean
 
 help: ## list the targets
-	@grep -E '^[a-z]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-10s %s\n", $$1, $$2}'
+	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-13s %s\n", $$1, $$2}'
 
 setup: $(STAMP) /usr/bin/yade ## install YADE (Debian) and the package into .venv (idempotent)
 	@$(PY) -m constitutive.aot_build  # the model's ahead-of-time kernels (a no-op when current)
@@ -27,6 +28,20 @@ $(STAMP): pyproject.toml
 
 test: setup ## run the tests (model, pipeline and reduced-size YADE runs)
 	$(PY) -m pytest -q
+
+# SLURM 22.05, munge and MariaDB from Debian (their services are not started: the test starts
+# its own daemons in work/cluster/ and stops them), and the SLURM executor plugin into .venv
+cluster-test: setup /usr/sbin/slurmdbd $(SLURM_STAMP) ## the tiny campaign slice on a one-node SLURM cluster started here, against a local run
+	bash dem/cluster/cluster_test.sh
+
+/usr/sbin/slurmdbd:
+	@if [ "$$(id -u)" = 0 ]; then SUDO=; else SUDO=sudo; fi; \
+	$$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq --no-install-recommends \
+	  slurm-wlm slurmdbd munge mariadb-server >/dev/null
+
+$(SLURM_STAMP): pyproject.toml $(STAMP)
+	$(PY) -m pip install -q -e '.[slurm]'
+	@touch $@
 
 all: setup ## calibrate if missing or its inputs changed (by content), then every figure and figures/REPORT.md
 	$(VENV)/bin/phasebench calibrate --preset $(PRESET) --if-stale
