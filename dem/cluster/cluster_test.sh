@@ -132,6 +132,6 @@ jobs_of() {
 [[ $(jobs_of fault CANCELLED) == "rule_stage_wildcards_H_0-10_1 " && $(jobs_of fault COMPLETED) == "rule_stage_wildcards_H_0-10_1 " ]] ||
     fail "sacct: fault's jobs are not H_0-10_1 cancelled, then completed (work/cluster/sacct.txt)"
 pass "sacct: every YADE run was a SLURM job (work/cluster/sacct.txt)"
-column -t -s'|' "$OUT/sacct.txt" >&2
+sed 's/|/  /g' "$OUT/sacct.txt" >&2
 say "memory per job: work/cluster/sacct-steps.txt (MaxRSS) and work/cluster/onslurm/$P/logs/*.benchmark.tsv"
 echo "cluster-test: $PASSED passed, 0 failed"
