@@ -930,7 +930,8 @@ def main(args) -> int:
                        f"(sha256 {hashlib.sha256(spec_path.read_bytes()).hexdigest()[:12]})",
                   final_refine="1 (the driver's default steps)")
     report_path = out.with_name(out.stem + ("_failed_report.md" if failed else "_report.md"))
-    atomic_write(report_path, report(result, header))
+    from pipeline import uq_report  # issue 20: the sensitivity and posterior sections, when there
+    atomic_write(report_path, report(result, header) + uq_report.sections(out.with_suffix(""), digest))
     if failed:
         raise UserError(f"the calibrated set fails on {', '.join(f'{n} ({checks[n][0][:60]})' for n in failed)}; "
                         f"parameters not written; report: {report_path}")

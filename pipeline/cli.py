@@ -24,6 +24,8 @@ _COMMANDS = {
     "dem": "pipeline.dem_run",
     "calibrate": "pipeline.calibrate",
     "figures": "figures.report",
+    "sensitivity": "figures.calibration_uq",  # issue 20 items 3, 4: computed in pipeline.sensitivity /
+    "posterior": "figures.calibration_uq",    # pipeline.posterior, drawn there
 }
 
 
@@ -79,6 +81,9 @@ def build_parser() -> argparse.ArgumentParser:
     fig.add_argument("--if-calibrated", action="store_true",
                      help="without a calibration, only the contact-law figure and a REPORT.md saying what is missing")
     # -- end figures options --
+
+    from pipeline.uq_cli import add_parsers  # sensitivity, posterior (issue 20, items 3 and 4)
+    add_parsers(sub)
     return p
 
 
