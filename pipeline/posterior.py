@@ -279,7 +279,8 @@ def autocorr(chain_v: np.ndarray) -> np.ndarray:
     import emcee
     if chain_v.shape[0] < 4:
         return np.full(chain_v.shape[2], np.nan)
-    return emcee.autocorr.integrated_time(chain_v, tol=0, quiet=True)
+    with np.errstate(invalid="ignore", divide="ignore"):  # a parameter no walker moved: NaN
+        return emcee.autocorr.integrated_time(chain_v, tol=0, quiet=True)
 
 
 def summarise(post: Posterior, ch: Chain, burn: int | None = None) -> dict:
@@ -345,8 +346,10 @@ def write(path, post: Posterior, ch: Chain, meta: dict, burn: int | None = None)
               "curves": np.array(post.curveset.labels), "sigma": post.sigma, "last_v": ch.last_v,
               "last_log_prob": ch.last_lp, "rs_key": rs[1], "rs_meta": np.array([rs[2], rs[3], rs[4]], dtype=float),
               "header": np.array(text)}
-    atomic_write(path.with_suffix(".json"), text + "\n")
+    # the npz (which carries the header itself) first: a failure between the two leaves the
+    # previous JSON beside a complete new npz, never a JSON describing a file that is not there
     atomic_output(path, lambda fh: np.savez_compressed(fh, **arrays))
+    atomic_write(path.with_suffix(".json"), text + "\n")
     return head
 
 
@@ -433,15 +436,16 @@ def run(args, progress: bool = True):
     from pipeline.curveset import base_params, calibration_params, load_inputs, positive, rel
     from pipeline.tables import provenance
     minutes = positive("--minutes", getattr(args, "minutes", DEFAULT_MINUTES), float)
-    steps = positive("--steps", getattr(args, "steps", None) or 100_000)
-    draws = positive("--draws", getattr(args, "draws", 50))
-    jobs = positive("--jobs", getattr(args, "jobs", None) or 2)
+    given = lambda name, default: default if getattr(args, name, None) is None else getattr(args, name)  # noqa: E731
+    steps = positive("--steps", given("steps", 100_000))
+    draws = positive("--draws", given("draws", 50))
+    jobs = positive("--jobs", given("jobs", 2))
     seed = getattr(args, "seed", 0)
     if seed is None or seed < 0:
         raise UserError(f"--seed = {seed!r}: must be a non-negative integer")
     inp = load_inputs(args)
     names = calibration_params(inp.spec)
-    walkers = positive("--walkers", getattr(args, "walkers", None) or 2 * len(names) + 2)
+    walkers = positive("--walkers", given("walkers", 2 * len(names) + 2))
     if walkers < 2 * len(names) or walkers % 2:
         raise UserError(f"--walkers = {walkers}: emcee's stretch move needs an even number of walkers, at least "
                         f"2 x {len(names)} parameters = {2 * len(names)}")

@@ -19,7 +19,8 @@ reference at the curve's grid, over the reference curve's range; compare.nrmse's
 staged fit's residual), because the question is which parameter moves the fit of which curve.
 A second output, the curve's own mean level (in units of the reference's range), is kept beside
 it: it says which parameter moves the curve whatever the data (nRMSE also depends on how far from
-the data the rest of the set is). mu* = mean |EE|, mu = mean EE, sigma = std EE (ddof 1), per
+the data the rest of the set is). A third, the failure indicator (1 if the curve's run failed),
+is finite everywhere: its mu* says which parameters make the model fail in the box. mu* = mean |EE|, mu = mean EE, sigma = std EE (ddof 1), per
 unit of the parameter's (log-)range; mu*'s confidence half-width by bootstrap of the EEs
 (SALib's method, 95%). A run that fails (the model does not converge, or exceeds run_timeout)
 gives NaN: every elementary effect with a NaN end is left out of that parameter's statistics,
@@ -40,8 +41,9 @@ from pipeline import calibrate as cal
 from pipeline.curveset import Box, CurveSet, base_params, calibration_curves, calibration_params
 from pipeline.errors import UserError
 
-METRICS = ("nrmse", "level")
-METRIC_TEXT = {"nrmse": "normalised RMSE against the reference", "level": "mean level of the model curve"}
+METRICS = ("nrmse", "level", "failed")
+METRIC_TEXT = {"nrmse": "normalised RMSE against the reference", "level": "mean level of the model curve",
+               "failed": "1 if the curve's run failed, else 0"}
 CONF_LEVEL = 0.95
 N_RESAMPLES = 1000
 
@@ -148,6 +150,7 @@ def morris(curveset: CurveSet, box: Box, r: int, levels: int = 4, seed: int = 0,
         for j, values in enumerate(curveset.evaluate(list(X[rows])), rows.start):
             Y["nrmse"][j] = curveset.nrmse(values)
             Y["level"][j] = curveset.level(values)
+            Y["failed"][j] = [float(v is None) for v in values]
         bar.update(k + 1)
         bar.set_postfix_str(f"{curveset.failed_runs - failed0} failed runs")
     bar.close()
@@ -270,6 +273,16 @@ def markdown(res: MorrisResult, meta: dict, figure: str | None) -> str:
                  + (f"; below 5% of the largest: {', '.join(flat)}" if flat else ""))
     never = [n for i, n in enumerate(res.names) if np.all(~np.isfinite(norm[i]) | (norm[i] < 0.05))]
     L += ["", "Parameters below 5% of the largest effect on every curve: " + (", ".join(never) or "none") + ".", ""]
+    fail = res.stats["failed"]["mu_star"]
+    if res.failed_runs:
+        L += ["What makes the runs fail (Morris on the failure indicator, 1 for a failed run; mu* is the change of the "
+              "failure probability per unit of range):", ""]
+        for t in dict.fromkeys(c.split()[0] for c in res.curves):
+            c = [i for i, lab in enumerate(res.curves) if lab.startswith(t + " ")][0]
+            order = sorted(range(len(res.names)), key=lambda i: -fail[i, c])
+            L.append(f"- {t} ({int(np.sum(res.Y['failed'][:, c]))} of {len(res.U)} sets failed): "
+                     + ", ".join(f"{res.names[i]} ({fail[i, c]:.2f})" for i in order[:4] if fail[i, c] > 0))
+        L.append("")
     if res.failure_causes:
         L += ["Failed runs by cause: " + "; ".join(f"{k}: {v}" for k, v in sorted(res.failure_causes.items(),
                                                                                   key=lambda kv: -kv[1])) + ".", ""]
@@ -289,7 +302,7 @@ def run(args, progress: bool = True):
     seed = getattr(args, "seed", 0)
     if seed is None or seed < 0:
         raise UserError(f"--seed = {seed!r}: must be a non-negative integer")
-    jobs = positive("--jobs", getattr(args, "jobs", None) or 2)
+    jobs = positive("--jobs", 2 if getattr(args, "jobs", None) is None else args.jobs)
     if levels % 2:
         raise UserError(f"--levels = {levels}: Morris needs an even number of levels")
     fraction = float(getattr(args, "box", None) or 1.0)
