@@ -9,6 +9,7 @@ and the commands around pipeline.sensitivity and pipeline.posterior (which draw 
   serves any validation figure: plot Bands.q[0]..q[2] of (test, column) against Bands.grid.
 
 Outputs go to the output folder (default data/calibration) as <stem>_sensitivity.{csv,npz,json,md,png}
+(<stem>_sensitivity-box<f>.* for a sub-box, --box f)
 and <stem>_posterior.{npz,json,md}, <stem>_posterior_corner.png, <stem>_posterior_bands.png; the
 Markdown sections are also put into <stem>_report.md (the calibration report), when it exists,
 between markers (pipeline/uq_report.py).
@@ -38,6 +39,7 @@ def sensitivity_heatmap(res, path: Path, metric: str = "nrmse") -> None:
     k, m = norm.shape
     fig, ax = plt.subplots(figsize=(style.WIDTH, 0.42 * k + 2.6))
     im = ax.imshow(np.ma.masked_invalid(norm), cmap="viridis", vmin=0.0, vmax=1.0, aspect="auto")
+    ax.grid(False)
     ax.set_xticks(range(m), [c.replace(" [", "\n[") for c in res.curves], rotation=0, fontsize=7)
     ax.set_yticks(range(k), [f"{n} ({s})" for n, s in zip(res.names, res.scales)], fontsize=8)
     ee = res.stats[metric]["n_ee"]
@@ -109,13 +111,13 @@ def bands_figure(bands, reference, start_tables: dict, path: Path, tests, column
 
 def _sensitivity(args) -> int:
     from pipeline import sensitivity, uq_report
-    res, paths, meta, out_stem = sensitivity.run(args)
-    png = Path(f"{out_stem}_sensitivity.png")
+    res, paths, meta, base, report, kind = sensitivity.run(args)
+    png = Path(f"{base}.png")
     sensitivity_heatmap(res, png)
-    md = Path(f"{out_stem}_sensitivity.md")
+    md = Path(f"{base}.md")
     from constitutive.params import atomic_write
     atomic_write(md, sensitivity.markdown(res, meta, png.name))
-    attached = uq_report.attach(Path(f"{out_stem}_report.md"), "sensitivity", md.read_text())
+    attached = uq_report.attach(report, kind, md.read_text())
     print(f"sensitivity: {len(res.U)} sets, {res.runs} runs ({res.failed_runs} failed) in {res.seconds:.0f} s\n"
           + "\n".join(f"  {p}" for p in list(paths.values()) + [png, md]) + (f"\n  section in {attached}" if attached else ""),
           file=sys.stderr)

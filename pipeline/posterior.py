@@ -322,7 +322,7 @@ def write(path, post: Posterior, ch: Chain, meta: dict, burn: int | None = None)
         "sampler": f"emcee.EnsembleSampler (emcee {emcee.__version__}), StretchMove a = 2, vectorised",
         "n_walkers": int(ch.chain.shape[1]), "n_steps": int(n), "burn_in": s["burn_in"], "thinning": s["thin"],
         "n_samples": int(len(s["samples"])), "wall_time_s": round(ch.seconds, 1), "stopped_by": ch.stopped_by,
-        "acceptance_mean": float(np.mean(s["acceptance"])) if n else None,
+        "acceptance_mean": float(np.mean(s["acceptance"])) if n else math.nan,
         "autocorr_time_steps": {k: (None if not math.isfinite(t) else round(float(t), 2))
                                 for k, t in zip(post.box.names, s["tau"])},
         "effective_samples": None if not math.isfinite(s["n_eff"]) else round(float(s["n_eff"]), 1),

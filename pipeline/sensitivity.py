@@ -204,12 +204,13 @@ def header(res: MorrisResult, extra: dict) -> dict:
                  "failure_causes": res.failure_causes, "failed_examples": res.failed_examples}, **extra)
 
 
-def save(res: MorrisResult, out_stem, meta: dict) -> dict:
-    """Write out_stem + _sensitivity.csv (the table), .npz (design, outputs, JSON header) and
-    .json (the header), each atomically; returns the paths."""
+def save(res: MorrisResult, base, meta: dict) -> dict:
+    """Write base + .csv (the table), .npz (design, outputs, JSON header) and .json (the header),
+    each atomically (base: <out>/<stem>_sensitivity, or _sensitivity-box<f> for a sub-box);
+    returns the paths."""
     from pathlib import Path
     from constitutive.params import atomic_output, atomic_write
-    base = Path(f"{out_stem}_sensitivity")
+    base = Path(base)
     paths = {"csv": base.with_suffix(".csv"), "npz": base.with_suffix(".npz"), "json": base.with_suffix(".json")}
     head = json.dumps(meta, indent=2, sort_keys=True, default=str)
     atomic_write(paths["json"], head + "\n")
@@ -324,6 +325,7 @@ def run(args, progress: bool = True):
                             inputs_digest=inp.digest, spec=rel(inp.spec_path), reference=rel(inp.data),
                             base_set=inp.start_source, refine=inp.spec.refine, run_timeout=inp.spec.run_timeout,
                             e_cc=base.collisional.e_cc, e_ce=base.collisional.e_ce))
-    out_stem = inp.out / inp.stem
-    paths = save(res, out_stem, meta)
-    return res, paths, meta, out_stem
+    kind = "sensitivity" + ("" if fraction == 1.0 else f"-box{fraction:g}")
+    base = inp.out / f"{inp.stem}_{kind}"
+    paths = save(res, base, meta)
+    return res, paths, meta, base, inp.out / f"{inp.stem}_report.md", kind

@@ -1,7 +1,7 @@
 """The sensitivity and posterior sections of the calibration report (issue 20, items 3 and 4).
 
 `phasebench sensitivity` and `phasebench posterior` write their sections as <stem>_sensitivity.md
-and <stem>_posterior.md beside the calibrated set <stem>.toml, and put them into <stem>_report.md
+(<stem>_sensitivity-box<f>.md for a sub-box) and <stem>_posterior.md beside the calibrated set <stem>.toml, and put them into <stem>_report.md
 (the calibration report) between markers (`attach`); `phasebench calibrate`, which rewrites
 that report, puts them back (`sections`), with a line saying when a section was computed on
 other inputs than the calibration (its recorded inputs digest differs).
@@ -12,8 +12,6 @@ import json
 from pathlib import Path
 
 from constitutive.params import atomic_write
-
-KINDS = ("sensitivity", "posterior")
 
 
 def _markers(kind: str) -> tuple[str, str]:
@@ -48,8 +46,11 @@ def sections(stem, digest: str | None = None) -> str:
     <stem>_<kind>.json), as marked blocks for the end of the report; a section whose inputs digest
     is not `digest` is marked as computed on other inputs."""
     out = []
-    for kind in KINDS:
-        md, js = Path(f"{stem}_{kind}.md"), Path(f"{stem}_{kind}.json")
+    stem = Path(stem)
+    found = sorted(stem.parent.glob(f"{stem.name}_sensitivity*.md")) + [Path(f"{stem}_posterior.md")]
+    for md in found:
+        kind = md.stem[len(stem.name) + 1:]
+        js = md.with_suffix(".json")
         if not md.exists():
             continue
         try:
@@ -58,6 +59,6 @@ def sections(stem, digest: str | None = None) -> str:
             recorded = None
         note = "" if digest is None or recorded == digest else (
             f"**Computed on other inputs (inputs sha256 {recorded}; this calibration: {digest}): rerun "
-            f"`phasebench {kind}`.**\n\n")
+            f"`phasebench {kind.split('-')[0]}`.**\n\n")
         out.append(block(kind, md.read_text(), note))
     return ("\n" + "\n".join(out)) if out else ""
