@@ -211,7 +211,8 @@ def save(res: MorrisResult, base, meta: dict) -> dict:
     from pathlib import Path
     from constitutive.params import atomic_output, atomic_write
     base = Path(base)
-    paths = {"csv": base.with_suffix(".csv"), "npz": base.with_suffix(".npz"), "json": base.with_suffix(".json")}
+    # suffixes appended, not replaced: "-box0.2" ends in what Path takes for a suffix
+    paths = {x: Path(f"{base}.{x}") for x in ("csv", "npz", "json")}
     head = json.dumps(meta, indent=2, sort_keys=True, default=str)
     atomic_write(paths["json"], head + "\n")
     arrays = {"U": res.U, "X": res.X, "names": np.array(res.names), "curves": np.array(res.curves),

@@ -50,7 +50,7 @@ def sections(stem, digest: str | None = None) -> str:
     found = sorted(stem.parent.glob(f"{stem.name}_sensitivity*.md")) + [Path(f"{stem}_posterior.md")]
     for md in found:
         kind = md.stem[len(stem.name) + 1:]
-        js = md.with_suffix(".json")
+        js = Path(f"{str(md)[:-len('.md')]}.json")  # not with_suffix: "-box0.2.md" has two dots
         if not md.exists():
             continue
         try:

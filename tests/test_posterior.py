@@ -220,6 +220,15 @@ def test_both_commands_write_their_files_and_the_report_sections(folder, capsys)
     again = uq_report.sections(out / "synth", digest)
     assert "## Global sensitivity (Morris)" in again and "Computed on other inputs" not in again
     assert "Computed on other inputs" in uq_report.sections(out / "synth", "ffff")
+    # a sub-box run: its own files (the fraction's dot kept) and its own section beside the full box's
+    assert cli_main(["sensitivity", *common, "--trajectories", "1", "--seed", "4", "--box", "0.5"]) == 0
+    capsys.readouterr()
+    assert {f"synth_sensitivity-box0.5.{x}" for x in ("csv", "npz", "json", "md", "png")} <= {p.name for p in out.iterdir()}
+    report = (out / "synth_report.md").read_text()
+    assert report.count("<!-- phasebench sensitivity-box0.5: begin -->") == 1 and "50% of each (log-)range" in report
+    assert report.count("<!-- phasebench sensitivity: begin -->") == 1
+    again = uq_report.sections(out / "synth", digest)
+    assert again.count("## Global sensitivity (Morris)") == 2 and "Computed on other inputs" not in again
     # --resume with other inputs: one line, the file untouched
     before = (out / "synth_posterior.npz").read_bytes()
     assert cli_main(["posterior", *common, "--walkers", "6", "--steps", "3", "--resume", "--seed", "9"]) == 2
