@@ -200,10 +200,15 @@ class Chain:
     stopped_by: str
 
 
-def sample(post: Posterior, x0, walkers: int, steps: int, seconds: float, seed: int, progress: bool = True,
+#: emcee preallocates the chain for the iterations of one `sample` call: run in chunks of this many
+CHUNK = 50
+
+
+def sample(post: Posterior, x0, walkers: int, steps: int | None, seconds: float, seed: int, progress: bool = True,
            checkpoint=None, resume: Chain | None = None) -> Chain:
-    """Run emcee for at most `steps` steps and `seconds` of wall time; checkpoint(chain) is
-    called every CHECKPOINT_S s and at the end. With `resume`, continue that chain."""
+    """Run emcee for at most `steps` steps (None: until the budget) and `seconds` of wall time;
+    checkpoint(chain) is called every CHECKPOINT_S s and at the end. With `resume`, continue
+    that chain (its steps count towards `steps`)."""
     import emcee
     k = len(post.box.names)
     if walkers < 2 * k or walkers % 2:
@@ -221,10 +226,10 @@ def sample(post: Posterior, x0, walkers: int, steps: int, seconds: float, seed: 
         prev = Chain(np.empty((0, walkers, k)), np.empty((0, walkers)), np.zeros(walkers, dtype=int), coords, lp,
                      state.random_state, 0.0, "start")
     done0 = prev.chain.shape[0]
-    bar = tqdm(total=steps, initial=min(done0, steps), desc="emcee", unit="step", file=sys.stderr, disable=not progress)
+    todo = math.inf if steps is None else max(steps - done0, 0)
+    bar = tqdm(total=steps, initial=done0, desc="emcee", unit="step", file=sys.stderr, disable=not progress)
     last_ckpt = time.monotonic()
     stopped = "steps"
-    todo = max(steps - done0, 0)
     step_times = []
 
     def current(stop: str) -> Chain:
@@ -237,19 +242,21 @@ def sample(post: Posterior, x0, walkers: int, steps: int, seconds: float, seed: 
                      prev.seconds + time.monotonic() - t0, stop)
 
     try:
-        if todo:
-            ts = time.monotonic()
-            for state in sampler.sample(state, iterations=todo, store=True, skip_initial_state_check=True):
+        ts = time.monotonic()
+        while sampler.iteration < todo and stopped == "steps":
+            chunk = int(min(CHUNK, todo - sampler.iteration))
+            for state in sampler.sample(state, iterations=chunk, store=True, skip_initial_state_check=True):
                 now = time.monotonic()
                 step_times.append(now - ts)
                 ts = now
                 bar.update(1)
-                acc = sampler.acceptance_fraction.mean()
-                bar.set_postfix_str(f"acceptance {acc:.2f}, failed sets {post.failed_sets}")
+                left = seconds - (now - t0)
+                bar.set_postfix_str(f"acceptance {sampler.acceptance_fraction.mean():.2f}, failed sets "
+                                    f"{post.failed_sets}, {max(left, 0) / 60:.1f} min of the budget left")
                 if checkpoint and now - last_ckpt > CHECKPOINT_S:
                     checkpoint(current("checkpoint"))
                     last_ckpt = now
-                if sampler.iteration < todo and now - t0 + np.mean(step_times[-5:]) > seconds:
+                if sampler.iteration < todo and left < np.mean(step_times[-5:]):
                     stopped = "wall-time budget"
                     break
     except KeyboardInterrupt:
@@ -437,7 +444,7 @@ def run(args, progress: bool = True):
     from pipeline.tables import provenance
     minutes = positive("--minutes", getattr(args, "minutes", DEFAULT_MINUTES), float)
     given = lambda name, default: default if getattr(args, name, None) is None else getattr(args, name)  # noqa: E731
-    steps = positive("--steps", given("steps", 100_000))
+    steps = positive("--steps", getattr(args, "steps", None))  # None: until the budget
     draws = positive("--draws", given("draws", 50))
     jobs = positive("--jobs", given("jobs", 2))
     seed = getattr(args, "seed", 0)
@@ -487,7 +494,8 @@ def run(args, progress: bool = True):
                     start_set=inp.start_source, start_set_sha256=file_sha(inp.start_path),
                     start={n: float(v) for n, v in zip(names, x0)},
                     e_cc=base.collisional.e_cc, e_ce=base.collisional.e_ce, refine=inp.spec.refine,
-                    run_timeout=inp.spec.run_timeout, jobs=jobs, budget_minutes=minutes, n_steps_requested=steps,
+                    run_timeout=inp.spec.run_timeout, jobs=jobs, budget_minutes=minutes,
+                    n_steps_requested=steps if steps is not None else "until the budget",
                     start_spread=START_SPREAD, rms_at_start=[float(v) for v in rms],
                     reference_scatter=[float(v) for v in scatter],
                     noise_model="Gaussian, independent points; sigma per curve = max(RMS residual of the start set, "

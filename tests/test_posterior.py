@@ -135,11 +135,14 @@ def test_the_wall_time_budget_stops_cleanly_and_writes_what_it_has(tmp_path):
     assert head["stopped_by"] == "wall-time budget" and head["n_steps"] == 1 and arrays["chain"].shape == (1, 4, 2)
 
 
-def test_a_resumed_chain_is_the_uninterrupted_one(tmp_path):
+def test_a_resumed_chain_is_the_uninterrupted_one(tmp_path, monkeypatch):
+    """Stopped after 4 steps, written, read and resumed to 10: the chain of 10 steps in one go,
+    bit for bit; and sampling in chunks (emcee preallocates per call) changes nothing either."""
     path = tmp_path / "p_posterior.npz"
     with cal.Pool(1) as pool:
         post = toy_posterior(pool)
         whole = po.sample(post, truth_x(), 4, 10, 600, seed=5, progress=False)
+        monkeypatch.setattr(po, "CHUNK", 3)
         first = po.sample(post, truth_x(), 4, 4, 600, seed=5, progress=False)
         po.write(path, post, first, {"seed": 5})
         arrays, head = po.read(path)
