@@ -73,6 +73,8 @@ class MorrisResult:
     box: Box
     failure_causes: dict
     failed_examples: list
+    r_planned: int
+    stopped_by: str
 
     def normalised(self, metric: str = "nrmse") -> np.ndarray:
         """mu* over its largest value per curve (columns), NaN for a curve with no effect."""
@@ -130,8 +132,12 @@ def statistics(ee: np.ndarray, rng: np.random.Generator) -> dict:
     return out
 
 
-def morris(curveset: CurveSet, box: Box, r: int, levels: int = 4, seed: int = 0, progress: bool = True) -> MorrisResult:
-    """Morris screening of box's parameters on every curve of curveset; r trajectories."""
+def morris(curveset: CurveSet, box: Box, r: int, levels: int = 4, seed: int = 0, progress: bool = True,
+           seconds: float | None = None) -> MorrisResult:
+    """Morris screening of box's parameters on every curve of curveset; r trajectories (the
+    design of r is drawn whole, so a stopped run is a prefix of the full one). With a wall-time
+    budget `seconds`, no trajectory is started that would end past it: the analysis is of the
+    trajectories done (r of the result; r_planned the design's)."""
     import importlib.metadata
     from SALib.sample import morris as morris_sample
     if levels < 2 or levels % 2:
@@ -145,7 +151,12 @@ def morris(curveset: CurveSet, box: Box, r: int, levels: int = 4, seed: int = 0,
     runs0, failed0 = curveset.runs, curveset.failed_runs
     Y = {m: np.full((len(U), len(curveset.curves)), np.nan) for m in METRICS}
     bar = tqdm(total=len(U), desc="Morris", unit="set", file=sys.stderr, disable=not progress)
+    done, stopped = 0, "trajectories"
     for t in range(r):  # one trajectory at a time: k + 1 sets, their runs in parallel
+        elapsed = time.perf_counter() - t0
+        if seconds is not None and t and elapsed + elapsed / t > seconds:
+            stopped = "wall-time budget"
+            break
         rows = slice(t * (k + 1), (t + 1) * (k + 1))
         for j, values in enumerate(curveset.evaluate(list(X[rows])), rows.start):
             Y["nrmse"][j] = curveset.nrmse(values)
@@ -153,7 +164,10 @@ def morris(curveset: CurveSet, box: Box, r: int, levels: int = 4, seed: int = 0,
             Y["failed"][j] = [float(v is None) for v in values]
         bar.update(k + 1)
         bar.set_postfix_str(f"{curveset.failed_runs - failed0} failed runs")
+        done = t + 1
     bar.close()
+    r_planned, n = r, done * (k + 1)
+    r, U, X, Y = done, U[:n], X[:n], {m: y[:n] for m, y in Y.items()}
     stats = {}
     boot = np.random.default_rng([seed, 1])  # the bootstrap's own stream, seeded from the same seed
     for m in METRICS:
@@ -164,7 +178,7 @@ def morris(curveset: CurveSet, box: Box, r: int, levels: int = 4, seed: int = 0,
                         stats, r, levels, seed, curveset.runs - runs0, curveset.failed_runs - failed0, failed_sets,
                         time.perf_counter() - t0, curveset.problem.pool.jobs,
                         f"SALib.sample.morris (SALib {importlib.metadata.version('SALib')})", box,
-                        dict(curveset.failure_causes), list(curveset.failed_examples))
+                        dict(curveset.failure_causes), list(curveset.failed_examples), r_planned, stopped)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -196,7 +210,8 @@ def header(res: MorrisResult, extra: dict) -> dict:
     """Provenance of a Morris run: sampler, seed, design, counts, wall time, inputs."""
     return dict({"method": "Morris elementary effects", "sampler": res.sampler, "seed": res.seed,
                  "rng": "numpy.random.default_rng(seed) (the design); default_rng([seed, 1]) (the bootstrap)",
-                 "trajectories": res.r, "levels": res.levels, "delta": res.levels / (2 * (res.levels - 1)),
+                 "trajectories": res.r, "trajectories_planned": res.r_planned, "stopped_by": res.stopped_by,
+                 "levels": res.levels, "delta": res.levels / (2 * (res.levels - 1)),
                  "parameters": list(res.names), "scales": list(res.scales), "curves": list(res.curves),
                  "metrics": {m: METRIC_TEXT[m] for m in METRICS}, "runs": res.runs, "failed_runs": res.failed_runs,
                  "failed_sets": res.failed_sets, "sets": len(res.U), "wall_time_s": round(res.seconds, 1),
@@ -236,7 +251,9 @@ def markdown(res: MorrisResult, meta: dict, figure: str | None) -> str:
          f"Produced by `{meta['command']}` (pipeline/sensitivity.py), code version {meta['code_version']}, "
          f"{meta['created_utc']}; inputs sha256 {meta['inputs_digest']} (calibrate.inputs_digest: DEM tables, spec, "
          f"campaign, code); reference {meta['reference']}. {res.sampler}, seed {res.seed}: r = {res.r} trajectories "
-         f"x (k + 1) = {k + 1} sets = {len(res.U)} sets, {res.levels} levels (step {res.levels / (2 * (res.levels - 1)):.3g} of "
+         f"x (k + 1) = {k + 1} sets = {len(res.U)} sets"
+         + (f" (of {res.r_planned} planned: stopped by the wall-time budget)" if res.r < res.r_planned else "")
+         + f", {res.levels} levels (step {res.levels / (2 * (res.levels - 1)):.3g} of "
          f"each range), {res.runs} model runs on {res.jobs} process(es) in {res.seconds:.0f} s "
          f"(driver step factor refine {meta['refine']:g}, run timeout {meta['run_timeout']:g} s).", "",
          ("The box: the spec's [bounds]" if meta.get("box_fraction", 1.0) == 1.0 else
@@ -305,6 +322,7 @@ def run(args, progress: bool = True):
     if seed is None or seed < 0:
         raise UserError(f"--seed = {seed!r}: must be a non-negative integer")
     jobs = positive("--jobs", 2 if getattr(args, "jobs", None) is None else args.jobs)
+    minutes = positive("--minutes", getattr(args, "minutes", None), float)
     if levels % 2:
         raise UserError(f"--levels = {levels}: Morris needs an even number of levels")
     fraction = float(getattr(args, "box", None) or 1.0)
@@ -317,7 +335,7 @@ def run(args, progress: bool = True):
     with cal.Pool(jobs, inp.spec.run_timeout) as pool:
         cs = CurveSet(calibration_curves(inp.spec), names, base, inp.reference, inp.spec, pool,
                       campaign_path=inp.campaign.path)
-        res = morris(cs, box, r, levels, seed, progress)
+        res = morris(cs, box, r, levels, seed, progress, None if minutes is None else 60.0 * minutes)
     prov = provenance()
     meta = header(res, dict(prov, command=f"phasebench sensitivity --preset {args.preset} --data {rel(inp.data)} "
                                           f"--trajectories {r} --levels {levels} --seed {seed}"

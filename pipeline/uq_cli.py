@@ -18,6 +18,8 @@ def add_parsers(sub) -> None:
     sa = uq("sensitivity", "Morris global sensitivity of the calibration curves to the parameters")
     sa.add_argument("--trajectories", type=int, default=10, help="Morris trajectories r (r (k + 1) parameter sets)")
     sa.add_argument("--levels", type=int, default=4, help="Morris grid levels (even)")
+    sa.add_argument("--minutes", type=float, default=None,
+                    help="wall-time budget: no trajectory is started that would end past it (default: none)")
     sa.add_argument("--box", type=float, default=1.0,
                     help="fraction of each (log-)range, centred on the start set (default 1: the spec's bounds)")
     po = uq("posterior", "Bayesian calibration (emcee) beside the staged one")

@@ -82,6 +82,25 @@ def test_failed_runs_are_nan_left_out_of_the_effects_and_counted():
     assert f"Failed runs: **{res.failed_runs} of {res.runs}**" in text and "RuntimeError: steps collapsed" in text
 
 
+def test_a_wall_time_budget_keeps_whole_trajectories_a_prefix_of_the_design():
+    full, _ = toy_morris(r=4)
+    spec = cal.spec_from_dict(repo_spec(n_points=12))
+    names = calibration_params(spec)
+    ref = toy_reference()
+    with cal.Pool(1, spec.run_timeout) as pool:
+        cs = CurveSet(calibration_curves(spec), names, base_params(ref, CAMPAIGN.micro, spec.start), ref, spec, pool,
+                      simulate=toy_model)
+        cut = sa.morris(cs, Box.from_spec(spec, names), r=4, seed=1, progress=False, seconds=0.0)
+    k = len(names)
+    assert (cut.r, cut.r_planned, cut.stopped_by) == (1, 4, "wall-time budget")  # the first one always runs
+    assert np.array_equal(cut.U, full.U[:k + 1]) and np.array_equal(cut.Y["nrmse"], full.Y["nrmse"][:k + 1])
+    assert np.all(cut.stats["nrmse"]["n_ee"] <= 1)
+    text = sa.markdown(cut, dict(command="t", code_version="v", created_utc="now", inputs_digest="d", reference="toy",
+                                 refine=2.0, run_timeout=20.0), None)
+    assert "(of 4 planned: stopped by the wall-time budget)" in text
+    assert (full.r, full.stopped_by) == (4, "trajectories")
+
+
 def test_box_log_axes_round_trip_and_sub_box():
     spec = cal.spec_from_dict(repo_spec())
     box = Box.from_spec(spec, cal.QS_NAMES)
