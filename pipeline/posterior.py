@@ -442,6 +442,7 @@ def run(args, progress: bool = True):
     Bad input raises UserError before anything is written."""
     from pipeline.curveset import base_params, calibration_params, load_inputs, positive, rel
     from pipeline.tables import provenance
+    t_start = time.monotonic()  # the budget is the whole command's, from here
     minutes = positive("--minutes", getattr(args, "minutes", DEFAULT_MINUTES), float)
     given = lambda name, default: default if getattr(args, name, None) is None else getattr(args, name)  # noqa: E731
     steps = positive("--steps", getattr(args, "steps", None))  # None: until the budget
@@ -469,17 +470,17 @@ def run(args, progress: bool = True):
     box = Box.from_spec(inp.spec, names)
     base = base_params(inp.reference, inp.campaign.micro, inp.start)
     x0 = np.array([inp.start[n] for n in names])
-    t_start = time.monotonic()
     pool = cal.Pool(jobs, inp.spec.run_timeout)
     try:
         cs = CurveSet(posterior_curves(inp.spec), names, base, inp.reference, inp.spec, pool,
                       campaign_path=inp.campaign.path)
         t0 = time.monotonic()
         sigma, rms, scatter = noise_scales(cs, x0)
-        t_run = (time.monotonic() - t0) / max(len(cs.problem.tests), 1)
+        t_set = time.monotonic() - t0  # one set: its tests' runs side by side
         post = Posterior(cs, box, sigma)
-        # the budget covers the whole command: keep time for the bands' runs (2 tests x draws) and the figures
-        reserve = 1.5 * draws * len(cs.problem.tests) * t_run / jobs + 30.0
+        # the budget covers the whole command: keep time for the bands' runs (draws sets, their tests
+        # jobs at a time), the staged set's two runs and the figures (the 13 x 13 corner plot: ~10 s)
+        reserve = 1.5 * draws * t_set * max(1.0, len(cs.problem.tests) / jobs) + 60.0
         budget = minutes * 60.0 - reserve - (time.monotonic() - t_start)
         if budget <= 0:
             raise UserError(f"--minutes {minutes:g}: the {draws} predictive draws alone need about {reserve / 60:.1f} "
