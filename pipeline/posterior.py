@@ -17,8 +17,9 @@ code):
   invariance), and depends on numpy only. GrainLearning 2.0.5 (PyPI) requires numpy < 2 and
   scikit-learn: installing it would downgrade the numpy the model's numba kernels are built on.
 - What emcee does not give within the budget: a converged chain in 13 dimensions (its
-  autocorrelation time there is tens to hundreds of steps, and 30 minutes is about 80 steps of
-  28 walkers). The file records the autocorrelation estimate; read short runs as exploratory.
+  autocorrelation time there is tens to hundreds of steps, and 30 minutes is about 120 steps of
+  28 walkers: 117 on data/dem/paper-viscel, two shared cores at load 8). The file records the
+  autocorrelation estimate; read short runs as exploratory.
 
 The posterior. Parameters: the spec's fitted ones (all 13 with the repository's spec), sampled
 in v = log x for the scale parameters (pipeline.curveset.LOG_SCALE) and v = x otherwise. Prior:
