@@ -24,6 +24,8 @@ _COMMANDS = {
     "dem": "pipeline.dem_run",
     "calibrate": "pipeline.calibrate.cli",
     "figures": "figures.report",
+    "sensitivity": "figures.calibration_uq",  # issue 20 items 3, 4: computed in pipeline.sensitivity /
+    "posterior": "figures.calibration_uq",    # pipeline.posterior, drawn there
 }
 
 
@@ -78,6 +80,9 @@ def build_parser() -> argparse.ArgumentParser:
     fig.add_argument("--quick", action="store_true", help="smaller model sweeps for Figs. 1 and 19 (tests)")
     fig.add_argument("--if-calibrated", action="store_true",
                      help="without a calibration, only the contact-law figure and a REPORT.md saying what is missing")
+
+    from pipeline.uq_cli import add_parsers  # sensitivity, posterior (issue 20, items 3 and 4)
+    add_parsers(sub)
     return p
 
 

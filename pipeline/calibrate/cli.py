@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 from constitutive.params import save_params
+from pipeline import uq_report
 from pipeline.calibrate.check import check_campaign
 from pipeline.calibrate.reference import dem_starts, load_reference
 from pipeline.calibrate.report import report
@@ -21,7 +22,7 @@ from pipeline.tables import ROOT, atomic_write, provenance
 INPUTS_LINE = "# inputs sha256 "
 #: the pipeline modules a calibration runs (the package and what it imports; a test keeps the list whole)
 PIPELINE_CODE = ("calibrate", "campaign", "compare", "dem_engine", "errors", "model_run", "postprocess", "tables",
-                 "workers")
+                 "uq_report", "workers")
 #: the checkout holding this code (ROOT, the data's, may be another in tests)
 CODE_ROOT = Path(__file__).resolve().parents[2]
 
@@ -94,7 +95,7 @@ def main(args) -> int:
                        f"(sha256 {hashlib.sha256(spec_path.read_bytes()).hexdigest()[:12]})",
                   final_refine="1 (the driver's default steps)")
     report_path = out.with_name(out.stem + ("_failed_report.md" if failed else "_report.md"))
-    atomic_write(report_path, report(result, header))
+    atomic_write(report_path, report(result, header) + uq_report.sections(out.with_suffix(""), digest))
     if failed:
         raise UserError(f"the calibrated set fails on {', '.join(f'{n} ({checks[n][0][:60]})' for n in failed)}; "
                         f"parameters not written; report: {report_path}")
