@@ -90,3 +90,15 @@ def verdict(params: Params, ends: list[EndState]) -> str | None:
         return None
     return (f"the critical state does not attract (S = sqrt(3) sec^2(theta_cc) theta_psi + xi_psi = {margin:.3g}"
             f"{' <= 0' if margin <= 0 else ''}): " + "; ".join(bad))
+
+
+def section(params: Params, ends: list[EndState]) -> str:
+    """The calibration report's Markdown section on admissibility."""
+    why = verdict(params, ends)
+    lines = ["", "## Admissibility (critical state)", "",
+             f"The calibration tests' programs continued to J_e = {JE_END:g}: "
+             + ("**admissible**." if why is None else f"**not admissible**: {why}."), ""]
+    lines += [f"- {e.describe()}" for e in ends]
+    lines += ["", f"Linearised margin S = sqrt(3) sec^2(theta_cc) theta_psi + xi_psi = {stability_margin(params):.3g} "
+              "(the critical state attracts for S > 0).", ""]
+    return "\n".join(lines)

@@ -2,6 +2,7 @@
 and eta_qs = M_cs(alpha) within 1% for a set whose critical state attracts, and not for one whose
 critical state repels (the calibration of the ViscElMat campaign: eta_qs/M_cs = 2.0 at J_e 5)."""
 import dataclasses
+import shutil
 
 import pytest
 
@@ -41,3 +42,36 @@ def test_a_repelling_xi_psi_fails_the_run_check_too():
     assert adm.stability_margin(p) < 0.0
     end = adm.check(p, CAMPAIGN, TESTS[:1])[0]
     assert not end.ok and abs(end.eta_ratio - 1.0) > adm.ETA_TOL
+
+
+@pytest.mark.parametrize("xi_psi, written", [(3.4, True), (-3.4, False)])
+def test_calibrate_never_writes_an_inadmissible_set(tmp_path, monkeypatch, capsys, xi_psi, written):
+    """calibrate (its fit stubbed to return Table 3, or Table 3 with a repelling xi_psi) writes the
+    set only if admissible; otherwise the report is the _failed_report.md, with the reason."""
+    from pipeline.calibrate import cli as cal_cli
+    from pipeline.calibrate.spec import calibration_tests
+    from pipeline.cli import main as cli_main
+
+    dem = tmp_path / "data" / "dem" / "paper"
+    dem.mkdir(parents=True)
+    for t in calibration_tests():
+        for ext in ("csv", "json"):
+            shutil.copy(ROOT / "data" / "dem" / "paper-viscel" / f"{t}.{ext}", dem)
+    monkeypatch.setattr(cal_cli, "ROOT", tmp_path)
+    q = dataclasses.replace(Params().quasi_static, xi_psi=xi_psi)
+
+    class Done:
+        checks, params = {}, dataclasses.replace(Params(micro=CAMPAIGN.micro), quasi_static=q)
+
+    monkeypatch.setattr(cal_cli, "calibrate", lambda *a, **k: Done)
+    monkeypatch.setattr(cal_cli, "report", lambda result, header: "# the calibration report\n")
+    out = tmp_path / "cal" / "paper.toml"
+    out.parent.mkdir()
+    rc = cli_main(["calibrate", "--preset", "paper", "--out", str(out)])
+    assert (rc == 0) == written and out.exists() == written
+    report = out.with_name("paper_report.md" if written else "paper_failed_report.md").read_text()
+    assert "## Admissibility (critical state)" in report
+    assert ("**admissible**" in report) == written
+    if not written:
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "not admissible" in err[0] and "parameters not written" in err[0]

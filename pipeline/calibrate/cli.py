@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 
 from constitutive.params import save_params
-from pipeline import uq_report
+from pipeline import admissible, uq_report
 from pipeline.calibrate.check import check_campaign
 from pipeline.calibrate.reference import dem_starts, load_reference
 from pipeline.calibrate.report import report
@@ -21,8 +21,8 @@ from pipeline.tables import ROOT, atomic_write, provenance
 #: the header line of a calibrated set that records `inputs_digest`
 INPUTS_LINE = "# inputs sha256 "
 #: the pipeline modules a calibration runs (the package and what it imports; a test keeps the list whole)
-PIPELINE_CODE = ("calibrate", "campaign", "compare", "dem_engine", "errors", "model_run", "postprocess", "tables",
-                 "uq_report", "workers")
+PIPELINE_CODE = ("admissible", "calibrate", "campaign", "compare", "dem_engine", "errors", "model_run", "postprocess",
+                 "tables", "uq_report", "workers")
 #: the checkout holding this code (ROOT, the data's, may be another in tests)
 CODE_ROOT = Path(__file__).resolve().parents[2]
 
@@ -63,10 +63,12 @@ def main(args) -> int:
     """`phasebench calibrate --preset P [--out F] [--if-stale]`: writes F (default
     data/calibration/P.toml) and F's stem + _report.md beside it; nothing is written if the
     input is bad. The calibrated set must then run every campaign test (check_campaign): if
-    one fails, the report goes to F's stem + _failed_report.md, F is not written and the exit
-    is a one-line error. With --if-stale nothing is done when F records the digest of the
-    present inputs (`inputs_digest`), or when the DEM tables of the calibration tests are not
-    there yet (a campaign in progress: one line, exit 0)."""
+    one fails, or the set is not admissible (pipeline.admissible: the calibration tests continued
+    to J_e 5 must reach an attracting critical state), the report goes to F's stem +
+    _failed_report.md, F is not written and the exit is a one-line error. With --if-stale
+    nothing is done when F records the digest of the present inputs (`inputs_digest`), or when
+    the DEM tables of the calibration tests are not there yet (a campaign in progress: one
+    line, exit 0)."""
     campaign = load_campaign(args.campaign)
     campaign.preset(args.preset)
     spec_path = Path(getattr(args, "spec", None) or DEFAULT_SPEC)
@@ -89,13 +91,20 @@ def main(args) -> int:
                        check=lambda p: check_campaign(p, campaign.path, jobs, spec.run_timeout, e0=starts))
     checks = result.checks
     failed = [n for n, (err, _) in checks.items() if err]
+    e0 = {t: starts.get(campaign.test(t).specimen.name, campaign.test(t).specimen.e0) for t in spec.calibration_tests}
+    ends = admissible.check(result.params, campaign, spec.calibration_tests, e0)
+    inadmissible = admissible.verdict(result.params, ends)
     prov = provenance()
     header = dict(prov, title=f"preset {args.preset}", command=f"phasebench calibrate --preset {args.preset}",
                   spec=f"{spec_path.relative_to(ROOT) if spec_path.is_relative_to(ROOT) else spec_path} "
                        f"(sha256 {hashlib.sha256(spec_path.read_bytes()).hexdigest()[:12]})",
                   final_refine="1 (the driver's default steps)")
-    report_path = out.with_name(out.stem + ("_failed_report.md" if failed else "_report.md"))
-    atomic_write(report_path, report(result, header) + uq_report.sections(out.with_suffix(""), digest))
+    report_path = out.with_name(out.stem + ("_failed_report.md" if failed or inadmissible else "_report.md"))
+    atomic_write(report_path, report(result, header) + admissible.section(result.params, ends)
+                 + uq_report.sections(out.with_suffix(""), digest))
+    if inadmissible:   # issue 20: never written as the preset's calibration
+        raise UserError(f"the calibrated set is not admissible: {inadmissible}; parameters not written; "
+                        f"report: {report_path}")
     if failed:
         raise UserError(f"the calibrated set fails on {', '.join(f'{n} ({checks[n][0][:60]})' for n in failed)}; "
                         f"parameters not written; report: {report_path}")
