@@ -213,19 +213,18 @@ def folder(tmp_path_factory, synthetic):
     return root
 
 
+def data_args(folder, out) -> list[str]:
+    """The commands' options for the synthetic reference of `folder`, writing to `out`."""
+    return ["--preset", "paper", "--data", str(folder / "synth"), "--spec", str(folder / "spec.toml"),
+            "--out", str(out)]
+
+
 def test_both_commands_write_their_files_and_the_report_sections(folder, capsys):
     out = folder / "out"
     out.mkdir(exist_ok=True)
     (out / "synth_report.md").write_text("# Calibration on the DEM: synth\n\nthe staged calibration's report\n")
     common = [
-        "--preset",
-        "paper",
-        "--data",
-        str(folder / "synth"),
-        "--spec",
-        str(folder / "spec.toml"),
-        "--out",
-        str(out),
+        *data_args(folder, out),
         "--jobs",
         "1",
     ]
@@ -284,16 +283,7 @@ def test_both_commands_write_their_files_and_the_report_sections(folder, capsys)
 
 def test_posterior_bad_input_is_one_line_and_writes_nothing(folder, capsys):
     out = folder / "bad-out"
-    common = [
-        "--preset",
-        "paper",
-        "--data",
-        str(folder / "synth"),
-        "--spec",
-        str(folder / "spec.toml"),
-        "--out",
-        str(out),
-    ]
+    common = data_args(folder, out)
     cases = [
         (["--minutes", "0"], "--minutes = 0.0: must be a positive"),
         (["--minutes", "-3"], "--minutes = -3.0"),

@@ -19,7 +19,7 @@ from pipeline.tables import ROOT
 COMPRESSION, EXTENSION = calibration_tests()
 
 
-def toy_morris(r=4, seed=1, simulate=toy_model, spec=None):
+def toy_morris(r=4, seed=1, simulate=toy_model, spec=None, **budget):
     spec = spec or cal.spec_from_dict(repo_spec(n_points=12))
     names = calibration_params(spec)
     ref = toy_reference()
@@ -33,7 +33,7 @@ def toy_morris(r=4, seed=1, simulate=toy_model, spec=None):
             pool,
             simulate=simulate,
         )
-        return sa.morris(cs, Box.from_spec(spec, names), r=r, seed=seed, progress=False), cs
+        return sa.morris(cs, Box.from_spec(spec, names), r=r, seed=seed, progress=False, **budget), cs
 
 
 def test_elementary_effects_are_salibs_and_the_toy_ranks_what_it_is_made_of():
@@ -113,20 +113,8 @@ def test_failed_runs_are_nan_left_out_of_the_effects_and_counted():
 
 def test_a_wall_time_budget_keeps_whole_trajectories_a_prefix_of_the_design():
     full, _ = toy_morris(r=4)
-    spec = cal.spec_from_dict(repo_spec(n_points=12))
-    names = calibration_params(spec)
-    ref = toy_reference()
-    with cal.Pool(1, spec.run_timeout) as pool:
-        cs = CurveSet(
-            calibration_curves(spec),
-            names,
-            base_params(ref, CAMPAIGN.micro, spec.start),
-            ref,
-            spec,
-            pool,
-            simulate=toy_model,
-        )
-        cut = sa.morris(cs, Box.from_spec(spec, names), r=4, seed=1, progress=False, seconds=0.0)
+    cut, cs = toy_morris(r=4, seconds=0.0)
+    names = cs.names
     k = len(names)
     assert (cut.r, cut.r_planned, cut.stopped_by) == (1, 4, "wall-time budget")  # the first one always runs
     assert np.array_equal(cut.U, full.U[: k + 1]) and np.array_equal(cut.Y["nrmse"], full.Y["nrmse"][: k + 1])
