@@ -28,7 +28,7 @@ $(STAMP): pyproject.toml
 
 test: setup ## run the tests (model, pipeline and reduced-size YADE runs)
 	$(VENV)/bin/ruff check .
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q --durations=25
 
 # SLURM 22.05, munge and MariaDB from Debian (their services are not started: the test starts
 # its own daemons in work/cluster/ and stops them), and the SLURM executor plugin into .venv

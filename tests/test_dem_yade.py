@@ -151,8 +151,14 @@ def test_servo_holds_I1_and_lode(work, name):
     lode_ok = np.abs(cols["alpha_sigma"][sel] - test.lode_deg) < 2.0
     assert i1_ok.mean() >= 0.95, f"I1 within 2% in {i1_ok.mean():.1%} of rows"
     assert lode_ok.mean() >= 0.95, f"Lode within 2 deg in {lode_ok.mean():.1%} of rows"
-    assert meta["stop_reason"] == "Je_end"
-    assert cols["J_e"][-1] >= test.Je_end * 0.3
+    scale = campaign(work).preset(PRESET).Je_end_scale
+    assert cols["J_e"][-1] >= test.Je_end * scale * (1 - 1e-9)
+    if test.Je_max is None:             # H_0-10_5: stops at Je_end
+        assert meta["stop_reason"] == "Je_end"
+    else:                               # H_0-10_1: on past Je_end until steady, at most Je_max
+        assert meta["stop_reason"] in ("steady", "Je_max")
+        assert cols["J_e"][-1] <= test.Je_max * scale * (1 + 1e-3)
+        assert (meta["stop_reason"] == "steady") == bool(meta["steady"])
 
 
 def test_je_dot_follows_eq37_and_strains_follow_it(work):
