@@ -133,11 +133,12 @@ def statistics(ee: np.ndarray, rng: np.random.Generator) -> dict:
 
 
 def morris(curveset: CurveSet, box: Box, r: int, levels: int = 4, seed: int = 0, progress: bool = True,
-           seconds: float | None = None) -> MorrisResult:
+           seconds: float | None = None, checkpoint=None) -> MorrisResult:
     """Morris screening of box's parameters on every curve of curveset; r trajectories (the
     design of r is drawn whole, so a stopped run is a prefix of the full one). With a wall-time
     budget `seconds`, no trajectory is started that would end past it: the analysis is of the
-    trajectories done (r of the result; r_planned the design's)."""
+    trajectories done (r of the result; r_planned the design's). checkpoint(result) is called after
+    every trajectory with the analysis of those done so far (a killed run leaves them)."""
     import importlib.metadata
     from SALib.sample import morris as morris_sample
     if levels < 2 or levels % 2:
@@ -165,8 +166,17 @@ def morris(curveset: CurveSet, box: Box, r: int, levels: int = 4, seed: int = 0,
         bar.update(k + 1)
         bar.set_postfix_str(f"{curveset.failed_runs - failed0} failed runs")
         done = t + 1
+        if checkpoint is not None and done < r:
+            checkpoint(_analyse(curveset, box, U, X, Y, done, r, levels, seed, t0, runs0, failed0, "checkpoint"))
     bar.close()
-    r_planned, n = r, done * (k + 1)
+    return _analyse(curveset, box, U, X, Y, done, r, levels, seed, t0, runs0, failed0, stopped)
+
+
+def _analyse(curveset, box, U, X, Y, done, r_planned, levels, seed, t0, runs0, failed0, stopped) -> MorrisResult:
+    """The MorrisResult of the first `done` trajectories."""
+    import importlib.metadata
+    k = len(box.names)
+    n = done * (k + 1)
     r, U, X, Y = done, U[:n], X[:n], {m: y[:n] for m, y in Y.items()}
     stats = {}
     boot = np.random.default_rng([seed, 1])  # the bootstrap's own stream, seeded from the same seed
@@ -332,19 +342,21 @@ def run(args, progress: bool = True):
     names = calibration_params(inp.spec)
     box = Box.from_spec(inp.spec, names).around([inp.start[n] for n in names], fraction)
     base = base_params(inp.reference, inp.campaign.micro, inp.start)
+    kind = "sensitivity" + ("" if fraction == 1.0 else f"-box{fraction:g}")
+    out_base = inp.out / f"{inp.stem}_{kind}"
+    extra = dict(command=f"phasebench sensitivity --preset {args.preset} --data {rel(inp.data)} "
+                         f"--trajectories {r} --levels {levels} --seed {seed}"
+                         + (f" --box {fraction:g}" if fraction < 1 else "")
+                         + (f" --minutes {minutes:g}" if minutes is not None else ""),
+                 box_fraction=fraction,
+                 inputs_digest=inp.digest, spec=rel(inp.spec_path), reference=rel(inp.data),
+                 base_set=inp.start_source, refine=inp.spec.refine, run_timeout=inp.spec.run_timeout,
+                 e_cc=base.collisional.e_cc, e_ce=base.collisional.e_ce)
     with cal.Pool(jobs, inp.spec.run_timeout) as pool:
         cs = CurveSet(calibration_curves(inp.spec), names, base, inp.reference, inp.spec, pool,
                       campaign_path=inp.campaign.path)
-        res = morris(cs, box, r, levels, seed, progress, None if minutes is None else 60.0 * minutes)
-    prov = provenance()
-    meta = header(res, dict(prov, command=f"phasebench sensitivity --preset {args.preset} --data {rel(inp.data)} "
-                                          f"--trajectories {r} --levels {levels} --seed {seed}"
-                                          + (f" --box {fraction:g}" if fraction < 1 else ""),
-                            box_fraction=fraction,
-                            inputs_digest=inp.digest, spec=rel(inp.spec_path), reference=rel(inp.data),
-                            base_set=inp.start_source, refine=inp.spec.refine, run_timeout=inp.spec.run_timeout,
-                            e_cc=base.collisional.e_cc, e_ce=base.collisional.e_ce))
-    kind = "sensitivity" + ("" if fraction == 1.0 else f"-box{fraction:g}")
-    base = inp.out / f"{inp.stem}_{kind}"
-    paths = save(res, base, meta)
-    return res, paths, meta, base, inp.out / f"{inp.stem}_report.md", kind
+        res = morris(cs, box, r, levels, seed, progress, None if minutes is None else 60.0 * minutes,
+                     checkpoint=lambda partial: save(partial, out_base, header(partial, dict(provenance(), **extra))))
+    meta = header(res, dict(provenance(), **extra))
+    paths = save(res, out_base, meta)
+    return res, paths, meta, out_base, inp.out / f"{inp.stem}_report.md", kind

@@ -91,6 +91,11 @@ def test_a_wall_time_budget_keeps_whole_trajectories_a_prefix_of_the_design():
         cs = CurveSet(calibration_curves(spec), names, base_params(ref, CAMPAIGN.micro, spec.start), ref, spec, pool,
                       simulate=toy_model)
         cut = sa.morris(cs, Box.from_spec(spec, names), r=4, seed=1, progress=False, seconds=0.0)
+        seen = []
+        sa.morris(cs, Box.from_spec(spec, names), r=3, seed=1, progress=False, checkpoint=seen.append)
+    # a checkpoint after each trajectory but the last, each the analysis of those done
+    assert [(c.r, c.r_planned, c.stopped_by) for c in seen] == [(1, 3, "checkpoint"), (2, 3, "checkpoint")]
+    assert np.array_equal(seen[0].Y["nrmse"], full.Y["nrmse"][:len(names) + 1])
     k = len(names)
     assert (cut.r, cut.r_planned, cut.stopped_by) == (1, 4, "wall-time budget")  # the first one always runs
     assert np.array_equal(cut.U, full.U[:k + 1]) and np.array_equal(cut.Y["nrmse"], full.Y["nrmse"][:k + 1])
