@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 from dataclasses import dataclass
 
 import numpy as np
@@ -177,7 +178,8 @@ class CurveSet:
                 self.runs += 1
                 if isinstance(r, str):
                     self.failed_runs += 1
-                    cause = r.split(" (")[0][:80]
+                    # the error without its numbers: "steps collapsed to dt = # s at t = # s" groups alike
+                    cause = re.sub(r"[-+]?\d+(\.\d*)?(e[-+]?\d+)?", "#", r.split(" (")[0])[:80]
                     self.failure_causes[cause] = self.failure_causes.get(cause, 0) + 1
                     if len(self.failed_examples) < MAX_EXAMPLES:
                         self.failed_examples.append((t, dict(zip(self.names, map(float, x))), r[:200]))

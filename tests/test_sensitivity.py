@@ -54,7 +54,7 @@ def test_elementary_effects_are_salibs_and_the_toy_ranks_what_it_is_made_of():
 
 def failing_toy(params, test, refine):
     if params.quasi_static.c_pc > 100.0:  # the top two of the 4 log levels of c_pc in [1, 500]
-        raise RuntimeError("steps collapsed (toy)")
+        raise RuntimeError(f"steps collapsed to dt = 2.6e-11 s at c_pc = {params.quasi_static.c_pc:g}")
     return toy_model(params, test, refine)
 
 
@@ -66,7 +66,8 @@ def test_failed_runs_are_nan_left_out_of_the_effects_and_counted():
     assert res.failed_runs == 2 * int(bad.sum()) == cs.failed_runs  # both tests of each such set
     assert res.failed_sets == int(bad.sum())
     assert np.all(np.isnan(res.Y["nrmse"][bad])) and np.all(np.isfinite(res.Y["nrmse"][~bad]))
-    assert cs.failure_causes == {"RuntimeError: steps collapsed": 2 * int(bad.sum())}
+    # grouped by the error without its numbers
+    assert cs.failure_causes == {"RuntimeError: steps collapsed to dt = # s at c_pc = #": 2 * int(bad.sum())}
     n_ee = res.stats["nrmse"]["n_ee"]
     assert np.all(n_ee <= res.r) and n_ee.min() < res.r  # some effects lost their end ...
     # ... and the statistics are those of the finite effects alone, nothing imputed
@@ -79,7 +80,7 @@ def test_failed_runs_are_nan_left_out_of_the_effects_and_counted():
         assert res.stats["nrmse"]["mu_star"][i, 0] == pytest.approx(np.mean(np.abs(finite)))
     text = sa.markdown(res, dict(command="t", code_version="v", created_utc="now", inputs_digest="d", reference="toy",
                                  refine=2.0, run_timeout=20.0), None)
-    assert f"Failed runs: **{res.failed_runs} of {res.runs}**" in text and "RuntimeError: steps collapsed" in text
+    assert f"Failed runs: **{res.failed_runs} of {res.runs}**" in text and "RuntimeError: steps collapsed to dt = # s" in text
 
 
 def test_a_wall_time_budget_keeps_whole_trajectories_a_prefix_of_the_design():
