@@ -20,11 +20,10 @@ import time
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(sys.argv[0])), "..", "dem", "yade_scripts"))
 
-from yade import *  # noqa: F401,F403,E402
-from yade.minieigenHP import Matrix3, Vector3  # noqa: E402
-from yade import utils  # noqa: E402
-
 import common  # noqa: E402
+from yade import *  # noqa: F401,F403,E402
+from yade import utils  # noqa: E402
+from yade.minieigenHP import Matrix3, Vector3  # noqa: E402
 
 with open(sys.argv[1]) as f:
     SPEC = json.load(f)

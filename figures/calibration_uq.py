@@ -14,6 +14,7 @@ and <stem>_posterior.{npz,json,md}, <stem>_posterior_corner.png, <stem>_posterio
 Markdown sections are also put into <stem>_report.md (the calibration report), when it exists,
 between markers (pipeline/uq_report.py).
 """
+
 from __future__ import annotations
 
 import sys
@@ -29,6 +30,7 @@ BAND_ALPHA = 0.3
 
 def save_png(fig, path: Path) -> None:
     from constitutive.params import atomic_output
+
     atomic_output(path, lambda fh: fig.savefig(fh, format="png", dpi=style.DPI, metadata={"Software": None}))
     plt.close(fig)
 
@@ -49,11 +51,16 @@ def sensitivity_heatmap(res, path: Path, metric: str = "nrmse") -> None:
             txt = "-" if not np.isfinite(v) else f"{v:.2f}"
             if ee[i, j] < res.r:
                 txt += f"\n({ee[i, j]}/{res.r})"
-            ax.text(j, i, txt, ha="center", va="center", fontsize=6.5, color="w" if (np.isfinite(v) and v < 0.6) else "k")
+            ax.text(
+                j, i, txt, ha="center", va="center", fontsize=6.5, color="w" if (np.isfinite(v) and v < 0.6) else "k"
+            )
     fig.colorbar(im, ax=ax, label="mu* / largest mu* of the curve")
-    ax.set_title(f"Morris screening (r = {res.r}, {res.levels} levels, seed {res.seed}): mu* of each curve's "
-                 f"{'nRMSE against the reference' if metric == 'nrmse' else 'mean level'}; "
-                 f"{res.failed_runs} of {res.runs} runs failed", fontsize=9)
+    ax.set_title(
+        f"Morris screening (r = {res.r}, {res.levels} levels, seed {res.seed}): mu* of each curve's "
+        f"{'nRMSE against the reference' if metric == 'nrmse' else 'mean level'}; "
+        f"{res.failed_runs} of {res.runs} runs failed",
+        fontsize=9,
+    )
     fig.tight_layout()
     save_png(fig, path)
 
@@ -61,17 +68,30 @@ def sensitivity_heatmap(res, path: Path, metric: str = "nrmse") -> None:
 def corner_plot(post, samples: np.ndarray, start: np.ndarray, path: Path) -> None:
     """Corner plot of the samples (log10 for log-scaled parameters); lines: the start set."""
     import corner
+
     box = post.box
     v = np.where(box.log, np.log10(np.where(box.log, samples, 1.0)), samples)
     t = np.where(box.log, np.log10(np.where(box.log, start, 1.0)), start)
     labels = [f"log10 {n}" if lg else n for n, lg in zip(box.names, box.log)]
     # a parameter that did not move (all samples equal) would break the histograms: a tiny jitter-free range
-    ranges = [(lo - 1e-9 * max(abs(lo), 1), hi + 1e-9 * max(abs(hi), 1)) if hi - lo <= 0 else (lo, hi)
-              for lo, hi in zip(v.min(axis=0), v.max(axis=0))]
+    ranges = [
+        (lo - 1e-9 * max(abs(lo), 1), hi + 1e-9 * max(abs(hi), 1)) if hi - lo <= 0 else (lo, hi)
+        for lo, hi in zip(v.min(axis=0), v.max(axis=0))
+    ]
     k = len(box.names)
     fig = plt.figure(figsize=(max(6.0, 1.2 * k), max(6.0, 1.2 * k)))
-    corner.corner(v, labels=labels, truths=t, truth_color="C3", range=ranges, quantiles=(0.05, 0.5, 0.95),
-                  show_titles=False, fig=fig, label_kwargs={"fontsize": 8}, plot_datapoints=len(v) < 5000)
+    corner.corner(
+        v,
+        labels=labels,
+        truths=t,
+        truth_color="C3",
+        range=ranges,
+        quantiles=(0.05, 0.5, 0.95),
+        show_titles=False,
+        fig=fig,
+        label_kwargs={"fontsize": 8},
+        plot_datapoints=len(v) < 5000,
+    )
     fig.suptitle(f"posterior samples ({len(v)}); red: the staged set", fontsize=10)
     save_png(fig, path)
 
@@ -79,8 +99,10 @@ def corner_plot(post, samples: np.ndarray, start: np.ndarray, path: Path) -> Non
 def bands_figure(bands, reference, start_tables: dict, path: Path, tests, columns=("J_s", "e")) -> None:
     """Rows: tests; columns: J_s [kPa] and e against J_e: DEM, the staged set, the posterior band."""
     from figures.panels import JE_LABEL
-    fig, axes = plt.subplots(len(tests), len(columns), figsize=(style.WIDTH, style.PANEL_HEIGHT * len(tests)),
-                             squeeze=False)
+
+    fig, axes = plt.subplots(
+        len(tests), len(columns), figsize=(style.WIDTH, style.PANEL_HEIGHT * len(tests)), squeeze=False
+    )
     for i, t in enumerate(tests):
         colour = style.TEST_COLOURS.get(t, "k")
         dem = reference.tables[t]
@@ -93,8 +115,14 @@ def bands_figure(bands, reference, start_tables: dict, path: Path, tests, column
             if t in start_tables:
                 tb = start_tables[t]
                 ax.plot(tb["J_e"], np.asarray(tb[c]) * f, color="k", ls="--", lw=1.2, label="model, staged set")
-            ax.fill_between(g, q[0] * f, q[2] * f, color=colour, alpha=BAND_ALPHA,
-                            label=f"model, posterior 5-95% ({bands.draws - bands.failed} draws)")
+            ax.fill_between(
+                g,
+                q[0] * f,
+                q[2] * f,
+                color=colour,
+                alpha=BAND_ALPHA,
+                label=f"model, posterior 5-95% ({bands.draws - bands.failed} draws)",
+            )
             ax.plot(g, q[1] * f, color=colour, lw=1.0, ls=":", label="model, posterior median")
             ax.set_xlabel(JE_LABEL)
             ax.set_ylabel("J_s [kPa]" if c == "J_s" else c)
@@ -109,18 +137,24 @@ def bands_figure(bands, reference, start_tables: dict, path: Path, tests, column
 # ---------------------------------------------------------------------------------------------
 # The commands
 
+
 def _sensitivity(args) -> int:
     from pipeline import sensitivity, uq_report
+
     res, paths, meta, base, report, kind = sensitivity.run(args)
     png = Path(f"{base}.png")
     sensitivity_heatmap(res, png)
     md = Path(f"{base}.md")
     from constitutive.params import atomic_write
+
     atomic_write(md, sensitivity.markdown(res, meta, png.name))
     attached = uq_report.attach(report, kind, md.read_text())
-    print(f"sensitivity: {len(res.U)} sets, {res.runs} runs ({res.failed_runs} failed) in {res.seconds:.0f} s\n"
-          + "\n".join(f"  {p}" for p in list(paths.values()) + [png, md]) + (f"\n  section in {attached}" if attached else ""),
-          file=sys.stderr)
+    print(
+        f"sensitivity: {len(res.U)} sets, {res.runs} runs ({res.failed_runs} failed) in {res.seconds:.0f} s\n"
+        + "\n".join(f"  {p}" for p in list(paths.values()) + [png, md])
+        + (f"\n  section in {attached}" if attached else ""),
+        file=sys.stderr,
+    )
     return 0
 
 
@@ -128,7 +162,9 @@ def _posterior(args) -> int:
     from constitutive.params import atomic_write
     from pipeline import calibrate as cal
     from pipeline import posterior, uq_report
+    from pipeline.calibrate.spec import calibration_tests as spec_tests
     from pipeline.campaign import started_at
+
     post, chain, head, path, inp, base, draws, jobs = posterior.run(args)
     arrays, head = posterior.read(path)
     samples = arrays["samples"]
@@ -139,14 +175,25 @@ def _posterior(args) -> int:
         corner_png = Path(f"{stem}_corner.png")
         corner_plot(post, samples, x0, corner_png)
         figures["corner plot of the posterior"] = corner_png.name
-        tests = (cal.COMPRESSION, cal.EXTENSION)
-        bands = posterior.predictive_bands(samples, head["parameters"], base, inp.reference, inp.spec, tests,
-                                           n_draws=draws, seed=head["seed"], jobs=jobs, campaign_path=inp.campaign.path)
+        tests = spec_tests()
+        bands = posterior.predictive_bands(
+            samples,
+            head["parameters"],
+            base,
+            inp.reference,
+            inp.spec,
+            tests,
+            n_draws=draws,
+            seed=head["seed"],
+            jobs=jobs,
+            campaign_path=inp.campaign.path,
+        )
         staged = {}
         for t in tests:
             try:
-                staged[t] = cal.model_table(post.curveset.params(x0), started_at(inp.campaign.test(t), inp.reference.e0[t]),
-                                            inp.spec.refine)
+                staged[t] = cal.model_table(
+                    post.curveset.params(x0), started_at(inp.campaign.test(t), inp.reference.e0[t]), inp.spec.refine
+                )
             except (ArithmeticError, ValueError, RuntimeError) as exc:
                 print(f"posterior: the staged set's run of {t} failed ({exc}); not drawn", file=sys.stderr)
         bands_png = Path(f"{stem}_bands.png")
@@ -155,10 +202,13 @@ def _posterior(args) -> int:
     md = Path(f"{stem}.md")
     atomic_write(md, posterior.markdown(head, figures))
     attached = uq_report.attach(inp.out / f"{inp.stem}_report.md", "posterior", md.read_text())
-    print(f"posterior: {head['n_steps']} steps x {head['n_walkers']} walkers ({head['stopped_by']}), acceptance "
-          f"{head['acceptance_mean']:.3f}, {head['wall_time_s'] / 60:.1f} min\n  {path}\n  {md}"
-          + "".join(f"\n  {stem.parent / f}" for f in figures.values()) + (f"\n  section in {attached}" if attached else ""),
-          file=sys.stderr)
+    print(
+        f"posterior: {head['n_steps']} steps x {head['n_walkers']} walkers ({head['stopped_by']}), acceptance "
+        f"{head['acceptance_mean']:.3f}, {head['wall_time_s'] / 60:.1f} min\n  {path}\n  {md}"
+        + "".join(f"\n  {stem.parent / f}" for f in figures.values())
+        + (f"\n  section in {attached}" if attached else ""),
+        file=sys.stderr,
+    )
     return 0
 
 

@@ -19,9 +19,8 @@ from tqdm import tqdm
 from constitutive.params import Params, load_params
 from pipeline.campaign import Campaign, Cooling, Heating, measured_start
 from pipeline.errors import UserError
-from pipeline.model_run import RunTimeout, time_limit
-from pipeline.postprocess import read_records
-from pipeline.tables import ROOT, read_table
+from pipeline.model_run import time_limit, with_retry
+from pipeline.tables import ROOT, read_records, read_table
 
 DEM_ROOT = ROOT / "data" / "dem"
 CAL_ROOT = ROOT / "data" / "calibration"
@@ -65,16 +64,12 @@ class DriverRunner:
         return self._heating[key]
 
     def _retry(self, run, table=True):
-        """run(1.0), or run(0.5) if that fails; a RunTimeout (the run's wall-time limit,
-        `model_run.time_limit`, which is spent) is raised, not retried."""
-        try:
-            result = run(1.0)
-        except RunTimeout:
-            raise
-        except (ArithmeticError, ValueError, RuntimeError):
-            self.retried += 1
-            result = run(0.5)
+        """The run with the model's retry at halved steps (model_run.with_retry)."""
+        result = with_retry(run, on_retry=self._count_retry)
         return result.table if table else result
+
+    def _count_retry(self):
+        self.retried += 1
 
 
 def file_digest(paths) -> str:
@@ -198,7 +193,8 @@ def load_inputs(campaign: Campaign, preset: str, dem_dir=None, calibration=None,
         raise UserError(f"no DEM tables for preset {preset!r} in {dem_dir}: run `make dem PRESET={preset}` first")
     campaign, e0_measured = measured_start(campaign, tables)
     if not calibration.exists():
-        raise UserError(f"{calibration}: no calibration for preset {preset!r}: run `make calibrate PRESET={preset}` first")
+        raise UserError(f"{calibration}: no calibration for preset {preset!r}: "
+                        f"run `make calibrate PRESET={preset}` first")
     steady, phase = (read_records(dem_dir / f)[0] if (dem_dir / f).exists() else None
                      for f in (STEADY_FILE, PHASE_FILE))
     params = {"cal": load_params(calibration), "paper": Params()}

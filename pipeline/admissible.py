@@ -13,9 +13,12 @@ from __future__ import annotations
 import dataclasses
 import math
 
+import numpy as np
+
 from constitutive import critical_state as cs
 from constitutive.driver import run_heating
 from constitutive.params import Params
+from constitutive.tensors import eta
 from pipeline.campaign import Campaign, Heating
 
 JE_END = 5.0       # [-] the calibration tests' programs are continued to this J_e
@@ -61,14 +64,12 @@ def end_state(params: Params, test: Heating, e0: float, Je_end: float = JE_END) 
         tb = run_heating(params, e0, test.I1, test.lode_deg, test.control, test.Je_dot_f, test.accel, Je_end).table
     except (RuntimeError, FloatingPointError) as exc:   # the model's own non-convergence
         return EndState(test.name, math.nan, math.nan, math.nan, math.nan, f"{type(exc).__name__}: {exc}")
-    s = [float(tb[f"sigqs_{k}"][-1]) for k in "xyz"]
-    i1 = sum(s)
-    js = math.sqrt(sum((x - i1 / 3.0) ** 2 for x in s))
+    sig_qs = np.diag([float(tb[f"sigqs_{k}"][-1]) for k in "xyz"])
+    i1 = float(np.trace(sig_qs))
     alpha = math.radians(test.lode_deg)
     e_c = cs.e_c(alpha, params.collisional.e_cc, params.collisional.e_ce)
     psi = cs.Psi(float(tb["e"][-1]), e_c, i1, cs.a(params.micro.mu_p), params.micro.E_p)
-    return EndState(test.name, float(tb["J_e"][-1]), psi, 3.0 * math.sqrt(1.5) * js / i1,
-                    cs.M_cs(alpha, params.quasi_static.gamma))
+    return EndState(test.name, float(tb["J_e"][-1]), psi, eta(sig_qs), cs.M_cs(alpha, params.quasi_static.gamma))
 
 
 def check(params: Params, campaign: Campaign, tests, e0: dict[str, float] | None = None) -> list[EndState]:
@@ -89,3 +90,15 @@ def verdict(params: Params, ends: list[EndState]) -> str | None:
         return None
     return (f"the critical state does not attract (S = sqrt(3) sec^2(theta_cc) theta_psi + xi_psi = {margin:.3g}"
             f"{' <= 0' if margin <= 0 else ''}): " + "; ".join(bad))
+
+
+def section(params: Params, ends: list[EndState]) -> str:
+    """The calibration report's Markdown section on admissibility."""
+    why = verdict(params, ends)
+    lines = ["", "## Admissibility (critical state)", "",
+             f"The calibration tests' programs continued to J_e = {JE_END:g}: "
+             + ("**admissible**." if why is None else f"**not admissible**: {why}."), ""]
+    lines += [f"- {e.describe()}" for e in ends]
+    lines += ["", f"Linearised margin S = sqrt(3) sec^2(theta_cc) theta_psi + xi_psi = {stability_margin(params):.3g} "
+              "(the critical state attracts for S > 0).", ""]
+    return "\n".join(lines)

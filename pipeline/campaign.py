@@ -7,12 +7,11 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import tomllib
 from dataclasses import dataclass, fields
-from typing import get_type_hints
 from pathlib import Path
+from typing import get_type_hints
 
-from constitutive.params import Micro, ParamsError, section_from_dict
+from constitutive.params import Micro, ParamsError, read_toml, section_from_dict
 from pipeline.errors import UserError
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -45,7 +44,7 @@ class DemNumerics:
     output_dt: float
     checkpoint_every: int
     servo_sample_every: int
-    # -- specimen preparation (dem/yade_scripts/prepare.py, issue 3) --
+    # -- specimen preparation (dem/yade_scripts/prepare.py) --
     # prep_nu0 [-] solid fraction of the initial cloud; prep_fast_rate [1/s] damped compression
     # of the gas up to solid fraction prep_nu_switch [-]; then the specimen's prep_rate up to
     # I1 = prep_I1 [Pa] (A.1 stage II, 15 kPa).
@@ -361,7 +360,8 @@ def _parse(path: Path, data: dict) -> Campaign:
     preset_spec = _spec_of(Preset)
     presets = {n: Preset(name=n, **_typed(f"{path} [presets.{n}]", t, preset_spec)) for n, t in data["presets"].items()}
     spec_spec = _spec_of(Specimen)
-    specimens = {n: Specimen(name=n, **_typed(f"{path} [specimens.{n}]", t, spec_spec)) for n, t in data["specimens"].items()}
+    specimens = {n: Specimen(name=n, **_typed(f"{path} [specimens.{n}]", t, spec_spec))
+                 for n, t in data["specimens"].items()}
     tests: dict[str, Test] = {}
     raw = data["tests"]
     for name, t in raw.items():  # heating first: cooling tests refer to them
@@ -369,7 +369,8 @@ def _parse(path: Path, data: dict) -> Campaign:
             v = _typed(f"{path} [tests.{name}]", t, _HEATING, optional={"stop_when_steady": False, "Je_max": None})
             v.pop("kind")
             if v["specimen"] not in specimens:
-                raise CampaignError(f"{path} [tests.{name}]: unknown specimen {v['specimen']!r}; known: {', '.join(specimens)}")
+                raise CampaignError(f"{path} [tests.{name}]: unknown specimen {v['specimen']!r}; "
+                                    f"known: {', '.join(specimens)}")
             v["specimen"] = specimens[v["specimen"]]
             tests[name] = Heating(name=name, **v)
     for name, t in raw.items():
@@ -392,11 +393,4 @@ def _parse(path: Path, data: dict) -> Campaign:
 def load_campaign(path: str | Path | None = None) -> Campaign:
     """Parse and validate campaign.toml (default: the repository's)."""
     path = Path(path) if path is not None else DEFAULT_CAMPAIGN
-    try:
-        with open(path, "rb") as fh:
-            data = tomllib.load(fh)
-    except FileNotFoundError:
-        raise CampaignError(f"{path}: no such campaign file") from None
-    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
-        raise CampaignError(f"{path}: cannot read campaign file: {exc}") from None
-    return _parse(path, data)
+    return _parse(path, read_toml(path, "campaign file", CampaignError))

@@ -22,7 +22,7 @@ _COMMANDS = {
     "campaign": "pipeline.campaign_cmd",
     "model": "pipeline.model_run",
     "dem": "pipeline.dem_run",
-    "calibrate": "pipeline.calibrate",
+    "calibrate": "pipeline.calibrate.cli",
     "figures": "figures.report",
     "sensitivity": "figures.calibration_uq",  # issue 20 items 3, 4: computed in pipeline.sensitivity /
     "posterior": "figures.calibration_uq",    # pipeline.posterior, drawn there
@@ -34,7 +34,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--campaign", default=None, help="campaign file (default: the repository's campaign.toml)")
     sub = p.add_subparsers(dest="command", required=True)
 
-    camp = sub.add_parser("campaign", help="what the campaign holds").add_subparsers(dest="campaign_command", required=True)
+    camp = sub.add_parser("campaign", help="what the campaign holds").add_subparsers(dest="campaign_command",
+                                                                                    required=True)
     cl = camp.add_parser("list", help="list the tests (and what a preset would run)")
     cl.add_argument("--preset", default=None)
 
@@ -63,24 +64,22 @@ def build_parser() -> argparse.ArgumentParser:
     cal = sub.add_parser("calibrate", help="staged calibration on the DEM (Section 4)")
     cal.add_argument("--preset", required=True)
     cal.add_argument("--out", default=None)
-    # -- calibrate options (helper "calibration", issue 5) --
-    cal.add_argument("--spec", default=None, help="stages, start values and bounds (default: data/calibration/stages.toml)")
+    cal.add_argument("--spec", default=None,
+                     help="stages, start values and bounds (default: data/calibration/stages.toml)")
     cal.add_argument("--jobs", type=int, default=None, help="model runs in parallel (default: min(2, cores))")
     cal.add_argument("--if-stale", action="store_true",
                      help="do nothing when the calibrated set records the digest of the present inputs, "
                           "or when the DEM tables of the calibration tests are not there yet")
-    # -- end calibrate options --
 
     fig = sub.add_parser("figures", help="every figure and figures/REPORT.md")
     fig.add_argument("--preset", required=True)
     fig.add_argument("--out", default=None)
-    # -- figures options (helper "figures", issue 6) --
     fig.add_argument("--data", default=None, help="DEM tables of the preset (default: data/dem/PRESET)")
-    fig.add_argument("--calibration", default=None, help="calibrated parameters (default: data/calibration/PRESET.toml)")
+    fig.add_argument("--calibration", default=None,
+                     help="calibrated parameters (default: data/calibration/PRESET.toml)")
     fig.add_argument("--quick", action="store_true", help="smaller model sweeps for Figs. 1 and 19 (tests)")
     fig.add_argument("--if-calibrated", action="store_true",
                      help="without a calibration, only the contact-law figure and a REPORT.md saying what is missing")
-    # -- end figures options --
 
     from pipeline.uq_cli import add_parsers  # sensitivity, posterior (issue 20, items 3 and 4)
     add_parsers(sub)

@@ -19,6 +19,7 @@ data/calibration/stages.toml: E (50-750 MPa), c_pc (1-500) and B_p (1e-5-0.05) o
 c_ppsi, whose range [0, 5000] starts at 0, stays linear (no log scale reaches 0; so its low
 values, Table 3's 640 and the ViscElMat calibration's 11, lie within the first of 4 Morris levels).
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -30,7 +31,9 @@ import numpy as np
 
 from constitutive.params import Collisional, Micro, Params, QuasiStatic
 from pipeline import calibrate as cal
+from pipeline.calibrate.spec import calibration_tests
 from pipeline.errors import UserError
+from pipeline.tables import ROOT
 
 #: scale parameters: on a log axis (log-uniform prior) when their lower bound is positive
 LOG_SCALE = ("E", "c_pc", "c_ppsi", "B_p")
@@ -116,11 +119,12 @@ def base_params(reference: cal.Reference, micro: Micro, quasi_static: dict) -> P
     """The parameter set the runs start from: Table 1 (micro), e_cc and e_ce from the reference's
     steady states as the staged calibration derives them (calibrate.critical_void_ratio), e_m
     (ERRATA A3), and `quasi_static` (the 13)."""
-    for t in (cal.COMPRESSION, cal.EXTENSION):
+    compression, extension = calibration_tests()
+    for t in (compression, extension):
         if t not in reference.steady:
             raise UserError(f"{reference.source}: no reference table for calibration test {t}")
-    e_cc = cal.critical_void_ratio(*reference.steady[cal.COMPRESSION][:2], micro)
-    e_ce = cal.critical_void_ratio(*reference.steady[cal.EXTENSION][:2], micro)
+    e_cc = cal.critical_void_ratio(*reference.steady[compression][:2], micro)
+    e_ce = cal.critical_void_ratio(*reference.steady[extension][:2], micro)
     return Params(micro=micro, collisional=Collisional(e_cc=e_cc, e_ce=e_ce), quasi_static=QuasiStatic(**quasi_static))
 
 
@@ -133,9 +137,19 @@ class CurveSet:
     vector, a list over curves of the model values (an array) or None where the run failed (or
     did not reach every grid point). `failed_runs` counts failed runs."""
 
-    def __init__(self, curves, names, base: Params, reference: cal.Reference, spec: cal.Spec, pool: cal.Pool,
-                 simulate=cal.model_table, campaign_path=None):
+    def __init__(
+        self,
+        curves,
+        names,
+        base: Params,
+        reference: cal.Reference,
+        spec: cal.Spec,
+        pool: cal.Pool,
+        simulate=cal.model_table,
+        campaign_path=None,
+    ):
         from pipeline.campaign import load_campaign
+
         campaign_path = str(load_campaign(campaign_path).path)
         self.problem = cal.Problem(curves, names, base, reference, spec, pool, simulate, campaign_path)
         self.reference = reference
@@ -164,11 +178,7 @@ class CurveSet:
         p = self.problem
         jobs = []
         for x in xs:
-            params = p.params(x)
-            for t in p.tests:
-                wanted = {i: (c.column, g) for i, (c, g) in enumerate(zip(p.curves, p.grids)) if c.test == t}
-                # the job of calibrate._run_job, as Problem.residuals builds it
-                jobs.append((p.simulate, p.campaign_path, params, t, p.e0[t], p.Je_end[t], p.refine, p.timeout, wanted))
+            jobs += p.jobs(x)  # one per test, in p.tests' order
         results = iter(p.pool.map(jobs) if jobs else [])
         out = []
         for x in xs:
@@ -209,8 +219,10 @@ class CurveSet:
 def start_set(spec: cal.Spec, path) -> tuple[dict, str]:
     """The 13 to start from: the calibrated set at `path` if it exists, else the spec's start
     values (the paper's Table 3); (values, where they come from)."""
-    from constitutive.params import load_params
     from pathlib import Path
+
+    from constitutive.params import load_params
+
     path = Path(path) if path else None
     if path is not None and path.exists():
         return dataclasses.asdict(load_params(path).quasi_static), str(path)
@@ -219,6 +231,7 @@ def start_set(spec: cal.Spec, path) -> tuple[dict, str]:
 
 # ---------------------------------------------------------------------------------------------
 # The inputs of a command (phasebench sensitivity / posterior), validated before anything runs
+
 
 @dataclass(frozen=True)
 class Inputs:
@@ -253,17 +266,19 @@ def load_inputs(args) -> Inputs:
     """Validate a command's arguments and read its inputs; UserError (one line) on bad input,
     before anything is written."""
     from pathlib import Path
+
     from pipeline.campaign import load_campaign
+
     campaign = load_campaign(getattr(args, "campaign", None))
     campaign.preset(args.preset)  # an unknown preset: one line
     spec_path = Path(getattr(args, "spec", None) or cal.DEFAULT_SPEC)
     spec = cal.load_spec(spec_path)
-    data = Path(args.data) if getattr(args, "data", None) else cal.ROOT / "data" / "dem" / args.preset
+    data = Path(args.data) if getattr(args, "data", None) else ROOT / "data" / "dem" / args.preset
     if not data.is_dir():
         raise UserError(f"{data}: no such DEM data folder")
     stem = data.name
-    reference = cal.load_reference(data, tuple(dict.fromkeys(spec.tests + (cal.COMPRESSION, cal.EXTENSION))))
-    out = Path(args.out) if getattr(args, "out", None) else cal.ROOT / "data" / "calibration"
+    reference = cal.load_reference(data, tuple(dict.fromkeys(spec.tests + spec.calibration_tests)))
+    out = Path(args.out) if getattr(args, "out", None) else ROOT / "data" / "calibration"
     start_path = Path(args.calibration) if getattr(args, "calibration", None) else out / f"{stem}.toml"
     if getattr(args, "calibration", None) and not start_path.exists():
         raise UserError(f"--calibration {start_path}: no such parameter file")
@@ -273,12 +288,24 @@ def load_inputs(args) -> Inputs:
         if not lo <= start[n] <= hi:
             raise UserError(f"{source}: {n} = {start[n]:g} lies outside the spec's bounds.{n} = [{lo:g}, {hi:g}]")
     digest = cal.inputs_digest(campaign.path, spec_path, data)
-    return Inputs(campaign, spec, spec_path, data, stem, reference, start, source,
-                  start_path if start_path.exists() else None, digest, out)
+    return Inputs(
+        campaign,
+        spec,
+        spec_path,
+        data,
+        stem,
+        reference,
+        start,
+        source,
+        start_path if start_path.exists() else None,
+        digest,
+        out,
+    )
 
 
 def rel(path) -> str:
     """A path relative to the repository if inside it (for reports)."""
     from pathlib import Path
+
     p = Path(path).resolve()
-    return str(p.relative_to(cal.ROOT)) if p.is_relative_to(cal.ROOT) else str(p)
+    return str(p.relative_to(ROOT)) if p.is_relative_to(ROOT) else str(p)

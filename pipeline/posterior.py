@@ -47,6 +47,7 @@ rename) every CHECKPOINT_S seconds and at the end; sampling stops at n_steps or 
 wall-time budget would be exceeded by one more step, whichever first, and `resume` continues a
 file from its last state and random state (same inputs digest, names and walkers).
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -62,13 +63,14 @@ import numpy as np
 from tqdm import tqdm
 
 from pipeline import calibrate as cal
+from pipeline.calibrate.cli import CODE_ROOT
 from pipeline.curveset import Box, CurveSet
 from pipeline.errors import UserError
 
-START_SPREAD = 0.01     # initial ball: at most this fraction of each parameter's (log-)range
-CHECKPOINT_S = 120.0    # [s] the chain is written at least this often
+START_SPREAD = 0.01  # initial ball: at most this fraction of each parameter's (log-)range
+CHECKPOINT_S = 120.0  # [s] the chain is written at least this often
 DEFAULT_MINUTES = 30.0
-BURN_FRACTION = 0.5     # the first half of the steps is burn-in (the walkers leave the start ball)
+BURN_FRACTION = 0.5  # the first half of the steps is burn-in (the walkers leave the start ball)
 QUANTILES = (0.05, 0.5, 0.95)
 
 
@@ -182,8 +184,10 @@ def start_ball(post: Posterior, x0, walkers: int, rng: np.random.Generator, trie
         todo = np.flatnonzero(~np.isfinite(lp))
         if not todo.size:
             return coords, lp, cov
-    raise UserError(f"{todo.size} of {walkers} starting walkers around the start set fail in every one of "
-                    f"{tries} draws: the model does not run near it")
+    raise UserError(
+        f"{todo.size} of {walkers} starting walkers around the start set fail in every one of "
+        f"{tries} draws: the model does not run near it"
+    )
 
 
 @dataclass
@@ -205,16 +209,28 @@ class Chain:
 CHUNK = 50
 
 
-def sample(post: Posterior, x0, walkers: int, steps: int | None, seconds: float, seed: int, progress: bool = True,
-           checkpoint=None, resume: Chain | None = None) -> Chain:
+def sample(
+    post: Posterior,
+    x0,
+    walkers: int,
+    steps: int | None,
+    seconds: float,
+    seed: int,
+    progress: bool = True,
+    checkpoint=None,
+    resume: Chain | None = None,
+) -> Chain:
     """Run emcee for at most `steps` steps (None: until the budget) and `seconds` of wall time;
     checkpoint(chain) is called every CHECKPOINT_S s and at the end. With `resume`, continue
     that chain (its steps count towards `steps`)."""
     import emcee
+
     k = len(post.box.names)
     if walkers < 2 * k or walkers % 2:
-        raise UserError(f"--walkers = {walkers}: emcee's stretch move needs an even number of walkers, at least 2 x "
-                        f"{k} parameters = {2 * k}")
+        raise UserError(
+            f"--walkers = {walkers}: emcee's stretch move needs an even number of walkers, at least 2 x "
+            f"{k} parameters = {2 * k}"
+        )
     t0 = time.monotonic()
     sampler = emcee.EnsembleSampler(walkers, k, post, vectorize=True)
     if resume is not None:
@@ -224,8 +240,16 @@ def sample(post: Posterior, x0, walkers: int, steps: int | None, seconds: float,
         rng = np.random.default_rng(seed)
         coords, lp, _ = start_ball(post, x0, walkers, rng)
         state = emcee.State(coords, log_prob=lp, random_state=np.random.RandomState(seed).get_state())
-        prev = Chain(np.empty((0, walkers, k)), np.empty((0, walkers)), np.zeros(walkers, dtype=int), coords, lp,
-                     state.random_state, 0.0, "start")
+        prev = Chain(
+            np.empty((0, walkers, k)),
+            np.empty((0, walkers)),
+            np.zeros(walkers, dtype=int),
+            coords,
+            lp,
+            state.random_state,
+            0.0,
+            "start",
+        )
     done0 = prev.chain.shape[0]
     todo = math.inf if steps is None else max(steps - done0, 0)
     bar = tqdm(total=steps, initial=done0, desc="emcee", unit="step", file=sys.stderr, disable=not progress)
@@ -238,9 +262,16 @@ def sample(post: Posterior, x0, walkers: int, steps: int | None, seconds: float,
         ch = sampler.get_chain()[:n] if n else np.empty((0, walkers, k))
         lp = sampler.get_log_prob()[:n] if n else np.empty((0, walkers))
         acc = sampler.backend.accepted.astype(int) if n else np.zeros(walkers, dtype=int)
-        return Chain(np.concatenate([prev.chain, post.to_x(ch)]), np.concatenate([prev.log_prob, lp]),
-                     prev.accepted + acc, np.array(state.coords), np.array(state.log_prob), state.random_state,
-                     prev.seconds + time.monotonic() - t0, stop)
+        return Chain(
+            np.concatenate([prev.chain, post.to_x(ch)]),
+            np.concatenate([prev.log_prob, lp]),
+            prev.accepted + acc,
+            np.array(state.coords),
+            np.array(state.log_prob),
+            state.random_state,
+            prev.seconds + time.monotonic() - t0,
+            stop,
+        )
 
     try:
         ts = time.monotonic()
@@ -252,8 +283,10 @@ def sample(post: Posterior, x0, walkers: int, steps: int | None, seconds: float,
                 ts = now
                 bar.update(1)
                 left = seconds - (now - t0)
-                bar.set_postfix_str(f"acceptance {sampler.acceptance_fraction.mean():.2f}, failed sets "
-                                    f"{post.failed_sets}, {max(left, 0) / 60:.1f} min of the budget left")
+                bar.set_postfix_str(
+                    f"acceptance {sampler.acceptance_fraction.mean():.2f}, failed sets "
+                    f"{post.failed_sets}, {max(left, 0) / 60:.1f} min of the budget left"
+                )
                 if checkpoint and now - last_ckpt > CHECKPOINT_S:
                     checkpoint(current("checkpoint"))
                     last_ckpt = now
@@ -275,6 +308,7 @@ def sample(post: Posterior, x0, walkers: int, steps: int | None, seconds: float,
 # ---------------------------------------------------------------------------------------------
 # Summaries, the file and its header
 
+
 def burn_thin(n_steps: int, tau: np.ndarray | None, burn: int | None = None) -> tuple[int, int]:
     """(burn-in steps, thinning): BURN_FRACTION of the steps (or `burn`), thinning 1 (with
     chains this short thinning would only throw information away; tau is recorded)."""
@@ -285,6 +319,7 @@ def autocorr(chain_v: np.ndarray) -> np.ndarray:
     """emcee's integrated autocorrelation time per parameter [steps] (tol 0: an estimate even
     when the chain is shorter than 50 tau, emcee's reliability rule); NaN for < 4 steps."""
     import emcee
+
     if chain_v.shape[0] < 4:
         return np.full(chain_v.shape[2], np.nan)
     with np.errstate(invalid="ignore", divide="ignore"):  # a parameter no walker moved: NaN
@@ -301,8 +336,16 @@ def summarise(post: Posterior, ch: Chain, burn: int | None = None) -> dict:
     lps = ch.log_prob[b::thin].reshape(-1)
     q = np.quantile(samples, QUANTILES, axis=0) if len(samples) else np.full((3, samples.shape[1]), np.nan)
     acc = ch.accepted / max(n, 1)
-    return {"samples": samples, "samples_log_prob": lps, "burn_in": b, "thin": thin, "tau": tau,
-            "quantiles": q, "acceptance": acc, "n_eff": (len(samples) / np.nanmax(tau)) if np.all(np.isfinite(tau)) and len(samples) else math.nan}
+    return {
+        "samples": samples,
+        "samples_log_prob": lps,
+        "burn_in": b,
+        "thin": thin,
+        "tau": tau,
+        "quantiles": q,
+        "acceptance": acc,
+        "n_eff": (len(samples) / np.nanmax(tau)) if np.all(np.isfinite(tau)) and len(samples) else math.nan,
+    }
 
 
 def file_sha(path) -> str | None:
@@ -313,7 +356,7 @@ def code_sha() -> str:
     """sha256 of this module and pipeline/curveset.py (the code the digest does not cover)."""
     h = hashlib.sha256()
     for m in ("posterior", "curveset"):
-        h.update((cal.CODE_ROOT / "pipeline" / f"{m}.py").read_bytes())
+        h.update((CODE_ROOT / "pipeline" / f"{m}.py").read_bytes())
     return h.hexdigest()[:16]
 
 
@@ -322,38 +365,65 @@ def write(path, post: Posterior, ch: Chain, meta: dict, burn: int | None = None)
     header. The npz holds chain, log_prob, accepted, samples (after burn-in and thinning), their
     log_prob, the last state and random state (for resume), names, curves, sigma, header."""
     import emcee
+
     from constitutive.params import atomic_output, atomic_write
+
     path = Path(path)
     s = summarise(post, ch, burn)
     n = ch.chain.shape[0]
-    head = dict(meta, **{
-        "sampler": f"emcee.EnsembleSampler (emcee {emcee.__version__}), StretchMove a = 2, vectorised",
-        "n_walkers": int(ch.chain.shape[1]), "n_steps": int(n), "burn_in": s["burn_in"], "thinning": s["thin"],
-        "n_samples": int(len(s["samples"])), "wall_time_s": round(ch.seconds, 1), "stopped_by": ch.stopped_by,
-        "acceptance_mean": float(np.mean(s["acceptance"])) if n else math.nan,
-        "autocorr_time_steps": {k: (None if not math.isfinite(t) else round(float(t), 2))
-                                for k, t in zip(post.box.names, s["tau"])},
-        "effective_samples": None if not math.isfinite(s["n_eff"]) else round(float(s["n_eff"]), 1),
-        "converged": bool(np.all(np.isfinite(s["tau"])) and n >= 50 * np.nanmax(s["tau"])),
-        "likelihood_calls": post.calls, "model_runs": post.curveset.runs, "failed_runs": post.curveset.failed_runs,
-        "failed_sets": post.failed_sets, "failure_causes": dict(post.curveset.failure_causes),
-        "failed_examples": list(post.curveset.failed_examples),
-        "parameters": list(post.box.names),
-        "prior": {k: f"{'log-uniform' if lg else 'uniform'} on [{lo:g}, {hi:g}]"
-                  for k, lg, lo, hi in zip(post.box.names, post.box.log, post.box.lo, post.box.hi)},
-        "curves": list(post.curveset.labels), "points_per_curve": [int(v) for v in post.n],
-        "sigma": [float(v) for v in post.sigma],
-        "median": {k: float(v) for k, v in zip(post.box.names, s["quantiles"][1])},
-        "q05": {k: float(v) for k, v in zip(post.box.names, s["quantiles"][0])},
-        "q95": {k: float(v) for k, v in zip(post.box.names, s["quantiles"][2])},
-    })
+    head = dict(
+        meta,
+        **{
+            "sampler": f"emcee.EnsembleSampler (emcee {emcee.__version__}), StretchMove a = 2, vectorised",
+            "n_walkers": int(ch.chain.shape[1]),
+            "n_steps": int(n),
+            "burn_in": s["burn_in"],
+            "thinning": s["thin"],
+            "n_samples": int(len(s["samples"])),
+            "wall_time_s": round(ch.seconds, 1),
+            "stopped_by": ch.stopped_by,
+            "acceptance_mean": float(np.mean(s["acceptance"])) if n else math.nan,
+            "autocorr_time_steps": {
+                k: (None if not math.isfinite(t) else round(float(t), 2)) for k, t in zip(post.box.names, s["tau"])
+            },
+            "effective_samples": None if not math.isfinite(s["n_eff"]) else round(float(s["n_eff"]), 1),
+            "converged": bool(np.all(np.isfinite(s["tau"])) and n >= 50 * np.nanmax(s["tau"])),
+            "likelihood_calls": post.calls,
+            "model_runs": post.curveset.runs,
+            "failed_runs": post.curveset.failed_runs,
+            "failed_sets": post.failed_sets,
+            "failure_causes": dict(post.curveset.failure_causes),
+            "failed_examples": list(post.curveset.failed_examples),
+            "parameters": list(post.box.names),
+            "prior": {
+                k: f"{'log-uniform' if lg else 'uniform'} on [{lo:g}, {hi:g}]"
+                for k, lg, lo, hi in zip(post.box.names, post.box.log, post.box.lo, post.box.hi)
+            },
+            "curves": list(post.curveset.labels),
+            "points_per_curve": [int(v) for v in post.n],
+            "sigma": [float(v) for v in post.sigma],
+            "median": {k: float(v) for k, v in zip(post.box.names, s["quantiles"][1])},
+            "q05": {k: float(v) for k, v in zip(post.box.names, s["quantiles"][0])},
+            "q95": {k: float(v) for k, v in zip(post.box.names, s["quantiles"][2])},
+        },
+    )
     text = json.dumps(head, indent=2, sort_keys=True, default=str)
     rs = ch.random_state
-    arrays = {"chain": ch.chain, "log_prob": ch.log_prob, "accepted": ch.accepted, "samples": s["samples"],
-              "samples_log_prob": s["samples_log_prob"], "names": np.array(post.box.names),
-              "curves": np.array(post.curveset.labels), "sigma": post.sigma, "last_v": ch.last_v,
-              "last_log_prob": ch.last_lp, "rs_key": rs[1], "rs_meta": np.array([rs[2], rs[3], rs[4]], dtype=float),
-              "header": np.array(text)}
+    arrays = {
+        "chain": ch.chain,
+        "log_prob": ch.log_prob,
+        "accepted": ch.accepted,
+        "samples": s["samples"],
+        "samples_log_prob": s["samples_log_prob"],
+        "names": np.array(post.box.names),
+        "curves": np.array(post.curveset.labels),
+        "sigma": post.sigma,
+        "last_v": ch.last_v,
+        "last_log_prob": ch.last_lp,
+        "rs_key": rs[1],
+        "rs_meta": np.array([rs[2], rs[3], rs[4]], dtype=float),
+        "header": np.array(text),
+    }
     # the npz (which carries the header itself) first: a failure between the two leaves the
     # previous JSON beside a complete new npz, never a JSON describing a file that is not there
     atomic_output(path, lambda fh: np.savez_compressed(fh, **arrays))
@@ -374,12 +444,21 @@ def read(path) -> tuple[dict, dict]:
 def resume_chain(arrays: dict, header: dict) -> Chain:
     m = arrays["rs_meta"]
     rs = ("MT19937", arrays["rs_key"].astype(np.uint32), int(m[0]), int(m[1]), float(m[2]))
-    return Chain(arrays["chain"], arrays["log_prob"], arrays["accepted"].astype(int), arrays["last_v"],
-                 arrays["last_log_prob"], rs, float(header["wall_time_s"]), header["stopped_by"])
+    return Chain(
+        arrays["chain"],
+        arrays["log_prob"],
+        arrays["accepted"].astype(int),
+        arrays["last_v"],
+        arrays["last_log_prob"],
+        rs,
+        float(header["wall_time_s"]),
+        header["stopped_by"],
+    )
 
 
 # ---------------------------------------------------------------------------------------------
 # Posterior-predictive bands (for the validation figures)
+
 
 @dataclass(frozen=True)
 class Bands:
@@ -392,15 +471,29 @@ class Bands:
     failed: int
 
 
-def predictive_bands(samples: np.ndarray, names, base, reference: cal.Reference, spec: cal.Spec, tests,
-                     columns=("J_s", "e"), n_draws: int = 50, seed: int = 0, n_points: int = 80, jobs: int = 1,
-                     campaign_path=None, simulate=cal.model_table, Je=(0.0, 1.0)) -> Bands:
+def predictive_bands(
+    samples: np.ndarray,
+    names,
+    base,
+    reference: cal.Reference,
+    spec: cal.Spec,
+    tests,
+    columns=("J_s", "e"),
+    n_draws: int = 50,
+    seed: int = 0,
+    n_points: int = 80,
+    jobs: int = 1,
+    campaign_path=None,
+    simulate=cal.model_table,
+    Je=(0.0, 1.0),
+) -> Bands:
     """5-50-95% bands of the model's `columns` against J_e for each of `tests`, from n_draws
     posterior samples (rows of `samples`, parameters `names`; drawn without replacement, seeded),
     the rest of the set from `base`, each test started at its reference's initial void ratio
     (as the calibration). The band is the posterior of the model curve (parameter uncertainty),
     without the noise term. Figures: plot q[0]..q[2] against grid for each (test, column)."""
     from pipeline.curveset import CurveSet
+
     rng = np.random.default_rng(seed)
     pick = rng.choice(len(samples), size=min(n_draws, len(samples)), replace=False)
     curves = [cal.Curve(t, c, *Je) for t in tests for c in columns]
@@ -412,18 +505,23 @@ def predictive_bands(samples: np.ndarray, names, base, reference: cal.Reference,
     grid, q = {}, {}
     for j, c in enumerate(cs.curves):
         grid[(c.test, c.column)] = cs.grids[j]
-        q[(c.test, c.column)] = (np.quantile(np.array([v[j] for v in ok]), QUANTILES, axis=0) if ok
-                                 else np.full((3, len(cs.grids[j])), np.nan))
+        q[(c.test, c.column)] = (
+            np.quantile(np.array([v[j] for v in ok]), QUANTILES, axis=0)
+            if ok
+            else np.full((3, len(cs.grids[j])), np.nan)
+        )
     return Bands(grid, q, len(pick), len(values) - len(ok))
 
 
 # ---------------------------------------------------------------------------------------------
 # The command (its figures and main are figures/calibration_uq.py: the pipeline draws nothing)
 
+
 def posterior_curves(spec: cal.Spec) -> tuple:
     """The residual vector's curves: the joint refinement's (every curve of both calibration
     tests once), else every stage's (pipeline.curveset.calibration_curves)."""
     from pipeline.curveset import calibration_curves
+
     return spec.joint.curves if spec.joint else calibration_curves(spec)
 
 
@@ -443,6 +541,7 @@ def run(args, progress: bool = True):
     Bad input raises UserError before anything is written."""
     from pipeline.curveset import base_params, calibration_params, load_inputs, positive, rel
     from pipeline.tables import provenance
+
     t_start = time.monotonic()  # the budget is the whole command's, from here
     minutes = positive("--minutes", getattr(args, "minutes", DEFAULT_MINUTES), float)
     given = lambda name, default: default if getattr(args, name, None) is None else getattr(args, name)  # noqa: E731
@@ -456,15 +555,23 @@ def run(args, progress: bool = True):
     names = calibration_params(inp.spec)
     walkers = positive("--walkers", given("walkers", 2 * len(names) + 2))
     if walkers < 2 * len(names) or walkers % 2:
-        raise UserError(f"--walkers = {walkers}: emcee's stretch move needs an even number of walkers, at least "
-                        f"2 x {len(names)} parameters = {2 * len(names)}")
+        raise UserError(
+            f"--walkers = {walkers}: emcee's stretch move needs an even number of walkers, at least "
+            f"2 x {len(names)} parameters = {2 * len(names)}"
+        )
     path = inp.out / f"{inp.stem}_posterior.npz"
     resume = None
     if getattr(args, "resume", False) and path.exists():
         arrays, old = read(path)
-        if old.get("inputs_digest") != inp.digest or old.get("parameters") != list(names) or old.get("n_walkers") != walkers:
-            raise UserError(f"--resume: {path} was sampled from other inputs, parameters or walkers "
-                            f"(its digest {old.get('inputs_digest')}, now {inp.digest}); run without --resume")
+        if (
+            old.get("inputs_digest") != inp.digest
+            or old.get("parameters") != list(names)
+            or old.get("n_walkers") != walkers
+        ):
+            raise UserError(
+                f"--resume: {path} was sampled from other inputs, parameters or walkers "
+                f"(its digest {old.get('inputs_digest')}, now {inp.digest}); run without --resume"
+            )
         resume = resume_chain(arrays, old)
         if old.get("seed") != seed:
             raise UserError(f"--resume: {path} was sampled with seed {old.get('seed')}, not {seed}")
@@ -473,8 +580,9 @@ def run(args, progress: bool = True):
     x0 = np.array([inp.start[n] for n in names])
     pool = cal.Pool(jobs, inp.spec.run_timeout)
     try:
-        cs = CurveSet(posterior_curves(inp.spec), names, base, inp.reference, inp.spec, pool,
-                      campaign_path=inp.campaign.path)
+        cs = CurveSet(
+            posterior_curves(inp.spec), names, base, inp.reference, inp.spec, pool, campaign_path=inp.campaign.path
+        )
         t0 = time.monotonic()
         sigma, rms, scatter = noise_scales(cs, x0)
         t_set = time.monotonic() - t0  # one set: its tests' runs side by side
@@ -484,26 +592,52 @@ def run(args, progress: bool = True):
         reserve = 1.5 * draws * t_set * max(1.0, len(cs.problem.tests) / jobs) + 60.0
         budget = minutes * 60.0 - reserve - (time.monotonic() - t_start)
         if budget <= 0:
-            raise UserError(f"--minutes {minutes:g}: the {draws} predictive draws alone need about {reserve / 60:.1f} "
-                            "minutes; give more minutes or fewer --draws")
+            raise UserError(
+                f"--minutes {minutes:g}: the {draws} predictive draws alone need about {reserve / 60:.1f} "
+                "minutes; give more minutes or fewer --draws"
+            )
         prov = provenance()
-        meta = dict(prov, command=f"phasebench posterior --preset {args.preset} --data {rel(inp.data)} --minutes {minutes:g} "
-                                  f"--walkers {walkers} --seed {seed}",
-                    seed=seed, rng=("emcee's moves: numpy RandomState(seed); the start ball: numpy default_rng(seed); "
-                                    "the predictive draws: default_rng(seed)"),
-                    inputs_digest=inp.digest, inputs_digest_of="calibrate.inputs_digest: DEM tables, spec, campaign, model and calibration code",
-                    code_sha256=code_sha(), spec=rel(inp.spec_path), reference=rel(inp.data),
-                    start_set=inp.start_source, start_set_sha256=file_sha(inp.start_path),
-                    start={n: float(v) for n, v in zip(names, x0)},
-                    e_cc=base.collisional.e_cc, e_ce=base.collisional.e_ce, refine=inp.spec.refine,
-                    run_timeout=inp.spec.run_timeout, jobs=jobs, budget_minutes=minutes,
-                    n_steps_requested=steps if steps is not None else "until the budget",
-                    start_spread=START_SPREAD, rms_at_start=[float(v) for v in rms],
-                    reference_scatter=[float(v) for v in scatter],
-                    noise_model="Gaussian, independent points; sigma per curve = max(RMS residual of the start set, "
-                                "the reference's scatter), fixed")
-        chain = sample(post, x0, walkers, steps, budget, seed, progress,
-                       checkpoint=lambda ch: write(path, post, ch, meta), resume=resume)
+        meta = dict(
+            prov,
+            command=f"phasebench posterior --preset {args.preset} --data {rel(inp.data)} --minutes {minutes:g} "
+            f"--walkers {walkers} --seed {seed}",
+            seed=seed,
+            rng=(
+                "emcee's moves: numpy RandomState(seed); the start ball: numpy default_rng(seed); "
+                "the predictive draws: default_rng(seed)"
+            ),
+            inputs_digest=inp.digest,
+            inputs_digest_of="calibrate.inputs_digest: DEM tables, spec, campaign, model and calibration code",
+            code_sha256=code_sha(),
+            spec=rel(inp.spec_path),
+            reference=rel(inp.data),
+            start_set=inp.start_source,
+            start_set_sha256=file_sha(inp.start_path),
+            start={n: float(v) for n, v in zip(names, x0)},
+            e_cc=base.collisional.e_cc,
+            e_ce=base.collisional.e_ce,
+            refine=inp.spec.refine,
+            run_timeout=inp.spec.run_timeout,
+            jobs=jobs,
+            budget_minutes=minutes,
+            n_steps_requested=steps if steps is not None else "until the budget",
+            start_spread=START_SPREAD,
+            rms_at_start=[float(v) for v in rms],
+            reference_scatter=[float(v) for v in scatter],
+            noise_model="Gaussian, independent points; sigma per curve = max(RMS residual of the start set, "
+            "the reference's scatter), fixed",
+        )
+        chain = sample(
+            post,
+            x0,
+            walkers,
+            steps,
+            budget,
+            seed,
+            progress,
+            checkpoint=lambda ch: write(path, post, ch, meta),
+            resume=resume,
+        )
         head = write(path, post, chain, meta)
     finally:
         pool.close()
@@ -513,39 +647,62 @@ def run(args, progress: bool = True):
 def markdown(head: dict, figures: dict) -> str:
     """The calibration report's section on the Bayesian calibration."""
     names = head["parameters"]
-    L = ["## Bayesian calibration (emcee)", "",
-         f"Produced by `{head['command']}` (pipeline/posterior.py), code version {head['code_version']}, "
-         f"{head['created_utc']}; inputs sha256 {head['inputs_digest']}; reference {head['reference']}; "
-         f"{head['sampler']}, seed {head['seed']}. {head['n_walkers']} walkers x {head['n_steps']} steps "
-         f"({head['stopped_by']}) in {head['wall_time_s'] / 60:.1f} min on {head['jobs']} processes, "
-         f"{head['model_runs']} model runs ({head['failed_runs']} failed; {head['failed_sets']} proposals with a failed run, "
-         f"rejected); mean acceptance fraction {head['acceptance_mean']:.3f}. Burn-in {head['burn_in']} steps, thinning "
-         f"{head['thinning']}: {head['n_samples']} samples. Walkers started around {head['start_set']} "
-         "(the linearised posterior there, at most " f"{100 * head['start_spread']:g}% of each range wide).", "",
-         "Why emcee, not GrainLearning: GrainLearning's iterative Bayesian filter weights batches of quasi-random sets with "
-         "a likelihood whose width it tunes to an effective-sample-size target (its posterior spread follows that target, "
-         "not a noise model), for models too costly for a chain; our model runs a test in about a second, so an MCMC "
-         "chain with an explicit likelihood fits the budget, and GrainLearning 2.0.5 needs numpy < 2 (the model's kernels "
-         "are built on numpy 2). Details: pipeline/posterior.py.", "",
-         "Prior: uniform on the spec's bounds, log-uniform for " +
-         ", ".join(n for n in names if head["prior"][n].startswith("log")) + ". Likelihood: Gaussian, each curve's "
-         "residuals (model - reference)/range independent with a fixed scale sigma = the start set's RMS residual "
-         "of that curve, floored at the reference's own scatter. The residuals along a curve are correlated, so this "
-         "posterior is narrower than the data justify (a lower bound of the uncertainty).", "",
-         "| curve | points | RMS residual of the start set | reference scatter | sigma |", "|---|---|---|---|---|"]
-    for c, n, r, s, sg in zip(head["curves"], head["points_per_curve"], head["rms_at_start"], head["reference_scatter"],
-                              head["sigma"]):
+    L = [
+        "## Bayesian calibration (emcee)",
+        "",
+        f"Produced by `{head['command']}` (pipeline/posterior.py), code version {head['code_version']}, "
+        f"{head['created_utc']}; inputs sha256 {head['inputs_digest']}; reference {head['reference']}; "
+        f"{head['sampler']}, seed {head['seed']}. {head['n_walkers']} walkers x {head['n_steps']} steps "
+        f"({head['stopped_by']}) in {head['wall_time_s'] / 60:.1f} min on {head['jobs']} processes, "
+        f"{head['model_runs']} model runs ({head['failed_runs']} failed; {head['failed_sets']} proposals with a "
+        "failed run, "
+        f"rejected); mean acceptance fraction {head['acceptance_mean']:.3f}. Burn-in {head['burn_in']} steps, thinning "
+        f"{head['thinning']}: {head['n_samples']} samples. Walkers started around {head['start_set']} "
+        "(the linearised posterior there, at most "
+        f"{100 * head['start_spread']:g}% of each range wide).",
+        "",
+        "Why emcee, not GrainLearning: GrainLearning's iterative Bayesian filter weights batches of quasi-random sets "
+        "with a likelihood whose width it tunes to an effective-sample-size target (its posterior spread follows that "
+        "target, "
+        "not a noise model), for models too costly for a chain; our model runs a test in about a second, so an MCMC "
+        "chain with an explicit likelihood fits the budget, and GrainLearning 2.0.5 needs numpy < 2 (the model's "
+        "kernels "
+        "are built on numpy 2). Details: pipeline/posterior.py.",
+        "",
+        "Prior: uniform on the spec's bounds, log-uniform for "
+        + ", ".join(n for n in names if head["prior"][n].startswith("log"))
+        + ". Likelihood: Gaussian, each curve's "
+        "residuals (model - reference)/range independent with a fixed scale sigma = the start set's RMS residual "
+        "of that curve, floored at the reference's own scatter. The residuals along a curve are correlated, so this "
+        "posterior is narrower than the data justify (a lower bound of the uncertainty).",
+        "",
+        "| curve | points | RMS residual of the start set | reference scatter | sigma |",
+        "|---|---|---|---|---|",
+    ]
+    for c, n, r, s, sg in zip(
+        head["curves"], head["points_per_curve"], head["rms_at_start"], head["reference_scatter"], head["sigma"]
+    ):
         L.append(f"| {c} | {n} | {r:.4f} | {s:.4f} | {sg:.4f} |")
     tau = head["autocorr_time_steps"]
     taus = [t for t in tau.values() if t is not None]
-    conv = ("converged by emcee's rule (steps >= 50 tau)" if head["converged"] else
-            f"**not converged**: the chain is {head['n_steps']} steps, the largest autocorrelation estimate "
-            f"{max(taus) if taus else float('nan'):.1f} steps (emcee asks for 50 tau); read the bands as exploratory")
-    L += ["", f"Convergence: {conv}; effective samples about {head['effective_samples']}.", "",
-          "| parameter | prior | start (staged) | median | 5% | 95% | tau [steps] |", "|---|---|---|---|---|---|---|"]
+    conv = (
+        "converged by emcee's rule (steps >= 50 tau)"
+        if head["converged"]
+        else f"**not converged**: the chain is {head['n_steps']} steps, the largest autocorrelation estimate "
+        f"{max(taus) if taus else float('nan'):.1f} steps (emcee asks for 50 tau); read the bands as exploratory"
+    )
+    L += [
+        "",
+        f"Convergence: {conv}; effective samples about {head['effective_samples']}.",
+        "",
+        "| parameter | prior | start (staged) | median | 5% | 95% | tau [steps] |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for n in names:
-        L.append(f"| {n} | {head['prior'][n]} | {head['start'][n]:.4g} | {head['median'][n]:.4g} | {head['q05'][n]:.4g} "
-                 f"| {head['q95'][n]:.4g} | {tau[n] if tau[n] is not None else '-'} |")
+        L.append(
+            f"| {n} | {head['prior'][n]} | {head['start'][n]:.4g} | {head['median'][n]:.4g} | {head['q05'][n]:.4g} "
+            f"| {head['q95'][n]:.4g} | {tau[n] if tau[n] is not None else '-'} |"
+        )
     for title, f in figures.items():
         L += ["", f"![{title}]({f})"]
     return "\n".join(L) + "\n"

@@ -1,11 +1,13 @@
 """The sensitivity and posterior sections of the calibration report (issue 20, items 3 and 4).
 
 `phasebench sensitivity` and `phasebench posterior` write their sections as <stem>_sensitivity.md
-(<stem>_sensitivity-box<f>.md for a sub-box) and <stem>_posterior.md beside the calibrated set <stem>.toml, and put them into <stem>_report.md
+(<stem>_sensitivity-box<f>.md for a sub-box) and <stem>_posterior.md beside the calibrated set <stem>.toml,
+and put them into <stem>_report.md
 (the calibration report) between markers (`attach`); `phasebench calibrate`, which rewrites
 that report, puts them back (`sections`), with a line saying when a section was computed on
 other inputs than the calibration (its recorded inputs digest differs).
 """
+
 from __future__ import annotations
 
 import json
@@ -49,16 +51,21 @@ def sections(stem, digest: str | None = None) -> str:
     stem = Path(stem)
     found = sorted(stem.parent.glob(f"{stem.name}_sensitivity*.md")) + [Path(f"{stem}_posterior.md")]
     for md in found:
-        kind = md.stem[len(stem.name) + 1:]
-        js = Path(f"{str(md)[:-len('.md')]}.json")  # not with_suffix: "-box0.2.md" has two dots
+        kind = md.stem[len(stem.name) + 1 :]
+        js = Path(f"{str(md)[: -len('.md')]}.json")  # not with_suffix: "-box0.2.md" has two dots
         if not md.exists():
             continue
         try:
             recorded = json.loads(js.read_text()).get("inputs_digest") if js.exists() else None
         except ValueError:
             recorded = None
-        note = "" if digest is None or recorded == digest else (
-            f"**Computed on other inputs (inputs sha256 {recorded}; this calibration: {digest}): rerun "
-            f"`phasebench {kind.split('-')[0]}`.**\n\n")
+        note = (
+            ""
+            if digest is None or recorded == digest
+            else (
+                f"**Computed on other inputs (inputs sha256 {recorded}; this calibration: {digest}): rerun "
+                f"`phasebench {kind.split('-')[0]}`.**\n\n"
+            )
+        )
         out.append(block(kind, md.read_text(), note))
     return ("\n" + "\n".join(out)) if out else ""

@@ -1,13 +1,13 @@
 """Issue 20, item 2: gamma, e_cc and e_ce from the DEM's steady states (Section 4)."""
 import math
 
+import pandas as pd
 import pytest
 
 from constitutive import critical_state as cs
 from pipeline import critical_state_dem as csd
 from pipeline.campaign import load_campaign
-from pipeline.postprocess import read_records
-from pipeline.tables import ROOT
+from pipeline.tables import ROOT, read_records
 
 MICRO = load_campaign().micro
 
@@ -32,8 +32,9 @@ def test_the_viscelmat_steady_states():
 
 def test_one_point_per_mode_gives_its_own_values():
     """With one steady point each, e_c = e + 2 I1/(3 a E_p) (Eq. 22 at Psi = 0) and M_cs(0) = eta."""
-    rec = {"test": ["C", "E", "F"], "control": ["drained"] * 3, "lode_deg": [0.0, 60.0, 0.0], "steady": [1.0, 1.0, 1.0],
-           "I": [0.002, 0.002, 0.05], "e": [0.70, 0.72, 0.80], "eta": [0.60, 0.50, 0.9], "I1": [150e3, 150e3, 150e3]}
+    rec = pd.DataFrame({"test": ["C", "E", "F"], "control": ["drained"] * 3, "lode_deg": [0.0, 60.0, 0.0],
+                        "steady": [1.0, 1.0, 1.0],
+           "I": [0.002, 0.002, 0.05], "e": [0.70, 0.72, 0.80], "eta": [0.60, 0.50, 0.9], "I1": [150e3, 150e3, 150e3]})
     c = csd.from_steady(rec, MICRO)
     shift = 2.0 * 150e3 / (3.0 * cs.a(MICRO.mu_p) * MICRO.E_p)
     assert (c.e_cc, c.e_ce, c.M_cs0) == (pytest.approx(0.70 + shift), pytest.approx(0.72 + shift), 0.60)

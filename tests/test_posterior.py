@@ -2,29 +2,35 @@
 synthetic reference was made with, its width is the likelihood's, the file records its sampler,
 seed and inputs digest and is written atomically, the wall-time budget stops cleanly, a resumed
 chain is the uninterrupted one, the predictive bands, and the commands end to end and on bad input."""
+
 import dataclasses
 import json
 
 import numpy as np
 import pytest
+from test_calibrate import CAMPAIGN, repo_spec, toy_model, toy_reference
 
 from constitutive.params import Params
 from pipeline import calibrate as cal
 from pipeline import posterior as po
+from pipeline.calibrate.spec import calibration_tests
 from pipeline.cli import main as cli_main
 from pipeline.curveset import Box, CurveSet, base_params
 from pipeline.tables import write_table
-from test_calibrate import CAMPAIGN, repo_spec, toy_model, toy_reference
+
+COMPRESSION, EXTENSION = calibration_tests()
 
 TRUTH = Params(micro=CAMPAIGN.micro)
-NAMES = ("gamma", "c_pc")   # a linear and a log-scaled parameter
-SIGMA = 0.01                # the likelihood's noise scale per point, of each curve's range
+NAMES = ("gamma", "c_pc")  # a linear and a log-scaled parameter
+SIGMA = 0.01  # the likelihood's noise scale per point, of each curve's range
 
 
 def two_parameter_spec(Je_hi=0.02):
     data = repo_spec(n_points=16)
-    curves = [{"test": "H_0-10_1", "column": "J_s", "Je": [0.0, Je_hi]},
-              {"test": "H_0-10_1", "column": "chi_xx", "Je": [0.0, Je_hi]}]
+    curves = [
+        {"test": "H_0-10_1", "column": "J_s", "Je": [0.0, Je_hi]},
+        {"test": "H_0-10_1", "column": "chi_xx", "Je": [0.0, Je_hi]},
+    ]
     data["stages"] = [{"name": "s", "params": list(NAMES), "curves": curves}]
     data["joint"] = {"enabled": True, "params": list(NAMES), "curves": curves}
     return cal.spec_from_dict(data)
@@ -43,7 +49,7 @@ def truth_x():
 @pytest.fixture(scope="module")
 def synthetic():
     """The real model with Table 3 standing in for the DEM, at the spec's step factor (2)."""
-    return cal.synthetic_reference(TRUTH, (cal.COMPRESSION, cal.EXTENSION), refine=2.0)
+    return cal.synthetic_reference(TRUTH, (COMPRESSION, EXTENSION), refine=2.0)
 
 
 def test_the_posterior_concentrates_on_the_parameters_of_a_synthetic_reference(synthetic):
@@ -96,6 +102,7 @@ def toy_posterior(pool):
 
 def test_the_file_records_sampler_seed_and_digest_and_is_written_atomically(tmp_path, monkeypatch):
     import emcee
+
     path = tmp_path / "p_posterior.npz"
     with cal.Pool(1) as pool:
         post = toy_posterior(pool)
@@ -111,7 +118,8 @@ def test_the_file_records_sampler_seed_and_digest_and_is_written_atomically(tmp_
     assert list(arrays["names"]) == list(NAMES) and head["parameters"] == list(NAMES)
     assert head["prior"]["c_pc"].startswith("log-uniform") and head["prior"]["gamma"].startswith("uniform")
     assert np.array_equal(arrays["accepted"], chain.accepted) and head["acceptance_mean"] == pytest.approx(
-        np.mean(chain.accepted) / 6)
+        np.mean(chain.accepted) / 6
+    )
     before = {p.name: p.read_bytes() for p in tmp_path.iterdir()}
 
     def broken(fh, **arrays):
@@ -128,8 +136,16 @@ def test_the_wall_time_budget_stops_cleanly_and_writes_what_it_has(tmp_path):
     path = tmp_path / "p_posterior.npz"
     with cal.Pool(1) as pool:
         post = toy_posterior(pool)
-        chain = po.sample(post, truth_x(), 4, 10_000, seconds=0.0, seed=1, progress=False,
-                          checkpoint=lambda ch: po.write(path, post, ch, {"seed": 1}))
+        chain = po.sample(
+            post,
+            truth_x(),
+            4,
+            10_000,
+            seconds=0.0,
+            seed=1,
+            progress=False,
+            checkpoint=lambda ch: po.write(path, post, ch, {"seed": 1}),
+        )
     assert chain.stopped_by == "wall-time budget" and chain.chain.shape[0] == 1
     arrays, head = po.read(path)
     assert head["stopped_by"] == "wall-time budget" and head["n_steps"] == 1 and arrays["chain"].shape == (1, 4, 2)
@@ -160,11 +176,11 @@ def test_predictive_bands_hold_the_curve_of_the_samples_centre():
     ref = toy_reference(TRUTH)
     base = base_params(ref, CAMPAIGN.micro, dataclasses.asdict(TRUTH.quasi_static))
     kw = dict(columns=("J_s", "chi_xx"), seed=0, n_points=20, simulate=toy_model)
-    bands = po.predictive_bands(x, NAMES, base, ref, spec, (cal.COMPRESSION,), n_draws=30, **kw)
-    centre = po.predictive_bands(truth_x()[None, :], NAMES, base, ref, spec, (cal.COMPRESSION,), n_draws=1, **kw)
+    bands = po.predictive_bands(x, NAMES, base, ref, spec, (COMPRESSION,), n_draws=30, **kw)
+    centre = po.predictive_bands(truth_x()[None, :], NAMES, base, ref, spec, (COMPRESSION,), n_draws=1, **kw)
     assert bands.draws == 30 and bands.failed == 0
     for col in ("J_s", "chi_xx"):
-        key = (cal.COMPRESSION, col)
+        key = (COMPRESSION, col)
         q, truth = bands.q[key], centre.q[key][1]
         assert np.array_equal(bands.grid[key], centre.grid[key]) and bands.grid[key][-1] == pytest.approx(1.0)
         assert np.all(q[0] <= q[1]) and np.all(q[1] <= q[2])
@@ -175,38 +191,60 @@ def test_predictive_bands_hold_the_curve_of_the_samples_centre():
 
 # --- the commands, end to end on a synthetic data folder -----------------------------------------
 
+
 @pytest.fixture(scope="module")
 def folder(tmp_path_factory, synthetic):
     """data/dem/<synth>: the Table 3 model's tables of the calibration tests; a 2-parameter spec."""
     import tomli_w
+
     root = tmp_path_factory.mktemp("uq")
     data = root / "synth"
     data.mkdir()
     for t, table in synthetic.tables.items():
         write_table(data / f"{t}.csv", table, {"test": t, "source": "model (Table 3)"})
     spec = repo_spec(n_points=12)
-    curves = [{"test": "H_0-10_1", "column": "J_s", "Je": [0.0, 0.01]},
-              {"test": "H_0-10_5", "column": "chi_xx", "Je": [0.0, 0.01]}]
+    curves = [
+        {"test": "H_0-10_1", "column": "J_s", "Je": [0.0, 0.01]},
+        {"test": "H_0-10_5", "column": "chi_xx", "Je": [0.0, 0.01]},
+    ]
     spec["stages"] = [{"name": "s", "params": list(NAMES), "curves": curves}]
     spec["joint"] = {"enabled": True, "params": list(NAMES), "curves": curves}
     (root / "spec.toml").write_text(tomli_w.dumps(spec))
     return root
 
 
+def data_args(folder, out) -> list[str]:
+    """The commands' options for the synthetic reference of `folder`, writing to `out`."""
+    return ["--preset", "paper", "--data", str(folder / "synth"), "--spec", str(folder / "spec.toml"),
+            "--out", str(out)]
+
+
 def test_both_commands_write_their_files_and_the_report_sections(folder, capsys):
     out = folder / "out"
     out.mkdir(exist_ok=True)
     (out / "synth_report.md").write_text("# Calibration on the DEM: synth\n\nthe staged calibration's report\n")
-    common = ["--preset", "paper", "--data", str(folder / "synth"), "--spec", str(folder / "spec.toml"), "--out", str(out),
-              "--jobs", "1"]
+    common = [
+        *data_args(folder, out),
+        "--jobs",
+        "1",
+    ]
     assert cli_main(["sensitivity", *common, "--trajectories", "2", "--seed", "4"]) == 0
-    assert cli_main(["posterior", *common, "--walkers", "4", "--steps", "3", "--draws", "3", "--minutes", "10",
-                     "--seed", "9"]) == 0
+    assert (
+        cli_main(
+            ["posterior", *common, "--walkers", "4", "--steps", "3", "--draws", "3", "--minutes", "10", "--seed", "9"]
+        )
+        == 0
+    )
     capsys.readouterr()
     names = {p.name for p in out.iterdir()}
     assert {f"synth_sensitivity.{x}" for x in ("csv", "npz", "json", "md", "png")} <= names
-    assert {"synth_posterior.npz", "synth_posterior.json", "synth_posterior.md", "synth_posterior_corner.png",
-            "synth_posterior_bands.png"} <= names
+    assert {
+        "synth_posterior.npz",
+        "synth_posterior.json",
+        "synth_posterior.md",
+        "synth_posterior_corner.png",
+        "synth_posterior_bands.png",
+    } <= names
     digest = cal.inputs_digest(CAMPAIGN.path, folder / "spec.toml", folder / "synth")
     sens = json.loads((out / "synth_sensitivity.json").read_text())
     assert sens["seed"] == 4 and sens["inputs_digest"] == digest and sens["trajectories"] == 2
@@ -220,13 +258,16 @@ def test_both_commands_write_their_files_and_the_report_sections(folder, capsys)
     assert report.count("<!-- phasebench posterior: begin -->") == 1 and "## Bayesian calibration (emcee)" in report
     # what calibrate puts back when it rewrites the report: the same sections, current
     from pipeline import uq_report
+
     again = uq_report.sections(out / "synth", digest)
     assert "## Global sensitivity (Morris)" in again and "Computed on other inputs" not in again
     assert "Computed on other inputs" in uq_report.sections(out / "synth", "ffff")
     # a sub-box run: its own files (the fraction's dot kept) and its own section beside the full box's
     assert cli_main(["sensitivity", *common, "--trajectories", "1", "--seed", "4", "--box", "0.5"]) == 0
     capsys.readouterr()
-    assert {f"synth_sensitivity-box0.5.{x}" for x in ("csv", "npz", "json", "md", "png")} <= {p.name for p in out.iterdir()}
+    assert {f"synth_sensitivity-box0.5.{x}" for x in ("csv", "npz", "json", "md", "png")} <= {
+        p.name for p in out.iterdir()
+    }
     report = (out / "synth_report.md").read_text()
     assert report.count("<!-- phasebench sensitivity-box0.5: begin -->") == 1 and "50% of each (log-)range" in report
     assert report.count("<!-- phasebench sensitivity: begin -->") == 1
@@ -242,7 +283,7 @@ def test_both_commands_write_their_files_and_the_report_sections(folder, capsys)
 
 def test_posterior_bad_input_is_one_line_and_writes_nothing(folder, capsys):
     out = folder / "bad-out"
-    common = ["--preset", "paper", "--data", str(folder / "synth"), "--spec", str(folder / "spec.toml"), "--out", str(out)]
+    common = data_args(folder, out)
     cases = [
         (["--minutes", "0"], "--minutes = 0.0: must be a positive"),
         (["--minutes", "-3"], "--minutes = -3.0"),

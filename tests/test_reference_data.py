@@ -12,18 +12,20 @@ import os
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pytest
 
-from pipeline import dem_engine, postprocess as pp
+from pipeline import dem_engine
+from pipeline import postprocess as pp
 from pipeline.campaign import Cooling, load_campaign
-from pipeline.tables import read_table
+from pipeline.tables import read_records, read_table
 
 ROOT = Path(__file__).resolve().parent.parent
 DATA = Path(os.environ.get("PHASEBENCH_DEM_DATA", ROOT / "data" / "dem" / "paper")).resolve()
 CAMPAIGN = load_campaign()
 
 
-def table(name: str) -> dict:
+def table(name: str) -> pd.DataFrame:
     path = DATA / f"{name}.csv"
     if not path.exists():
         pytest.skip(f"{path} not there yet: the campaign (make dem) has not produced it")
@@ -34,12 +36,11 @@ def steady(name: str) -> pp.SteadyResult:
     return pp.detect_steady(table(name))
 
 
-def after_ramp(name: str) -> dict:
+def after_ramp(name: str) -> pd.DataFrame:
     """Rows after the Eq. 37 ramp (heating) or from the start (cooling keeps the servo on)."""
     c = table(name)
     test = CAMPAIGN.test(name)
-    sel = c["t"] > test.t1 if not isinstance(test, Cooling) else np.ones(len(c["t"]), bool)
-    return {k: v[sel] for k, v in c.items()}
+    return c if isinstance(test, Cooling) else c[c["t"] > test.t1]
 
 
 @pytest.mark.parametrize("name, specimen", [("H_0-10_1", "loose"), ("H_0-10_3", "dense")])
@@ -117,7 +118,8 @@ def test_loose_compacts_dense_dilates_to_the_same_void_ratio():
     the same steady void ratio (within 0.01, against an initial gap of 0.07)."""
     loose, dense = table("H_0-10_1"), table("H_0-10_3")
     el, ed = steady("H_0-10_1").means["e"], steady("H_0-10_3").means["e"]
-    assert el < loose["e"][0] and ed > dense["e"][0], f"loose {loose['e'][0]:.3f}->{el:.3f}, dense {dense['e'][0]:.3f}->{ed:.3f}"
+    e0_loose, e0_dense = loose["e"].iloc[0], dense["e"].iloc[0]
+    assert el < e0_loose and ed > e0_dense, f"loose {e0_loose:.3f}->{el:.3f}, dense {e0_dense:.3f}->{ed:.3f}"
     assert abs(el - ed) < 0.01, f"steady e: loose {el:.4f}, dense {ed:.4f}"
 
 
@@ -147,11 +149,12 @@ def test_cooling_ends_at_rest(name):
     net 5e-5 over the 0.019 s of rest; C_100-0_7: 0.012/s, net 2e-8)."""
     c = table(name)
     test = CAMPAIGN.test(name)
-    rest = c["t"] > test.t1 + 1e-3
-    dJ, dt = c["J_e"][rest][-1] - c["J_e"][rest][0], c["t"][rest][-1] - c["t"][rest][0]
+    rest = c[c["t"] > test.t1 + 1e-3].iloc[[0, -1]]
+    dJ, dt = rest["J_e"].diff().iloc[-1], rest["t"].diff().iloc[-1]
     assert abs(dJ) / dt <= 1e-3 * test.Je_dot_0
     assert abs(dJ) < 1e-4
-    assert c["T"][-1] < 1e-2 * c["T"][0], f"T: {c['T'][0]:.3g} -> {c['T'][-1]:.3g} m^2/s^2"
+    T0, T1 = c["T"].iloc[[0, -1]]
+    assert T1 < 1e-2 * T0, f"T: {T0:.3g} -> {T1:.3g} m^2/s^2"
 
 
 @pytest.mark.parametrize("name", list(CAMPAIGN.tests))
@@ -180,7 +183,7 @@ def test_sweep_reaches_steady_states():
     path = DATA / "steady.csv"
     if not path.exists():
         pytest.skip(f"{path} not there yet")
-    rows, _ = pp.read_records(path)
+    rows, _ = read_records(path)
     sweep = [t.name for t in CAMPAIGN.in_group("sweep")]
     found = dict(zip(rows["test"], rows["steady"]))
     missing = [n for n in sweep if n not in found]

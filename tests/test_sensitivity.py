@@ -1,32 +1,44 @@
 """pipeline.sensitivity (issue 20, item 3): Morris screening of the calibration curves, its
 elementary effects against SALib's, failed runs left out and counted, a real-model ranking, the
 parameter box, and the command's bad input (one line, nothing written)."""
-import dataclasses
+
 import math
 
 import numpy as np
 import pytest
+from test_calibrate import CAMPAIGN, repo_spec, toy_model, toy_reference
 
 from constitutive.params import Params
 from pipeline import calibrate as cal
 from pipeline import sensitivity as sa
+from pipeline.calibrate.spec import calibration_tests
 from pipeline.cli import main as cli_main
 from pipeline.curveset import Box, CurveSet, base_params, calibration_curves, calibration_params
-from test_calibrate import CAMPAIGN, repo_spec, toy_model, toy_reference
+from pipeline.tables import ROOT
+
+COMPRESSION, EXTENSION = calibration_tests()
 
 
-def toy_morris(r=4, seed=1, simulate=toy_model, spec=None):
+def toy_morris(r=4, seed=1, simulate=toy_model, spec=None, **budget):
     spec = spec or cal.spec_from_dict(repo_spec(n_points=12))
     names = calibration_params(spec)
     ref = toy_reference()
     with cal.Pool(1, spec.run_timeout) as pool:
-        cs = CurveSet(calibration_curves(spec), names, base_params(ref, CAMPAIGN.micro, spec.start), ref, spec, pool,
-                      simulate=simulate)
-        return sa.morris(cs, Box.from_spec(spec, names), r=r, seed=seed, progress=False), cs
+        cs = CurveSet(
+            calibration_curves(spec),
+            names,
+            base_params(ref, CAMPAIGN.micro, spec.start),
+            ref,
+            spec,
+            pool,
+            simulate=simulate,
+        )
+        return sa.morris(cs, Box.from_spec(spec, names), r=r, seed=seed, progress=False, **budget), cs
 
 
 def test_elementary_effects_are_salibs_and_the_toy_ranks_what_it_is_made_of():
     from SALib.analyze import morris as salib
+
     res, _ = toy_morris()
     k = len(res.names)
     problem = {"num_vars": k, "names": list(res.names), "bounds": [[0.0, 1.0]] * k, "groups": None}
@@ -39,12 +51,18 @@ def test_elementary_effects_are_salibs_and_the_toy_ranks_what_it_is_made_of():
     # the toy (test_calibrate.toy_model) by construction: J_s depends on E, nu (through G), gamma,
     # beta, xi_psi; e on delta_1, delta_2; chi_xx on theta_cc (compression) or theta_ce
     # (extension), c_pc, theta_psi; c_ppsi and B_p enter nowhere. Morris sees exactly these.
-    support = {"J_s": {"E", "nu", "gamma", "beta", "xi_psi"}, "e": {"delta_1", "delta_2"},
-               "chi_xx": {"theta_psi", "c_pc"}}
+    support = {
+        "J_s": {"E", "nu", "gamma", "beta", "xi_psi"},
+        "e": {"delta_1", "delta_2"},
+        "chi_xx": {"theta_psi", "c_pc"},
+    }
     for c, label in enumerate(res.curves):
         test, column = label.split()[:2]
-        expected = support[column] | ({"theta_cc"} if column == "chi_xx" and test == cal.COMPRESSION else set()) \
-            | ({"theta_ce"} if column == "chi_xx" and test == cal.EXTENSION else set())
+        expected = (
+            support[column]
+            | ({"theta_cc"} if column == "chi_xx" and test == COMPRESSION else set())
+            | ({"theta_ce"} if column == "chi_xx" and test == EXTENSION else set())
+        )
         moved = {n for n, v in zip(res.names, res.stats["nrmse"]["mu_star"][:, c]) if v > 0}
         assert moved == expected, label
     # seeded: the same design and outputs again
@@ -78,31 +96,49 @@ def test_failed_runs_are_nan_left_out_of_the_effects_and_counted():
     assert n_ee[i, 0] == finite.size
     if finite.size:
         assert res.stats["nrmse"]["mu_star"][i, 0] == pytest.approx(np.mean(np.abs(finite)))
-    text = sa.markdown(res, dict(command="t", code_version="v", created_utc="now", inputs_digest="d", reference="toy",
-                                 refine=2.0, run_timeout=20.0), None)
-    assert f"Failed runs: **{res.failed_runs} of {res.runs}**" in text and "RuntimeError: steps collapsed to dt = # s" in text
+    text = sa.markdown(
+        res,
+        dict(
+            command="t",
+            code_version="v",
+            created_utc="now",
+            inputs_digest="d",
+            reference="toy",
+            refine=2.0,
+            run_timeout=20.0,
+        ),
+        None,
+    )
+    assert f"Failed runs: **{res.failed_runs} of {res.runs}**" in text
+    assert "RuntimeError: steps collapsed to dt = # s" in text
 
 
 def test_a_wall_time_budget_keeps_whole_trajectories_a_prefix_of_the_design():
     full, _ = toy_morris(r=4)
-    spec = cal.spec_from_dict(repo_spec(n_points=12))
-    names = calibration_params(spec)
-    ref = toy_reference()
-    with cal.Pool(1, spec.run_timeout) as pool:
-        cs = CurveSet(calibration_curves(spec), names, base_params(ref, CAMPAIGN.micro, spec.start), ref, spec, pool,
-                      simulate=toy_model)
-        cut = sa.morris(cs, Box.from_spec(spec, names), r=4, seed=1, progress=False, seconds=0.0)
-        seen = []
-        sa.morris(cs, Box.from_spec(spec, names), r=3, seed=1, progress=False, checkpoint=seen.append)
+    cut, cs = toy_morris(r=4, seconds=0.0)
+    names = cs.names
+    seen = []
+    toy_morris(r=3, checkpoint=seen.append)
     # a checkpoint after each trajectory but the last, each the analysis of those done
     assert [(c.r, c.r_planned, c.stopped_by) for c in seen] == [(1, 3, "checkpoint"), (2, 3, "checkpoint")]
-    assert np.array_equal(seen[0].Y["nrmse"], full.Y["nrmse"][:len(names) + 1])
+    assert np.array_equal(seen[0].Y["nrmse"], full.Y["nrmse"][: len(names) + 1])
     k = len(names)
     assert (cut.r, cut.r_planned, cut.stopped_by) == (1, 4, "wall-time budget")  # the first one always runs
-    assert np.array_equal(cut.U, full.U[:k + 1]) and np.array_equal(cut.Y["nrmse"], full.Y["nrmse"][:k + 1])
+    assert np.array_equal(cut.U, full.U[: k + 1]) and np.array_equal(cut.Y["nrmse"], full.Y["nrmse"][: k + 1])
     assert np.all(cut.stats["nrmse"]["n_ee"] <= 1)
-    text = sa.markdown(cut, dict(command="t", code_version="v", created_utc="now", inputs_digest="d", reference="toy",
-                                 refine=2.0, run_timeout=20.0), None)
+    text = sa.markdown(
+        cut,
+        dict(
+            command="t",
+            code_version="v",
+            created_utc="now",
+            inputs_digest="d",
+            reference="toy",
+            refine=2.0,
+            run_timeout=20.0,
+        ),
+        None,
+    )
     assert "(of 4 planned: stopped by the wall-time budget)" in text
     assert (full.r, full.stopped_by) == (4, "trajectories")
 
@@ -110,7 +146,11 @@ def test_a_wall_time_budget_keeps_whole_trajectories_a_prefix_of_the_design():
 def test_box_log_axes_round_trip_and_sub_box():
     spec = cal.spec_from_dict(repo_spec())
     box = Box.from_spec(spec, cal.QS_NAMES)
-    assert {n for n in cal.QS_NAMES if box.scale_label(n) == "log"} == {"E", "c_pc", "B_p"}  # c_ppsi's range starts at 0
+    assert {n for n in cal.QS_NAMES if box.scale_label(n) == "log"} == {
+        "E",
+        "c_pc",
+        "B_p",
+    }  # c_ppsi's range starts at 0
     x = np.array([spec.start[n] for n in cal.QS_NAMES])
     assert np.allclose(box.from_unit(box.to_unit(x)), x, rtol=1e-12)
     assert np.array_equal(box.from_unit(np.zeros(13)), box.lo) and np.array_equal(box.from_unit(np.ones(13)), box.hi)
@@ -126,7 +166,7 @@ def test_box_log_axes_round_trip_and_sub_box():
 @pytest.fixture(scope="module")
 def synthetic():
     """The model with Table 3 standing in for the DEM, at the spec's step factor (2)."""
-    return cal.synthetic_reference(Params(micro=CAMPAIGN.micro), (cal.COMPRESSION, cal.EXTENSION), refine=2.0)
+    return cal.synthetic_reference(Params(micro=CAMPAIGN.micro), (COMPRESSION, EXTENSION), refine=2.0)
 
 
 def test_morris_on_the_real_model_ranks_E_above_theta_ce_on_the_elastic_start(synthetic):
@@ -134,15 +174,21 @@ def test_morris_on_the_real_model_ranks_E_above_theta_ce_on_the_elastic_start(sy
     elastic rise is 2 G J_e, so E moves it; theta_ce enters only through the Lode interpolation
     of Eq. 30/33, which at alpha = 0 is theta_cc exactly: its effect is round-off."""
     data = repo_spec(n_points=16)
-    data["stages"] = [{"name": "elastic start", "params": ["E", "theta_ce", "gamma"],
-                       "curves": [{"test": "H_0-10_1", "column": "J_s", "Je": [0.0, 0.004]}]}]
+    data["stages"] = [
+        {
+            "name": "elastic start",
+            "params": ["E", "theta_ce", "gamma"],
+            "curves": [{"test": "H_0-10_1", "column": "J_s", "Je": [0.0, 0.004]}],
+        }
+    ]
     data["joint"]["enabled"] = False
     spec = cal.spec_from_dict(data)
     names = calibration_params(spec)
     assert names == ("E", "gamma", "theta_ce")
     with cal.Pool(1, spec.run_timeout) as pool:
-        cs = CurveSet(calibration_curves(spec), names, base_params(synthetic, CAMPAIGN.micro, spec.start), synthetic,
-                      spec, pool)
+        cs = CurveSet(
+            calibration_curves(spec), names, base_params(synthetic, CAMPAIGN.micro, spec.start), synthetic, spec, pool
+        )
         res = sa.morris(cs, Box.from_spec(spec, names), r=4, seed=1, progress=False)
     assert res.failed_runs == 0
     mu = dict(zip(names, res.stats["nrmse"]["mu_star"][:, 0]))
@@ -152,8 +198,9 @@ def test_morris_on_the_real_model_ranks_E_above_theta_ce_on_the_elastic_start(sy
 
 def test_the_command_rejects_bad_input_in_one_line_and_writes_nothing(tmp_path, capsys):
     import tomli_w
+
     out = tmp_path / "out"
-    viscel = str(cal.ROOT / "data" / "dem" / "paper-viscel")
+    viscel = str(ROOT / "data" / "dem" / "paper-viscel")
     unknown = repo_spec()
     unknown["settings"]["speed"] = 1
     (tmp_path / "unknown.toml").write_text(tomli_w.dumps(unknown))

@@ -1,13 +1,20 @@
 """pipeline.uq_report: the sensitivity and posterior sections of the calibration report, put in
 between markers and put back by `phasebench calibrate` when it rewrites the report."""
+
 import json
 import shutil
+
+from test_calibrate import CAMPAIGN
 
 from constitutive.params import Params
 from pipeline import calibrate as cal
 from pipeline import uq_report
+from pipeline.calibrate import cli as cal_cli
+from pipeline.calibrate.spec import calibration_tests
 from pipeline.cli import main as cli_main
-from test_calibrate import CAMPAIGN
+from pipeline.tables import ROOT
+
+COMPRESSION, EXTENSION = calibration_tests()
 
 
 def test_attach_replaces_its_own_block_and_keeps_the_rest(tmp_path):
@@ -27,17 +34,17 @@ def test_calibrate_puts_the_sections_back_and_marks_stale_ones(tmp_path, monkeyp
     sections found beside the set; one computed on other inputs says so."""
     dem = tmp_path / "data" / "dem" / "paper"
     dem.mkdir(parents=True)
-    for t in (cal.COMPRESSION, cal.EXTENSION):
+    for t in (COMPRESSION, EXTENSION):
         for ext in ("csv", "json"):
-            shutil.copy(cal.ROOT / "data" / "dem" / "paper-viscel" / f"{t}.{ext}", dem)
-    monkeypatch.setattr(cal, "ROOT", tmp_path)
+            shutil.copy(ROOT / "data" / "dem" / "paper-viscel" / f"{t}.{ext}", dem)
+    monkeypatch.setattr(cal_cli, "ROOT", tmp_path)
 
     class Done:
         checks, params = {}, Params(micro=CAMPAIGN.micro)
 
-    monkeypatch.setattr(cal, "calibrate", lambda *a, **k: Done)
-    monkeypatch.setattr(cal, "report", lambda result, header: "# the calibration report\n")
-    monkeypatch.setattr(cal, "dem_starts", lambda *a: {})
+    monkeypatch.setattr(cal_cli, "calibrate", lambda *a, **k: Done)
+    monkeypatch.setattr(cal_cli, "report", lambda result, header: "# the calibration report\n")
+    monkeypatch.setattr(cal_cli, "dem_starts", lambda *a: {})
     out = tmp_path / "cal" / "paper.toml"
     out.parent.mkdir()
     digest = cal.inputs_digest(CAMPAIGN.path, cal.DEFAULT_SPEC, dem)
@@ -48,7 +55,9 @@ def test_calibrate_puts_the_sections_back_and_marks_stale_ones(tmp_path, monkeyp
     assert cli_main(["calibrate", "--preset", "paper", "--out", str(out)]) == 0
     text = (out.parent / "paper_report.md").read_text()
     assert text.startswith("# the calibration report\n")
-    sens = text[text.index("<!-- phasebench sensitivity: begin -->"):text.index("<!-- phasebench sensitivity: end -->")]
-    post = text[text.index("<!-- phasebench posterior: begin -->"):text.index("<!-- phasebench posterior: end -->")]
+    sens = text[
+        text.index("<!-- phasebench sensitivity: begin -->") : text.index("<!-- phasebench sensitivity: end -->")
+    ]
+    post = text[text.index("<!-- phasebench posterior: begin -->") : text.index("<!-- phasebench posterior: end -->")]
     assert "current" in sens and "other inputs" not in sens
     assert "old" in post and f"Computed on other inputs (inputs sha256 0000; this calibration: {digest})" in post
