@@ -33,7 +33,7 @@ from constitutive.params import Collisional, Micro, Params, QuasiStatic
 from pipeline import calibrate as cal
 from pipeline.calibrate.spec import calibration_tests
 from pipeline.errors import UserError
-from pipeline.tables import ROOT
+from pipeline.tables import ROOT, rel
 
 #: scale parameters: on a log axis (log-uniform prior) when their lower bound is positive
 LOG_SCALE = ("E", "c_pc", "c_ppsi", "B_p")
@@ -225,7 +225,7 @@ def start_set(spec: cal.Spec, path) -> tuple[dict, str]:
 
     path = Path(path) if path else None
     if path is not None and path.exists():
-        return dataclasses.asdict(load_params(path).quasi_static), str(path)
+        return dataclasses.asdict(load_params(path).quasi_static), rel(path)
     return dict(spec.start), "the spec's start values (Table 3)"
 
 
@@ -301,11 +301,3 @@ def load_inputs(args) -> Inputs:
         digest,
         out,
     )
-
-
-def rel(path) -> str:
-    """A path relative to the repository if inside it (for reports)."""
-    from pathlib import Path
-
-    p = Path(path).resolve()
-    return str(p.relative_to(ROOT)) if p.is_relative_to(ROOT) else str(p)

@@ -23,6 +23,12 @@ from pipeline.errors import UserError
 
 ROOT = Path(__file__).resolve().parent.parent
 
+
+def rel(path) -> str:
+    """path relative to the repository if inside it, else absolute (for reports and provenance)."""
+    p = Path(path).resolve()
+    return str(p.relative_to(ROOT)) if p.is_relative_to(ROOT) else str(p)
+
 # DESIGN "Table schema": common columns first, then DEM-only and model-only ones.
 COLUMNS = (
     "t", "eps_x", "eps_y", "eps_z", "sig_x", "sig_y", "sig_z",

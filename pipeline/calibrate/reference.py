@@ -14,7 +14,7 @@ from pipeline.campaign import Heating, load_campaign, measured_start
 from pipeline.compare import CURVES
 from pipeline.errors import UserError
 from pipeline.postprocess import detect_steady
-from pipeline.tables import read_table
+from pipeline.tables import read_table, rel
 
 
 @dataclass(frozen=True)
@@ -62,7 +62,7 @@ def load_reference(dem_dir: str | os.PathLike, tests) -> Reference:
                     or meta.get("postprocess", {}).get("provenance", {}).get("code_version", "?"))
         version[name] = (f"sha256 {digest}, {meta.get('rows', len(table['J_e']))} rows, "
                          f"N = {meta.get('n_particles', '?')}, produced by {producer}")
-    return Reference(str(dem_dir), tables, steady, version)
+    return Reference(rel(dem_dir), tables, steady, version)
 
 
 def model_table(params: Params, test: Heating, refine: float) -> dict:
