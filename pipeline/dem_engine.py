@@ -128,6 +128,35 @@ def table_is_current(out_csv: str | os.PathLike, digest: str) -> bool:
 
 
 END_STATES = "end_states"   # data/dem/P/end_states/TEST.yade.gz (+ .json): committed heating end states
+SPECIMENS = "specimens"     # data/dem/P/specimens/NAME.{yade.gz,spherepack.txt,json} (+ NAME.inputs.json)
+SPECIMEN_EXTS = ("yade.gz", "spherepack.txt", "json")
+STAGE2 = "stage2"           # .../specimens/stage2/KEY.yade.gz: shared stage I-II states (+ partial checkpoints)
+
+
+def store_committed(files: dict[Path, Path], side: Path, name: str, digest: str) -> None:
+    """Copy each source to its destination (files: {dest: source}) beside the tables, then write
+    `side`, a JSON recording the run's inputs_hash and each file's sha256; all atomically."""
+    shas = {}
+    for dest, source in files.items():
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        tmp = dest.with_name(dest.name + ".tmp")
+        shutil.copyfile(source, tmp)
+        os.replace(tmp, dest)
+        shas[dest.name] = hashlib.sha256(dest.read_bytes()).hexdigest()
+    side_tmp = side.with_name(side.name + ".tmp")
+    side_tmp.write_text(json.dumps({"name": name, "inputs_hash": digest, "sha256": shas}, indent=1) + "\n")
+    os.replace(side_tmp, side)
+
+
+def is_committed(side: Path, digest: str) -> bool:
+    """True if `side` (store_committed) records inputs_hash `digest` and its files have the
+    recorded bytes."""
+    try:
+        rec = json.loads(side.read_text())
+        return rec.get("inputs_hash") == digest and bool(rec.get("sha256")) and all(
+            hashlib.sha256((side.parent / f).read_bytes()).hexdigest() == sha for f, sha in rec["sha256"].items())
+    except (OSError, json.JSONDecodeError, AttributeError):
+        return False
 
 
 def end_state_path(data_dir: str | os.PathLike, test: str) -> Path:
@@ -136,18 +165,10 @@ def end_state_path(data_dir: str | os.PathLike, test: str) -> Path:
 
 
 def store_end_state(run_dir: str | os.PathLike, data_dir: str | os.PathLike, test: str, digest: str) -> Path:
-    """Copy run_dir/end.yade.gz (YADE's gzip state, 3-4 MB at 5000 spheres) beside the tables,
-    with a JSON recording the test's inputs_hash and the file's sha256; each written atomically."""
+    """Commit run_dir/end.yade.gz (YADE's gzip state, 3-4 MB at 5000 spheres) beside the tables,
+    with its inputs_hash and sha256 (END_STATES/TEST.json)."""
     dest = end_state_path(data_dir, test)
-    dest.parent.mkdir(parents=True, exist_ok=True)
-    tmp = dest.with_name(dest.name + ".tmp")
-    shutil.copyfile(Path(run_dir) / "end.yade.gz", tmp)
-    os.replace(tmp, dest)
-    sha = hashlib.sha256(dest.read_bytes()).hexdigest()
-    side = dest.with_name(f"{test}.json")
-    side_tmp = side.with_name(side.name + ".tmp")
-    side_tmp.write_text(json.dumps({"test": test, "inputs_hash": digest, "sha256": sha}, indent=1) + "\n")
-    os.replace(side_tmp, side)
+    store_committed({dest: Path(run_dir) / "end.yade.gz"}, dest.with_name(f"{test}.json"), test, digest)
     return dest
 
 
@@ -155,12 +176,50 @@ def committed_end_state(data_dir: str | os.PathLike, test: str, digest: str) -> 
     """The committed end state of `test` if it was made with the inputs of `digest` and its
     bytes are those recorded; else None (the heating stage then runs for it)."""
     state = end_state_path(data_dir, test)
-    try:
-        side = json.loads(state.with_name(f"{test}.json").read_text())
-        ok = side.get("inputs_hash") == digest and side.get("sha256") == hashlib.sha256(state.read_bytes()).hexdigest()
-    except (OSError, json.JSONDecodeError):
-        return None
-    return state if ok else None
+    return state if is_committed(state.with_name(f"{test}.json"), digest) else None
+
+
+def specimen_files(folder: str | os.PathLike, name: str) -> dict[str, Path]:
+    """{ext: path} of specimen `name`'s files in `folder` (work/dem/P/specimens or its data twin)."""
+    return {x: Path(folder) / f"{name}.{x}" for x in SPECIMEN_EXTS}
+
+
+def store_specimen(work_dir: str | os.PathLike, data_dir: str | os.PathLike, name: str, digest: str,
+                   stage2: str) -> None:
+    """Commit specimen `name` (its three files in work_dir = work/dem/P/specimens) to
+    data/dem/P/specimens/ with NAME.inputs.json, and its shared stage I-II state stage2/STAGE2.yade.gz
+    if not there yet (so that the other specimens of that key start from it on a fresh clone)."""
+    dest = Path(data_dir) / SPECIMENS
+    src = specimen_files(work_dir, name)
+    store_committed({dest / p.name: p for p in src.values()}, dest / f"{name}.inputs.json", name, digest)
+    shared = Path(work_dir) / STAGE2 / f"{stage2}.yade.gz"
+    if shared.exists() and not (dest / STAGE2 / shared.name).exists():
+        (dest / STAGE2).mkdir(parents=True, exist_ok=True)
+        tmp = dest / STAGE2 / (shared.name + ".tmp")
+        shutil.copyfile(shared, tmp)
+        os.replace(tmp, dest / STAGE2 / shared.name)
+
+
+def committed_specimen(data_dir: str | os.PathLike, name: str, digest: str) -> dict[str, Path] | None:
+    """{ext: path} of specimen `name` committed in data/dem/P/specimens/ if made with the inputs of
+    `digest` and unchanged since; else None (rule specimen then makes it in work/)."""
+    folder = Path(data_dir) / SPECIMENS
+    return specimen_files(folder, name) if is_committed(folder / f"{name}.inputs.json", digest) else None
+
+
+def seed_stage2(data_dir: str | os.PathLike, work_dir: str | os.PathLike, key: str) -> list[Path]:
+    """Copy the committed stage I-II states of `key` (done, KEY.yade.gz, or a partial checkpoint,
+    KEY.DIGEST.partial.yade.gz) into work/dem/P/specimens/stage2/ where missing, so that prepare.py
+    starts from them (it discards a checkpoint made with other scripts); return the copies."""
+    src, dest = Path(data_dir) / SPECIMENS / STAGE2, Path(work_dir) / STAGE2
+    copied = []
+    for f in sorted(src.glob(f"{key}.yade.gz")) + sorted(src.glob(f"{key}.*.partial.yade.gz")):
+        if not (dest / f.name).exists():
+            dest.mkdir(parents=True, exist_ok=True)
+            shutil.copyfile(f, dest / (f.name + ".tmp"))
+            os.replace(dest / (f.name + ".tmp"), dest / f.name)
+            copied.append(dest / f.name)
+    return copied
 
 
 def mark_stale(marker: str | os.PathLike, out_csv: str | os.PathLike, digest: str) -> bool:

@@ -22,7 +22,15 @@ import sys
 from pathlib import Path
 
 from pipeline.campaign import Campaign, Cooling, Heating, load_campaign
-from pipeline.dem_engine import committed_end_state, inputs_hash, run_inputs, stage2_key
+from pipeline.dem_engine import (
+    SPECIMEN_EXTS,
+    committed_end_state,
+    committed_specimen,
+    inputs_hash,
+    run_inputs,
+    seed_stage2,
+    stage2_key,
+)
 from pipeline.errors import UserError
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -58,7 +66,6 @@ class Layout:
         return self.data / f"{test}.csv"
 
 
-SPECIMEN_EXTS = ("yade.gz", "spherepack.txt", "json")
 STAGE_OUTPUTS = ("raw.csv", "meta.json", "end.yade.gz")
 
 
@@ -104,6 +111,13 @@ def cooling_start(campaign: Campaign, preset: str, test: Cooling, lay: Layout) -
     return committed if committed is not None else lay.run_dir(src) / "end.yade.gz"
 
 
+def specimen_start(campaign: Campaign, preset: str, name: str, lay: Layout) -> Path:
+    """The state a heating test starts from: specimen `name` committed in data/dem/P/specimens/
+    (dem_engine.committed_specimen) if made with the present inputs, else the one in work/."""
+    committed = committed_specimen(lay.data, name, inputs_hash(run_inputs(campaign, preset, specimen=name)))
+    return committed["yade.gz"] if committed is not None else lay.specimen(name, "yade.gz")
+
+
 def stage_spec(campaign: Campaign, preset: str, name: str, lay: Layout) -> dict:
     test = campaign.test(name)
     p = campaign.preset(preset)
@@ -113,11 +127,9 @@ def stage_spec(campaign: Campaign, preset: str, name: str, lay: Layout) -> dict:
             raise UserError(f"{start}: missing end state of {test.source.name} (the source of {name}); "
                             f"run `phasebench dem stage {test.source.name} --preset {preset}` first")
     else:
-        start = lay.specimen(test.specimen.name, "yade.gz")
-        missing = [str(lay.specimen(test.specimen.name, x)) for x in SPECIMEN_EXTS
-                   if not lay.specimen(test.specimen.name, x).exists()]
-        if missing:
-            raise UserError(f"{missing[0]}: missing specimen {test.specimen.name!r}; run "
+        start = specimen_start(campaign, preset, test.specimen.name, lay)
+        if not start.exists():
+            raise UserError(f"{start}: missing specimen {test.specimen.name!r}; run "
                             f"`phasebench dem specimen {test.specimen.name} --preset {preset}` first")
     run = lay.run_dir(name)
     return {
@@ -198,6 +210,11 @@ def make_specimen(campaign: Campaign, preset: str, name: str, lay: Layout, force
     if not force and all(lay.specimen(name, x).exists() for x in SPECIMEN_EXTS):
         print(f"specimen {name} ({preset}): up to date", file=sys.stderr)
         return
+    if not force and specimen_start(campaign, preset, name, lay) != lay.specimen(name, "yade.gz"):
+        print(f"specimen {name} ({preset}): committed in {lay.data / 'specimens'}, current", file=sys.stderr)
+        return
+    for copied in seed_stage2(lay.data, lay.work / "specimens", stage2_key(campaign, preset, name)):
+        print(f"specimen {name} ({preset}): starts from the committed {copied.name}", file=sys.stderr)
     for x in SPECIMEN_EXTS:
         lay.specimen(name, x).unlink(missing_ok=True)
     if force:   # stages III-rest from the start (the shared stage I-II state is kept)

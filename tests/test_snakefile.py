@@ -25,6 +25,7 @@ import yaml
 
 from pipeline import dem_engine as eng
 from pipeline.campaign import Cooling, Heating, load_campaign
+from pipeline.dem_run import Layout, specimen_start
 
 ROOT = Path(__file__).resolve().parent.parent
 SNAKEFILE = ROOT / "dem" / "Snakefile"
@@ -226,6 +227,46 @@ def test_a_committed_end_state_spares_the_heating_stage(campaign_copy, tmp_path)
     state.write_bytes(b"another state")
     assert eng.committed_end_state(data, "H_0-10_1", digests["H_0-10_1"]) is None
     assert "stage:H_0-10_1" in names(dry_run(work, path))
+
+
+def test_a_committed_specimen_spares_its_preparation(campaign_copy, tmp_path):
+    """Issue 19: a specimen committed in data/dem/P/specimens/ (rule specimen does it, with
+    NAME.inputs.json recording its inputs_hash and the sha256 of its three files) is not prepared
+    again: its heating tests start from it, and the specimens sharing its stage I-II state start
+    from the committed state (eng.seed_stage2). Other inputs, or changed bytes: prepared again."""
+    work, path, _ = campaign_copy
+    c = load_campaign(path)
+    data = work / "data" / "dem" / PRESET
+    scripts = eng.scripts_hash()
+    digest = eng.inputs_hash(eng.run_inputs(c, PRESET, specimen="loose", scripts=scripts))
+    made = tmp_path / "specimens"
+    (made / "stage2").mkdir(parents=True)
+    for ext in eng.SPECIMEN_EXTS:
+        (made / f"loose.{ext}").write_text(f"loose {ext}")
+    key = eng.stage2_key(c, PRESET, "loose")
+    (made / "stage2" / f"{key}.yade.gz").write_text("stage I-II of the loose specimens")
+    eng.store_specimen(made, data, "loose", digest, key)
+    committed = eng.committed_specimen(data, "loose", digest)
+    assert committed == {x: data / "specimens" / f"loose.{x}" for x in eng.SPECIMEN_EXTS}
+    assert (data / "specimens" / "stage2" / f"{key}.yade.gz").read_text() == "stage I-II of the loose specimens"
+    jobs = dry_run(work, path)
+    assert "specimen:loose" not in names(jobs) and "specimen:dense" in names(jobs)
+    heating_on_loose = [t for t in c.tests.values() if isinstance(t, Heating) and t.specimen.name == "loose"]
+    for t in heating_on_loose:
+        job = next(j for j in jobs if name(j) == f"stage:{t.name}")
+        assert f"data/dem/{PRESET}/specimens/loose.yade.gz" in job["input"]
+    assert {u for u, d in edges(jobs) if d == "specimen:loose_15kPa"} == set()
+    # a fresh work/ gets the committed stage I-II state, not twice, and never another key's
+    fresh = tmp_path / "fresh"
+    assert [p.name for p in eng.seed_stage2(data, fresh, key)] == [f"{key}.yade.gz"]
+    assert eng.seed_stage2(data, fresh, key) == [] and eng.seed_stage2(data, fresh, "0" * 16) == []
+    lay = Layout(PRESET, work)
+    assert specimen_start(c, PRESET, "loose", lay) == data / "specimens" / "loose.yade.gz"   # dem stage
+    assert eng.committed_specimen(data, "loose", "other inputs") is None
+    (data / "specimens" / "loose.spherepack.txt").write_text("another packing")
+    assert eng.committed_specimen(data, "loose", digest) is None
+    assert specimen_start(c, PRESET, "loose", lay) == lay.specimen("loose", "yade.gz")
+    assert "specimen:loose" in names(dry_run(work, path))
 
 
 def test_bad_preset_is_one_clear_error(campaign_copy):
