@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 from dataclasses import dataclass
 
 import numpy as np
@@ -32,7 +33,7 @@ from constitutive.params import Collisional, Micro, Params, QuasiStatic
 from pipeline import calibrate as cal
 from pipeline.calibrate.spec import calibration_tests
 from pipeline.errors import UserError
-from pipeline.tables import ROOT
+from pipeline.tables import ROOT, rel
 
 #: scale parameters: on a log axis (log-uniform prior) when their lower bound is positive
 LOG_SCALE = ("E", "c_pc", "c_ppsi", "B_p")
@@ -187,7 +188,8 @@ class CurveSet:
                 self.runs += 1
                 if isinstance(r, str):
                     self.failed_runs += 1
-                    cause = r.split(" (")[0][:80]
+                    # the error without its numbers: "steps collapsed to dt = # s at t = # s" groups alike
+                    cause = re.sub(r"[-+]?\d+(\.\d*)?(e[-+]?\d+)?", "#", r.split(" (")[0])[:80]
                     self.failure_causes[cause] = self.failure_causes.get(cause, 0) + 1
                     if len(self.failed_examples) < MAX_EXAMPLES:
                         self.failed_examples.append((t, dict(zip(self.names, map(float, x))), r[:200]))
@@ -223,7 +225,7 @@ def start_set(spec: cal.Spec, path) -> tuple[dict, str]:
 
     path = Path(path) if path else None
     if path is not None and path.exists():
-        return dataclasses.asdict(load_params(path).quasi_static), str(path)
+        return dataclasses.asdict(load_params(path).quasi_static), rel(path)
     return dict(spec.start), "the spec's start values (Table 3)"
 
 
@@ -299,11 +301,3 @@ def load_inputs(args) -> Inputs:
         digest,
         out,
     )
-
-
-def rel(path) -> str:
-    """A path relative to the repository if inside it (for reports)."""
-    from pathlib import Path
-
-    p = Path(path).resolve()
-    return str(p.relative_to(ROOT)) if p.is_relative_to(ROOT) else str(p)

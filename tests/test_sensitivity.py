@@ -72,7 +72,7 @@ def test_elementary_effects_are_salibs_and_the_toy_ranks_what_it_is_made_of():
 
 def failing_toy(params, test, refine):
     if params.quasi_static.c_pc > 100.0:  # the top two of the 4 log levels of c_pc in [1, 500]
-        raise RuntimeError("steps collapsed (toy)")
+        raise RuntimeError(f"steps collapsed to dt = 2.6e-11 s at c_pc = {params.quasi_static.c_pc:g}")
     return toy_model(params, test, refine)
 
 
@@ -84,7 +84,8 @@ def test_failed_runs_are_nan_left_out_of_the_effects_and_counted():
     assert res.failed_runs == 2 * int(bad.sum()) == cs.failed_runs  # both tests of each such set
     assert res.failed_sets == int(bad.sum())
     assert np.all(np.isnan(res.Y["nrmse"][bad])) and np.all(np.isfinite(res.Y["nrmse"][~bad]))
-    assert cs.failure_causes == {"RuntimeError: steps collapsed": 2 * int(bad.sum())}
+    # grouped by the error without its numbers
+    assert cs.failure_causes == {"RuntimeError: steps collapsed to dt = # s at c_pc = #": 2 * int(bad.sum())}
     n_ee = res.stats["nrmse"]["n_ee"]
     assert np.all(n_ee <= res.r) and n_ee.min() < res.r  # some effects lost their end ...
     # ... and the statistics are those of the finite effects alone, nothing imputed
@@ -108,13 +109,19 @@ def test_failed_runs_are_nan_left_out_of_the_effects_and_counted():
         ),
         None,
     )
-    assert f"Failed runs: **{res.failed_runs} of {res.runs}**" in text and "RuntimeError: steps collapsed" in text
+    assert f"Failed runs: **{res.failed_runs} of {res.runs}**" in text
+    assert "RuntimeError: steps collapsed to dt = # s" in text
 
 
 def test_a_wall_time_budget_keeps_whole_trajectories_a_prefix_of_the_design():
     full, _ = toy_morris(r=4)
     cut, cs = toy_morris(r=4, seconds=0.0)
     names = cs.names
+    seen = []
+    toy_morris(r=3, checkpoint=seen.append)
+    # a checkpoint after each trajectory but the last, each the analysis of those done
+    assert [(c.r, c.r_planned, c.stopped_by) for c in seen] == [(1, 3, "checkpoint"), (2, 3, "checkpoint")]
+    assert np.array_equal(seen[0].Y["nrmse"], full.Y["nrmse"][: len(names) + 1])
     k = len(names)
     assert (cut.r, cut.r_planned, cut.stopped_by) == (1, 4, "wall-time budget")  # the first one always runs
     assert np.array_equal(cut.U, full.U[: k + 1]) and np.array_equal(cut.Y["nrmse"], full.Y["nrmse"][: k + 1])
