@@ -9,7 +9,9 @@ import numpy as np
 import pytest
 
 from constitutive import driver as dr
+from constitutive import mixed_step
 from constitutive import model as mdl
+from constitutive.loading import StrainRate, StressComponent
 from constitutive.params import Params, load_params
 from pipeline.model_run import control_accuracy
 from pipeline.tables import COLUMNS, MODEL_COLUMNS
@@ -77,7 +79,7 @@ def test_constant_volume_liquefaction_slides_to_the_apex_and_goes_on():
     constant volume: the skeleton sheds its load along the surface to the vertex of Eq. 15
     within J_e ~ 6e-5, before the collisional stress has built up (T ~ 1e-10). Two things let
     the run go on (both failed it with 'steps collapsed' before): the stress change of a step
-    is measured against at least 1e-3 of the initial stress (driver._Limits.sig_floor), and an
+    is measured against at least 1e-3 of the initial stress (driver.Limits.sig_floor), and an
     isochoric shear whose elastic trial lies outside the surface keeps the stress at the apex
     (integrator.at_apex). The values are a calibration on our DEM (session 5)."""
     import dataclasses
@@ -194,8 +196,8 @@ def test_component_control_triaxial():
 
     st0 = mdl.initial_state(P, 0.727, 150e3)
     rate, stol = 1.0, 1e-4
-    ctl = dr.Control((dr.StrainRate(0, rate), dr.StressComponent(1, 50e3, 50e3), dr.StressComponent(2, 50e3, 50e3)),
-                     (dr.StrainRate(0, 0.0), dr.StressComponent(1, 50e3, 50e3), dr.StressComponent(2, 50e3, 50e3)))
+    ctl = dr.Control((StrainRate(0, rate), StressComponent(1, 50e3, 50e3), StressComponent(2, 50e3, 50e3)),
+                     (StrainRate(0, 0.0), StressComponent(1, 50e3, 50e3), StressComponent(2, 50e3, 50e3)))
     prog = dr.RateProgram(((0.0, rate),))  # only used to size the steps here
     tb = dr.run(P, st0, prog, ctl, t_end=0.005, stol=stol).table
     np.testing.assert_allclose(tb["sig_y"], 50e3, rtol=1e-6)
@@ -265,7 +267,7 @@ _PAIRS = {0.0: ("y", "z"), 60.0: ("x", "y")}  # the principal components equal b
 @pytest.mark.parametrize("lode_deg", [0.0, 60.0])
 def test_axisymmetric_steps_keep_the_symmetry_and_agree_with_the_general_solve(lode_deg, monkeypatch):
     """At Lode 0 (y = z) and 60 deg (x = y) the driver solves along the fixed axisymmetric
-    strain direction (`driver._axisymmetric`): the pair of principal components stays equal to
+    strain direction (`mixed_step.axisymmetric`): the pair of principal components stays equal to
     round-off in the total, quasi-static and collisional stress and in chi, and the run agrees
     with the general two-unknown solve (v, b; forced here) within the solver's tolerance
     (1e-9 on the residuals). Up to J_e = 0.05: further on, the general solve drifts off the
@@ -276,7 +278,7 @@ def test_axisymmetric_steps_keep_the_symmetry_and_agree_with_the_general_solve(l
     for col in ("sig_", "sigqs_", "sigcol_"):
         assert np.max(np.abs(tb[col + i] - tb[col + j]) / tb["I1"]) < 1e-13, col
     assert np.max(np.abs(tb[f"chi_{i}{i}"] - tb[f"chi_{j}{j}"])) < 1e-13
-    monkeypatch.setattr(dr, "_axisymmetric", lambda cons, st: None)
+    monkeypatch.setattr(mixed_step, "axisymmetric", lambda cons, st: None)
     gen = dr.run_heating(P, 0.727, 150e3, lode_deg, "drained", 10.0, 1e6, 0.05)
     assert gen.stats["fallbacks"] == 0
     assert np.max(np.abs(gen.table["sig_" + i] - gen.table["sig_" + j]) / gen.table["I1"]) > 1e-13  # really general
@@ -285,7 +287,7 @@ def test_axisymmetric_steps_keep_the_symmetry_and_agree_with_the_general_solve(l
 
 
 def test_a_collapse_at_the_cap_tip_says_the_plastic_response_is_not_unique():
-    """driver._consistency_note: the Fig. 19 arrest from 100/s over 0.1 s with the DEM
+    """driver.consistency_note: the Fig. 19 arrest from 100/s over 0.1 s with the DEM
     calibration (below) collapses its steps at the tip of the cap (r = r_c, sigma_qs along chi,
     whose obliquity is near critical: Phi = -0.10), in a dense state (e 0.6526 < e_cc:
     Psi = -0.011). There the normal m is almost isotropic and the flow of Eq. 21, F_d =
@@ -307,11 +309,11 @@ def test_a_collapse_at_the_cap_tip_says_the_plastic_response_is_not_unique():
                          chi=np.diag([0.6405161948631207, 0.5430188781792347, 0.5430188781792347]),
                          r_c=37.51331486531692, e=0.6525563748514303,
                          sig_col=np.diag([56471.654596773435, 46731.788087876, 46731.788087876]))
-    note = dr._consistency_note(cal, st)
+    note = dr.consistency_note(cal, st)
     assert "m : D_el : n + H = -1.26e+05 <= 0" in note and "r/r_c = 1.0000" in note
     for delta_2, empty in ((0.8, False), (3.0, True)):
         other = dataclasses.replace(cal, quasi_static=dataclasses.replace(qs, delta_2=delta_2))
-        assert (dr._consistency_note(other, st) == "") == empty
+        assert (dr.consistency_note(other, st) == "") == empty
 
 
 def test_constant_volume_liquefaction_with_a_wide_surface_goes_on():

@@ -1,0 +1,117 @@
+"""What a driver run returns: the table of the DESIGN schema (model columns included), the
+per-step control record and the `Result` that carries them with the final State.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import numpy as np
+
+from constitutive import model as mdl
+from constitutive import plastic_law as law
+from constitutive.loading import DEG, Control, MeanStress
+from constitutive.params import Params
+from constitutive.tensors import SQRT3
+
+
+@dataclass(frozen=True)
+class Steps:
+    """Per-step record of the control: start time t [s], dt [s], the achieved and the
+    programmed mean J_e-dot [1/s] over the step, |I1 - target|/target, |alpha - target| [deg]
+    (nan while the deviator is below 1e-6 I1), tr eps [-], Newton iterations, final residual,
+    whether a fallback solver was needed."""
+
+    t: np.ndarray
+    dt: np.ndarray
+    Je_dot: np.ndarray
+    Je_dot_program: np.ndarray
+    I1_err: np.ndarray
+    alpha_err_deg: np.ndarray
+    tr_eps: np.ndarray
+    iterations: np.ndarray
+    residual: np.ndarray
+    fallback: np.ndarray
+
+
+@dataclass(frozen=True)
+class Result:
+    """A model test: `table` (DESIGN schema, one row per step, the first row the initial
+    state), `final` State, its `loading`, the per-step control record `steps` and `stats`
+    (steps, rejected steps, Newton iterations, Jacobians, fallbacks, wall time [s])."""
+
+    table: dict
+    final: mdl.State
+    loading: object
+    steps: Steps
+    stats: dict = field(default_factory=dict)
+
+
+class Point(NamedTuple):
+    """A State's values without its checks, eps and D as principal values (3,): the run
+    loop's per-step record (the final one becomes a State)."""
+
+    t: float
+    eps: np.ndarray
+    sig_qs: np.ndarray
+    sig_col: np.ndarray
+    chi: np.ndarray
+    r_c: float
+    eps_pl: np.ndarray
+    e: float
+    T: float
+    f_r: float
+    D: np.ndarray
+
+    @property
+    def sig(self) -> np.ndarray:
+        return self.sig_qs + self.sig_col  # Eq. 1
+
+
+def step_record(tb: dict, recs, control: Control, alpha_t: float) -> Steps:
+    """The per-step control record from a run's table and its `recs`."""
+    dt, dJ, dJ_x, its, res, fb = (np.array(c, dtype=float).reshape(-1) for c in (zip(*recs) if recs else [()] * 6))
+    I1_t = control.moving[0].I1 if isinstance(control.moving[0], MeanStress) else None
+    sx, sy, sz = (tb[c][1:] for c in ("sig_x", "sig_y", "sig_z"))
+    I1 = sx + sy + sz
+    alpha = np.arctan2(SQRT3 * (sy - sz), 2 * sx - sy - sz)
+    return Steps(t=tb["t"][:-1], dt=dt, Je_dot=dJ_x / dt, Je_dot_program=dJ / dt,
+                 I1_err=np.abs(I1 - I1_t) / I1_t if I1_t else np.full(dt.size, np.nan),
+                 alpha_err_deg=np.where(tb["J_s"][1:] > 1e-6 * np.abs(I1), np.abs(alpha - alpha_t) / DEG, np.nan),
+                 tr_eps=tb["eps_x"][1:] + tb["eps_y"][1:] + tb["eps_z"][1:], iterations=its, residual=res,
+                 fallback=fb)
+
+
+def table(params: Params, states, t0: float = 0.0) -> dict:
+    """The DESIGN-schema columns (model ones included) of the run loop's `Point`s."""
+    sqs_t = np.array([s.sig_qs for s in states])
+    sqs, scol, chi = (np.array([getattr(s, n) for s in states])[:, [0, 1, 2], [0, 1, 2]]
+                      for n in ("sig_qs", "sig_col", "chi"))
+    eps, D = np.array([s.eps for s in states]), np.array([s.D for s in states])
+    sig = sqs + scol  # Eq. 1
+    t = np.array([s.t for s in states]) - t0
+    I1 = sig.sum(axis=1)
+    dev = sig - I1[:, None] / 3.0
+    J_s = np.linalg.norm(dev, axis=1)
+    J_e = np.linalg.norm(eps - eps.mean(axis=1)[:, None], axis=1)
+    Je_dot = np.linalg.norm(D - D.mean(axis=1)[:, None], axis=1)
+    alpha = np.degrees(np.arctan2(SQRT3 * (sig[:, 1] - sig[:, 2]), 2 * sig[:, 0] - sig[:, 1] - sig[:, 2]))
+    rho = params.micro.rho_p
+    e = np.array([s.e for s in states])
+    T = np.array([s.T for s in states])
+    E_f_k = 1.5 * rho * T / (1.0 + e)  # Eq. 7
+    E_f_el = E_f_k * np.array([s.f_r for s in states])  # Eq. 8
+    E_qs_el = law.elastic_energy(sqs_t, params)
+    cols = {
+        "t": t, "eps_x": eps[:, 0], "eps_y": eps[:, 1], "eps_z": eps[:, 2],
+        "sig_x": sig[:, 0], "sig_y": sig[:, 1], "sig_z": sig[:, 2],
+        "I1": I1, "J_s": J_s, "J_e": J_e, "Je_dot": Je_dot, "alpha_sigma": alpha,
+        "eta": 3.0 * math.sqrt(1.5) * J_s / I1, "e": e, "T": T,
+        "chi_xx": chi[:, 0], "chi_yy": chi[:, 1], "chi_zz": chi[:, 2],
+        "E_el": E_qs_el + E_f_el, "E_kf": E_f_k,
+        "sigqs_x": sqs[:, 0], "sigqs_y": sqs[:, 1], "sigqs_z": sqs[:, 2],
+        "sigcol_x": scol[:, 0], "sigcol_y": scol[:, 1], "sigcol_z": scol[:, 2],
+        "r_c": np.array([s.r_c for s in states]), "E_qs_el": E_qs_el, "E_f_el": E_f_el, "E_f_k": E_f_k,
+    }
+    return cols
