@@ -161,12 +161,12 @@ def _sensitivity(args) -> int:
 def _posterior(args) -> int:
     from constitutive.params import atomic_write
     from pipeline import calibrate as cal
-    from pipeline import posterior, uq_report
+    from pipeline import posterior, posterior_file, uq_report
     from pipeline.calibrate.spec import calibration_tests as spec_tests
     from pipeline.campaign import started_at
 
     post, chain, head, path, inp, base, draws, jobs = posterior.run(args)
-    arrays, head = posterior.read(path)
+    arrays, head = posterior_file.read(path)
     samples = arrays["samples"]
     stem = path.with_name(path.stem)  # <stem>_posterior
     figures = {}
@@ -200,7 +200,7 @@ def _posterior(args) -> int:
         bands_figure(bands, inp.reference, staged, bands_png, tests)
         figures[f"posterior-predictive bands (5-95%, {bands.draws} draws, {bands.failed} failed)"] = bands_png.name
     md = Path(f"{stem}.md")
-    atomic_write(md, posterior.markdown(head, figures))
+    atomic_write(md, posterior_file.markdown(head, figures))
     attached = uq_report.attach(inp.out / f"{inp.stem}_report.md", "posterior", md.read_text())
     print(
         f"posterior: {head['n_steps']} steps x {head['n_walkers']} walkers ({head['stopped_by']}), acceptance "

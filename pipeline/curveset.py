@@ -72,21 +72,22 @@ class Box:
         log = np.array([bool(n in LOG_SCALE and a > 0) for n, a in zip(names, lo)])
         return cls(names, lo, hi, log)
 
-    def _ends(self):
+    def ends(self):
+        """(a, b): the box's ends in the sampling coordinate (log x for the log-scaled, else x)."""
         a = np.where(self.log, np.log(np.where(self.log, self.lo, 1.0)), self.lo)
         b = np.where(self.log, np.log(np.where(self.log, self.hi, 1.0)), self.hi)
         return a, b
 
     def to_unit(self, x) -> np.ndarray:
         x = np.asarray(x, dtype=float)
-        a, b = self._ends()
+        a, b = self.ends()
         with np.errstate(divide="ignore", invalid="ignore"):
             v = np.where(self.log, np.log(np.where(self.log, np.abs(x), 1.0)), x)
         return (v - a) / (b - a)
 
     def from_unit(self, u) -> np.ndarray:
         u = np.asarray(u, dtype=float)
-        a, b = self._ends()
+        a, b = self.ends()
         v = a + u * (b - a)
         x = np.where(self.log, np.exp(np.where(self.log, v, 0.0)), v)
         # the ends exactly (exp(log(lo)) may land a rounding below lo)
@@ -99,7 +100,7 @@ class Box:
             raise UserError(f"box fraction {fraction!r}: must be in (0, 1]")
         if fraction == 1.0:
             return self
-        a, b = self._ends()
+        a, b = self.ends()
         half = 0.5 * fraction * (b - a)
         v0 = np.clip(np.where(self.log, np.log(np.where(self.log, np.asarray(x0, float), 1.0)), x0), a, b)
         lo_v = np.clip(v0 - half, a, b - 2 * half)

@@ -13,6 +13,8 @@ from test_calibrate import CAMPAIGN, repo_spec, toy_model, toy_reference
 from constitutive.params import Params
 from pipeline import calibrate as cal
 from pipeline import posterior as po
+from pipeline import posterior_file as pf
+from pipeline import posterior_sampler as ps
 from pipeline.calibrate.spec import calibration_tests
 from pipeline.cli import main as cli_main
 from pipeline.curveset import Box, CurveSet, base_params
@@ -39,7 +41,7 @@ def two_parameter_spec(Je_hi=0.02):
 def posterior_of(ref, spec, pool, simulate=cal.model_table):
     base = base_params(ref, CAMPAIGN.micro, dataclasses.asdict(TRUTH.quasi_static))
     cs = CurveSet(spec.joint.curves, NAMES, base, ref, spec, pool, simulate)
-    return po.Posterior(cs, Box.from_spec(spec, NAMES), np.full(2, SIGMA))
+    return ps.Posterior(cs, Box.from_spec(spec, NAMES), np.full(2, SIGMA))
 
 
 def truth_x():
@@ -66,11 +68,11 @@ def test_the_posterior_concentrates_on_the_parameters_of_a_synthetic_reference(s
     with cal.Pool(2, spec.run_timeout) as pool:
         post = posterior_of(synthetic, spec, pool)
         vt = post.to_v(truth_x())
-        s_lin = np.sqrt(np.diag(po.gauss_newton_cov(post, vt)))
+        s_lin = np.sqrt(np.diag(ps.gauss_newton_cov(post, vt)))
         assert np.all(s_lin < 0.01 * (post.b - post.a))  # the data pin both far inside the prior
         x0 = post.to_x(vt + np.array([2.0, -2.0]) * s_lin)
-        chain = po.sample(post, x0, walkers=8, steps=40, seconds=600, seed=3, progress=False)
-    s = po.summarise(post, chain)
+        chain = ps.sample(post, x0, walkers=8, steps=40, seconds=600, seed=3, progress=False)
+    s = pf.summarise(post, chain)
     v = post.to_v(s["samples"])
     assert chain.chain.shape == (40, 8, 2) and s["burn_in"] == 20
     dev = (np.median(v, axis=0) - vt) / s_lin
@@ -89,9 +91,9 @@ def test_on_the_toy_a_long_chain_has_the_linearised_width():
     with cal.Pool(1, spec.run_timeout) as pool:
         post = posterior_of(toy_reference(TRUTH), spec, pool, toy_model)
         vt = post.to_v(truth_x())
-        s_lin = np.sqrt(np.diag(po.gauss_newton_cov(post, vt)))
-        chain = po.sample(post, post.to_x(vt + np.array([2.0, -2.0]) * s_lin), 8, 400, 600, seed=0, progress=False)
-    v = post.to_v(po.summarise(post, chain)["samples"])
+        s_lin = np.sqrt(np.diag(ps.gauss_newton_cov(post, vt)))
+        chain = ps.sample(post, post.to_x(vt + np.array([2.0, -2.0]) * s_lin), 8, 400, 600, seed=0, progress=False)
+    v = post.to_v(pf.summarise(post, chain)["samples"])
     assert np.all(np.abs(np.median(v, axis=0) - vt) <= 0.5 * s_lin)
     assert np.all(np.abs(v.std(axis=0) / s_lin - 1) <= 0.3)
 
@@ -106,10 +108,10 @@ def test_the_file_records_sampler_seed_and_digest_and_is_written_atomically(tmp_
     path = tmp_path / "p_posterior.npz"
     with cal.Pool(1) as pool:
         post = toy_posterior(pool)
-        chain = po.sample(post, truth_x(), 4, 6, 600, seed=7, progress=False)
+        chain = ps.sample(post, truth_x(), 4, 6, 600, seed=7, progress=False)
     meta = {"seed": 7, "inputs_digest": "0123abcd", "command": "test"}
-    po.write(path, post, chain, meta)
-    arrays, head = po.read(path)
+    pf.write(path, post, chain, meta)
+    arrays, head = pf.read(path)
     assert json.loads(path.with_suffix(".json").read_text()) == head
     assert head["sampler"].startswith(f"emcee.EnsembleSampler (emcee {emcee.__version__})")
     assert head["seed"] == 7 and head["inputs_digest"] == "0123abcd"
@@ -128,7 +130,7 @@ def test_the_file_records_sampler_seed_and_digest_and_is_written_atomically(tmp_
 
     monkeypatch.setattr(np, "savez_compressed", broken)
     with pytest.raises(OSError, match="disk full"):
-        po.write(path, post, chain, dict(meta, seed=8))
+        pf.write(path, post, chain, dict(meta, seed=8))
     assert {p.name: p.read_bytes() for p in tmp_path.iterdir()} == before  # the old file whole, no temporary left
 
 
@@ -136,7 +138,7 @@ def test_the_wall_time_budget_stops_cleanly_and_writes_what_it_has(tmp_path):
     path = tmp_path / "p_posterior.npz"
     with cal.Pool(1) as pool:
         post = toy_posterior(pool)
-        chain = po.sample(
+        chain = ps.sample(
             post,
             truth_x(),
             4,
@@ -144,10 +146,10 @@ def test_the_wall_time_budget_stops_cleanly_and_writes_what_it_has(tmp_path):
             seconds=0.0,
             seed=1,
             progress=False,
-            checkpoint=lambda ch: po.write(path, post, ch, {"seed": 1}),
+            checkpoint=lambda ch: pf.write(path, post, ch, {"seed": 1}),
         )
     assert chain.stopped_by == "wall-time budget" and chain.chain.shape[0] == 1
-    arrays, head = po.read(path)
+    arrays, head = pf.read(path)
     assert head["stopped_by"] == "wall-time budget" and head["n_steps"] == 1 and arrays["chain"].shape == (1, 4, 2)
 
 
@@ -157,12 +159,12 @@ def test_a_resumed_chain_is_the_uninterrupted_one(tmp_path, monkeypatch):
     path = tmp_path / "p_posterior.npz"
     with cal.Pool(1) as pool:
         post = toy_posterior(pool)
-        whole = po.sample(post, truth_x(), 4, 10, 600, seed=5, progress=False)
-        monkeypatch.setattr(po, "CHUNK", 3)
-        first = po.sample(post, truth_x(), 4, 4, 600, seed=5, progress=False)
-        po.write(path, post, first, {"seed": 5})
-        arrays, head = po.read(path)
-        resumed = po.sample(post, truth_x(), 4, 10, 600, seed=5, progress=False, resume=po.resume_chain(arrays, head))
+        whole = ps.sample(post, truth_x(), 4, 10, 600, seed=5, progress=False)
+        monkeypatch.setattr(ps, "CHUNK", 3)
+        first = ps.sample(post, truth_x(), 4, 4, 600, seed=5, progress=False)
+        pf.write(path, post, first, {"seed": 5})
+        arrays, head = pf.read(path)
+        resumed = ps.sample(post, truth_x(), 4, 10, 600, seed=5, progress=False, resume=pf.resume_chain(arrays, head))
     assert np.array_equal(resumed.chain, whole.chain) and np.array_equal(resumed.log_prob, whole.log_prob)
     assert np.array_equal(resumed.accepted, whole.accepted)
 
@@ -249,7 +251,7 @@ def test_both_commands_write_their_files_and_the_report_sections(folder, capsys)
     sens = json.loads((out / "synth_sensitivity.json").read_text())
     assert sens["seed"] == 4 and sens["inputs_digest"] == digest and sens["trajectories"] == 2
     assert sens["sampler"].startswith("SALib.sample.morris")
-    _, head = po.read(out / "synth_posterior.npz")
+    _, head = pf.read(out / "synth_posterior.npz")
     assert head["seed"] == 9 and head["inputs_digest"] == digest and head["n_steps"] == 3 and head["n_walkers"] == 4
     assert head["start_set"] == "the spec's start values (Table 3)"
     report = (out / "synth_report.md").read_text()
