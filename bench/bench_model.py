@@ -36,7 +36,7 @@ def main() -> int:
     from constitutive import jit
 
     exe = Path(sys.executable).parent / "phasebench"
-    print(f"AOT kernels: {'current' if jit._AOT is not None else 'missing or stale (both process columns JIT)'}")
+    print(f"AOT kernels: {'current' if jit.AOT is not None else 'missing or stale (both process columns JIT)'}")
     print(f"{'test':14s} {'steps':>6s} {'evals':>6s} {'fb':>4s} {'driver wall/cpu [s]':>20s}"
           f" {'AOT process wall/cpu':>21s} {'JIT process wall/cpu':>21s}")
     with tempfile.TemporaryDirectory() as tmp:

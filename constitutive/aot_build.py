@@ -25,7 +25,7 @@ HERE = Path(__file__).resolve().parent
 def is_current() -> bool:
     """Whether a fresh process would use the AOT module (the import-time check of `jit`)."""
     env = {k: v for k, v in os.environ.items() if k != "PHASEBENCH_JIT"}
-    code = "import constitutive.jit as j; print(j._AOT is not None)"
+    code = "import constitutive.jit as j; print(j.AOT is not None)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=HERE.parent)
     return out.returncode == 0 and out.stdout.strip() == "True"
 
@@ -56,9 +56,11 @@ def build(out_dir: Path = HERE) -> Path:
     warnings.simplefilter("ignore", NumbaPendingDeprecationWarning)
     from numba.pycc import CC
 
-    from constitutive import jit
-    from constitutive import model  # noqa: F401 (defines every kernel, registered in jit.JITTED)
-    from constitutive import step_solver  # noqa: F401
+    from constitutive import (
+        jit,
+        model,  # noqa: F401 (defines every kernel, registered in jit.JITTED)
+        step_solver,  # noqa: F401
+    )
 
     t = _numba_types()
     with tempfile.TemporaryDirectory(dir=out_dir) as tmp:

@@ -195,7 +195,7 @@ class Lazy:
         self.py_func, self.options, self.dispatcher = py_func, options, None
         name = f"{py_func.__module__.rpartition('.')[2]}.{py_func.__name__}"
         self.spec = ENTRIES.get(name)
-        self.aot = getattr(_AOT, name.replace(".", "__"), None) if self.spec else None
+        self.aot = getattr(AOT, name.replace(".", "__"), None) if self.spec else None
         _LAZY.append(self)
 
     def __call__(self, *args):
@@ -237,7 +237,7 @@ JITTED: dict = {}
 
 def njit(**options):
     """The kernels' decorator: numba.njit(**options), or `Lazy` with a current AOT module."""
-    if _AOT is not None:
+    if AOT is not None:
         return lambda f: Lazy(f, options)
     jit = _numba_njit()(**options)
 
@@ -247,4 +247,5 @@ def njit(**options):
     return compiled
 
 
-_AOT = _load_aot()
+#: the current AOT module, or None (no module, a stale one, or PHASEBENCH_JIT=1): the JIT path
+AOT = _load_aot()

@@ -20,8 +20,8 @@ e_c, F_i -> f_i for rigid particles (E_p -> inf) and f_r -> 1 when flight time i
 Per-point functions take plain floats. Hot paths take a `KineticConsts` tuple built once by
 `kinetic_consts(micro, col)`; the wrappers taking dataclasses are for tests and one-off use.
 The kernels (names in `KERNELS`) are numba-compatible: `jit_kernels(numba.njit(cache=True))`
-returns compiled copies that call each other compiled (this module does not import numba). SI units: T [m^2/s^2], E_p [Pa], rho_p [kg/m^3],
-d [m]; void ratios and the f_i, F_i are dimensionless.
+returns compiled copies that call each other compiled (this module does not import numba).
+SI units: T [m^2/s^2], E_p [Pa], rho_p [kg/m^3], d [m]; void ratios and the f_i, F_i are dimensionless.
 """
 
 from __future__ import annotations

@@ -252,7 +252,8 @@ class StepInfo(NamedTuple):
     T_iterations: int
 
 
-def step_info(params: Params, state: State, deps, dt: float, consts: ModelConsts | None = None) -> tuple[State, StepInfo]:
+def step_info(params: Params, state: State, deps, dt: float,
+              consts: ModelConsts | None = None) -> tuple[State, StepInfo]:
     """`step`, with the StepInfo."""
     if not dt > 0.0:
         raise ValueError(f"dt = {dt!r} must be > 0 [s]")

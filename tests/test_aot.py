@@ -21,7 +21,7 @@ RUN = (
     "except SystemExit as e:\n"
     "    assert not e.code, e.code\n"
     "import constitutive.jit as j\n"
-    "print(j._AOT is not None, 'numba' in sys.modules)\n"
+    "print(j.AOT is not None, 'numba' in sys.modules)\n"
 )
 
 
@@ -72,7 +72,7 @@ SHORT = (
     "from constitutive import driver as dr, jit\n"
     "from constitutive.params import Params\n"
     "r = dr.run_heating(Params(), 0.727, 150e3, 30.0, 'drained', 10.0, 1e6, 0.01)\n"
-    "print(jit._AOT is not None, repr(float(r.table['J_s'][-1])), repr(float(r.table['e'][-1])))\n"
+    "print(jit.AOT is not None, repr(float(r.table['J_s'][-1])), repr(float(r.table['e'][-1])))\n"
 )
 
 
@@ -100,7 +100,7 @@ def test_arguments_of_other_types_take_the_jit_path():
         "import numpy as np\n"
         "from constitutive import plastic_law as law, step_solver as ss, jit\n"
         "from constitutive.params import Params\n"
-        "assert jit._AOT is not None\n"
+        "assert jit.AOT is not None\n"
         "try:\n"
         "    ss.x_of_z((ss.ISO, False, 0.0, np.zeros(3)), np.ones(1))\n"
         "    print('not-called')\n"

@@ -228,7 +228,8 @@ def test_tangent_D_qs_is_the_limit_of_the_update():
     h = 1e-9
     out = itg.update(sig, chi, rc, np.zeros((3, 3)), e, h * d, P)
     Dqs = law.D_qs(sig, chi, rc, e, P)
-    np.testing.assert_allclose((out.sig - sig) / h, np.tensordot(Dqs, d, 2), rtol=1e-4, atol=1e-3 * np.linalg.norm(np.tensordot(Dqs, d, 2)))
+    expected = np.tensordot(Dqs, d, 2)
+    np.testing.assert_allclose((out.sig - sig) / h, expected, rtol=1e-4, atol=1e-3 * np.linalg.norm(expected))
 
 
 def _critical_state(alpha):
