@@ -19,7 +19,7 @@ from tqdm import tqdm
 from constitutive.params import Params, load_params
 from pipeline.campaign import Campaign, Cooling, Heating, measured_start
 from pipeline.errors import UserError
-from pipeline.model_run import time_limit, with_retry
+from pipeline.model_run import cpu_limit, with_retry
 from pipeline.tables import ROOT, read_records, read_table
 
 DEM_ROOT = ROOT / "data" / "dem"
@@ -28,9 +28,9 @@ STEADY_FILE = "steady.csv"  # pipeline.postprocess.preset_tables writes both
 PHASE_FILE = "phase_diagram.csv"
 
 Runner = Callable[[Heating | Cooling, Params], dict]
-#: [s] wall-time limit of one model-only run (the figure sweeps), so one slow run cannot
+#: [s] CPU-time limit of one model-only run (the figure sweeps), so one slow run cannot
 #: take the report's budget; beyond it the run is left out and named in the report
-OPTIONAL_TIMEOUT = 60.0
+OPTIONAL_CPU_LIMIT = 60.0
 
 
 class DriverRunner:
@@ -124,7 +124,7 @@ class Inputs:
     def run_all(self, plan, optional=()) -> None:
         """Run every (test, which) of `plan` and `optional` not yet run, with a progress bar on
         stderr. A failure of an `optional` run (the figures' own model-only sweeps), or one
-        taking longer than OPTIONAL_TIMEOUT, is recorded in `failed` and its point left out;
+        using more CPU time than OPTIONAL_CPU_LIMIT, is recorded in `failed` and its point left out;
         a failure of a `plan` run (a campaign test, which the calibrated set is checked to run)
         is a UserError naming the test and the parameter set."""
         optional = [k for k in dict.fromkeys(optional) if k not in set(plan)]
@@ -140,7 +140,7 @@ class Inputs:
                                     f"({type(exc).__name__}: {exc}); the report needs every campaign test") from None
                 continue
             try:
-                with time_limit(OPTIONAL_TIMEOUT):
+                with cpu_limit(OPTIONAL_CPU_LIMIT):
                     self.model(test, which)
             except (ArithmeticError, ValueError, RuntimeError) as exc:  # non-convergence, invalid state, too slow
                 self.failed[(test, which)] = f"{type(exc).__name__}: {exc}"

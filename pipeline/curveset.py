@@ -5,7 +5,7 @@ look at the same thing as the staged fit (pipeline.calibrate): the model's curve
 calibration tests at the spec's J_e grids, beside the reference (DEM) values there. This
 module gives them that, through the staged fit's own machinery (calibrate.Problem for the grids,
 the reference values and the scales; calibrate.Pool for the runs, with the spec's refine and
-run_timeout, a retry at halved steps and the kill of a stuck worker), with one difference: a
+run_cpu_limit, a retry at halved steps and the kill of a stuck worker), with one difference: a
 run that fails is kept as a failure (None), where Problem.residuals turns it into the fit's
 PENALTY. A sensitivity index or a likelihood must not see a made-up value; the callers count
 the failures and say what they did with them.

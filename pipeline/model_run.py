@@ -26,7 +26,7 @@ DEFAULT_OUT = ROOT / "work" / "model"
 
 
 class RunTimeout(RuntimeError):
-    """A model run took longer than its wall-time limit (`time_limit`)."""
+    """A model run used more CPU time than its limit (`cpu_limit`)."""
 
 
 #: the model's own failures to converge: the driver's RuntimeError (steps collapsed, a step not
@@ -36,7 +36,7 @@ MODEL_FAILURES = (RuntimeError, ArithmeticError)
 
 def with_retry(run, refine: float = 1.0, on_retry=None):
     """run(refine), or run(refine / 2) once if the model did not converge (MODEL_FAILURES), after
-    calling on_retry(); a RunTimeout (the run's wall-time limit, spent) is raised, not retried."""
+    calling on_retry(); a RunTimeout (the run's CPU-time limit, spent) is raised, not retried."""
     try:
         return run(refine)
     except RunTimeout:
@@ -48,27 +48,31 @@ def with_retry(run, refine: float = 1.0, on_retry=None):
 
 
 @contextlib.contextmanager
-def time_limit(seconds: float):
-    """Raise RunTimeout in the main thread after `seconds` of wall time (SIGALRM). The alarm
-    fires between driver steps or inside a compiled kernel; from there numba surfaces the
-    handler's exception as SystemError, which is raised again as the RunTimeout it is."""
+def cpu_limit(seconds: float):
+    """Raise RunTimeout in the main thread once this process has used `seconds` of CPU time
+    (user + system) inside the block: the profiling timer (ITIMER_PROF, SIGPROF) counts the
+    process's CPU time, not the wall clock, so a run's limit does not depend on the machine's
+    load (pipeline/NOTES.md, "Calibration"). The signal is taken between driver steps or inside
+    a compiled kernel; from there numba surfaces the handler's exception as SystemError, which
+    is raised again as the RunTimeout it is."""
     fired = []
+    message = f"model run exceeded {seconds:g} s of CPU time"
 
     def expired(_signum, _frame):
         fired.append(True)
-        raise RunTimeout(f"model run exceeded {seconds:g} s")
+        raise RunTimeout(message)
 
-    previous = signal.signal(signal.SIGALRM, expired)
-    signal.setitimer(signal.ITIMER_REAL, seconds)
+    previous = signal.signal(signal.SIGPROF, expired)
+    signal.setitimer(signal.ITIMER_PROF, seconds)
     try:
         yield
     except SystemError as exc:
         if fired:
-            raise RunTimeout(f"model run exceeded {seconds:g} s") from exc
+            raise RunTimeout(message) from exc
         raise
     finally:
-        signal.setitimer(signal.ITIMER_REAL, 0.0)
-        signal.signal(signal.SIGALRM, previous)
+        signal.setitimer(signal.ITIMER_PROF, 0.0)
+        signal.signal(signal.SIGPROF, previous)
 
 
 def control_accuracy(result) -> dict:

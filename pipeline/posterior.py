@@ -35,7 +35,7 @@ scale of the model discrepancy, and the staged set has chi^2 = n on every curve.
 a curve are correlated (a model error is smooth), so treating the n_c = n_points residuals as
 independent makes the posterior narrower than the data justify: read it, like the staged
 standard errors, as a lower bound of the uncertainty. A run that fails (non-convergence, or past
-the spec's run_timeout) has zero likelihood (log L = -inf), and is counted.
+the spec's run_cpu_limit) has zero likelihood (log L = -inf), and is counted.
 
 Walkers start in a ball around the start set (data/calibration/<stem>.toml, else the spec's
 start values), drawn from the linearised posterior there (Gauss-Newton, D extra sets), its width
@@ -112,7 +112,7 @@ def predictive_bands(
     pick = rng.choice(len(samples), size=min(n_draws, len(samples)), replace=False)
     curves = [cal.Curve(t, c, *Je) for t in tests for c in columns]
     bands_spec = dataclasses.replace(spec, n_points=n_points)
-    with cal.Pool(jobs, spec.run_timeout) as pool:
+    with cal.Pool(jobs, spec.run_cpu_limit) as pool:
         cs = CurveSet(curves, tuple(names), base, reference, bands_spec, pool, simulate, campaign_path)
         values = cs.evaluate([samples[i] for i in pick])
     ok = [v for v in values if all(x is not None for x in v)]
@@ -192,7 +192,7 @@ def run(args, progress: bool = True):
     box = Box.from_spec(inp.spec, names)
     base = base_params(inp.reference, inp.campaign.micro, inp.start)
     x0 = np.array([inp.start[n] for n in names])
-    pool = cal.Pool(jobs, inp.spec.run_timeout)
+    pool = cal.Pool(jobs, inp.spec.run_cpu_limit)
     try:
         cs = CurveSet(
             posterior_curves(inp.spec), names, base, inp.reference, inp.spec, pool, campaign_path=inp.campaign.path
@@ -231,7 +231,7 @@ def run(args, progress: bool = True):
             e_cc=base.collisional.e_cc,
             e_ce=base.collisional.e_ce,
             refine=inp.spec.refine,
-            run_timeout=inp.spec.run_timeout,
+            run_cpu_limit=inp.spec.run_cpu_limit,
             jobs=jobs,
             budget_minutes=minutes,
             n_steps_requested=steps if steps is not None else "until the budget",

@@ -9,7 +9,7 @@ parameter by delta = levels / (2 (levels - 1)) of its range (2/3 at 4 levels); a
 unit axis is linear or logarithmic in it as pipeline.curveset.Box says (E, c_pc, B_p log with
 the repository's spec). r (k + 1) parameter sets, each run on both calibration tests through the
 staged fit's machinery (pipeline.curveset: calibrate.Problem's grids and scales, calibrate.Pool
-with the spec's refine and run_timeout). Morris rather than Sobol: Sobol indices need N (k + 2)
+with the spec's refine and run_cpu_limit). Morris rather than Sobol: Sobol indices need N (k + 2)
 runs with N in the hundreds to thousands (k = 13: 15 000 runs or more, hours at ~1 s a run on
 two shared cores); Morris ranks the parameters (mu*) and flags non-linearity or interaction
 (sigma) with r (k + 1) = 140 sets at r = 10.
@@ -23,7 +23,7 @@ the data the rest of the set is). A third, the failure indicator (1 if the curve
 is finite everywhere: its mu* says which parameters make the model fail in the box. mu* = mean |EE|,
 mu = mean EE, sigma = std EE (ddof 1), per
 unit of the parameter's (log-)range; mu*'s confidence half-width by bootstrap of the EEs
-(SALib's method, 95%). A run that fails (the model does not converge, or exceeds run_timeout)
+(SALib's method, 95%). A run that fails (the model does not converge, or exceeds run_cpu_limit)
 gives NaN: every elementary effect with a NaN end is left out of that parameter's statistics,
 and the counts (runs failed, EEs used of r) are in the table. Nothing is imputed.
 """
@@ -337,7 +337,7 @@ def markdown(res: MorrisResult, meta: dict, figure: str | None) -> str:
         + (f" (of {res.r_planned} planned: stopped by the wall-time budget)" if res.r < res.r_planned else "")
         + f", {res.levels} levels (step {res.levels / (2 * (res.levels - 1)):.3g} of "
         f"each range), {res.runs} model runs on {res.jobs} process(es) in {res.seconds:.0f} s "
-        f"(driver step factor refine {meta['refine']:g}, run timeout {meta['run_timeout']:g} s).",
+        f"(driver step factor refine {meta['refine']:g}, CPU-time limit {meta['run_cpu_limit']:g} s per run).",
         "",
         (
             "The box: the spec's [bounds]"
@@ -457,9 +457,9 @@ def run(args, progress: bool = True):
                          + (f" --minutes {minutes:g}" if minutes is not None else ""),
                  box_fraction=fraction,
                  inputs_digest=inp.digest, spec=rel(inp.spec_path), reference=rel(inp.data),
-                 base_set=inp.start_source, refine=inp.spec.refine, run_timeout=inp.spec.run_timeout,
+                 base_set=inp.start_source, refine=inp.spec.refine, run_cpu_limit=inp.spec.run_cpu_limit,
                  e_cc=base.collisional.e_cc, e_ce=base.collisional.e_ce)
-    with cal.Pool(jobs, inp.spec.run_timeout) as pool:
+    with cal.Pool(jobs, inp.spec.run_cpu_limit) as pool:
         cs = CurveSet(
             calibration_curves(inp.spec), names, base, inp.reference, inp.spec, pool, campaign_path=inp.campaign.path
         )

@@ -1,23 +1,32 @@
-"""Worker processes whose jobs have a wall-time limit enforced from outside.
+"""Worker processes whose jobs have a CPU-time limit enforced from outside.
 
-A model run limits itself with `model_run.time_limit` (SIGALRM), but the alarm is only
+A model run limits itself with `model_run.cpu_limit` (SIGPROF), but the signal is only
 handled when a compiled kernel returns to Python: a kernel that loops for minutes on one call
 (the quasi-static substeps of a stiff path) ignores it. `Workers.map` therefore also watches
-each job from the parent and kills a worker whose job runs past `kill_after` seconds, records
-`on_kill(job, seconds)` as that job's result and starts a fresh worker. Results keep the order
+each job from the parent and kills a worker whose job has used more than `kill_after` seconds
+of CPU time (`cpu_seconds`, from /proc: Linux), records `on_kill(job, seconds)` as that job's
+result and starts a fresh worker. CPU time, not wall time: a job waiting for a loaded machine's
+cores is not killed for it. Results keep the order
 of the jobs; a job's function returns its expected failures as values, and an exception that
 escapes it (a bug) is raised again in the parent as JobError, once every job of the map is back.
 """
 from __future__ import annotations
 
 import multiprocessing as mp
-import time
+import os
 import traceback
 from multiprocessing.connection import wait
 
 
 class JobError(Exception):
     """An exception escaped a job's function in a worker: "Type: message" and its traceback."""
+
+
+def cpu_seconds(pid: int) -> float:
+    """CPU time (user + system) [s] the process `pid` has used so far (/proc/<pid>/stat)."""
+    with open(f"/proc/{pid}/stat") as fh:
+        fields = fh.read().rpartition(")")[2].split()  # after the command name: fields 3 on
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")  # utime, stime (fields 14, 15)
 
 
 class _Escaped:
@@ -41,8 +50,8 @@ def _serve(conn, fn) -> None:
 
 
 class Workers:
-    """`n` worker processes running fn(job); a job past `kill_after` [s] is killed and its
-    result is on_kill(job, seconds)."""
+    """`n` worker processes running fn(job); a job that used more than `kill_after` [s] of CPU
+    time is killed and its result is on_kill(job, CPU seconds used)."""
 
     def __init__(self, fn, n: int, kill_after: float, on_kill):
         if n < 1:
@@ -62,26 +71,26 @@ class Workers:
     def map(self, jobs: list) -> list:
         out = [None] * len(jobs)
         todo = list(enumerate(jobs))[::-1]
-        busy = {}  # conn -> (index, start time, process)
+        busy = {}  # conn -> (index, the worker's CPU time at the job's start, process)
         while todo or busy:
             while todo and self._idle:
                 k, job = todo.pop()
                 proc, conn = self._idle.pop()
+                busy[conn] = (k, cpu_seconds(proc.pid), proc)
                 conn.send(job)
-                busy[conn] = (k, time.monotonic(), proc)
             for conn in wait(list(busy), timeout=0.5):
                 k, _, proc = busy.pop(conn)
                 out[k] = conn.recv()
                 self._idle.append((proc, conn))
-            now = time.monotonic()
-            for conn, (k, t0, proc) in list(busy.items()):
-                if now - t0 > self.kill_after:
+            for conn, (k, c0, proc) in list(busy.items()):
+                used = cpu_seconds(proc.pid) - c0
+                if used > self.kill_after:
                     proc.kill()
                     proc.join()
                     conn.close()
                     del busy[conn]
                     self.killed += 1
-                    out[k] = self.on_kill(jobs[k], now - t0)
+                    out[k] = self.on_kill(jobs[k], used)
                     self._idle.append(self._start())
         escaped = [o for o in out if isinstance(o, _Escaped)]
         if escaped:

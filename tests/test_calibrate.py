@@ -243,19 +243,51 @@ def test_calibrated_set_loads_and_runs_every_test(tmp_path):
 
 
 def slow_toy(params, test, refine):
+    """3 s of CPU time (a busy loop), then the toy."""
     import time
-    time.sleep(3.0)
+    t0 = time.process_time()
+    while time.process_time() - t0 < 3.0:
+        pass
     return toy_model(params, test, refine)
 
 
-def test_a_run_beyond_run_timeout_counts_as_failed_with_the_penalty():
-    spec = cal.spec_from_dict(repo_spec(n_points=12, run_timeout=0.2))
-    with cal.Pool(1) as pool:
+def waiting_toy(params, test, refine):
+    """0.6 s of waiting (a loaded machine, as the run sees it), then the toy."""
+    import time
+    time.sleep(0.6)
+    return toy_model(params, test, refine)
+
+
+@pytest.mark.parametrize("jobs", [1, 2])
+def test_a_run_beyond_run_cpu_limit_counts_as_failed_with_the_penalty(jobs):
+    """In process (jobs 1) and in a worker (jobs 2), a run past its CPU-time limit is the
+    model's failure (a penalty), not an error of the calibration."""
+    spec = cal.spec_from_dict(repo_spec(n_points=12, run_cpu_limit=0.2))
+    with cal.Pool(jobs, spec.run_cpu_limit) as pool:
         prob = cal.Problem(spec.stages[1].curves, ("c_pc",), Params(), toy_reference(), spec, pool, slow_toy,
                            CAMPAIGN.path)
         r = prob.residuals([np.array([35.0])])[0]
         assert pool.failures == 1
     assert prob.curve_nrmse(r) == pytest.approx([cal.PENALTY])  # every point counts 100% of the range
+
+
+def test_the_run_cpu_limit_does_not_count_time_spent_waiting():
+    """The limit is CPU time, not wall time: a run that waits 0.6 s (as on a loaded machine)
+    with a limit of 0.2 s runs to its end, and the curve is the toy's own."""
+    spec = cal.spec_from_dict(repo_spec(n_points=12, run_cpu_limit=0.2))
+    with cal.Pool(1, spec.run_cpu_limit) as pool:
+        prob = cal.Problem(spec.stages[1].curves, ("c_pc",), Params(), toy_reference(), spec, pool, waiting_toy,
+                           CAMPAIGN.path)
+        r = prob.residuals([np.array([35.0])])[0]
+        assert pool.failures == 0
+    assert prob.curve_nrmse(r)[0] < 0.5 * cal.PENALTY
+
+
+@pytest.mark.parametrize("value", [0.0, -1.0, "20", True])
+def test_a_bad_run_cpu_limit_is_one_line_naming_the_key(value):
+    with pytest.raises(UserError, match=r"^calibration spec settings.run_cpu_limit = .*: must be a number in "
+                                        r"\[0.1, 3600.0\]$"):
+        cal.spec_from_dict(repo_spec(run_cpu_limit=value))
 
 
 STARTS = []
@@ -303,12 +335,12 @@ def test_perturbed_start_is_20_to_50_percent_off_inside_the_bounds():
 
 def test_check_campaign_names_a_test_the_set_cannot_run():
     """The command's last step: every campaign test run with the calibrated set, each within
-    the spec's run_timeout; Table 3's set runs these, a 1 ms limit fails them with the reason."""
+    the spec's run_cpu_limit; Table 3's set runs these, a 1 ms limit fails them with the reason."""
     names = ["H_0-10_1", "C_10-0_9"]
     ok = cal.check_campaign(Params(), CAMPAIGN.path, 1, 60.0, names)
     assert list(ok) == names and all(err is None for err, _ in ok.values())
     slow = cal.check_campaign(Params(), CAMPAIGN.path, 1, 1e-3, names)
-    assert all(err == "slower than 0.001 s" for err, _ in slow.values())
+    assert all(err == "more than 0.001 s of CPU time" for err, _ in slow.values())
 
 
 def test_check_campaign_runs_from_the_dem_start_too():
@@ -353,26 +385,24 @@ def test_a_joint_refinement_that_fails_a_campaign_test_is_not_kept():
     assert "| H_0-100_2 | slower than 60 s | 1.0 |" in text and "all 2 run." in text
 
 
-def test_time_limit_names_an_alarm_that_fired_inside_a_compiled_kernel():
-    """numba turns the alarm handler's RunTimeout into SystemError when it fires inside a kernel
-    (seen on H_0-100_2); time_limit raises it again as RunTimeout, other SystemErrors pass."""
-    import time
-
-    from pipeline.model_run import RunTimeout, time_limit
+def test_cpu_limit_names_a_signal_that_fired_inside_a_compiled_kernel():
+    """numba turns the signal handler's RunTimeout into SystemError when it fires inside a kernel
+    (seen on H_0-100_2); cpu_limit raises it again as RunTimeout, other SystemErrors pass."""
+    from pipeline.model_run import RunTimeout, cpu_limit
 
     def kernel_like():
         try:
             while True:
-                time.sleep(1e-3)
+                pass
         except RunTimeout as exc:
             raise SystemError("returned a result with an exception set") from exc
 
-    with pytest.raises(RunTimeout, match="exceeded 0.01 s"):
-        with time_limit(0.01):
+    with pytest.raises(RunTimeout, match="exceeded 0.01 s of CPU time"):
+        with cpu_limit(0.01):
             kernel_like()
     with pytest.raises(SystemError):
-        with time_limit(10.0):
-            raise SystemError("not the alarm")
+        with cpu_limit(10.0):
+            raise SystemError("not the signal")
 
 
 def test_inputs_digest_follows_contents_not_times(tmp_path):

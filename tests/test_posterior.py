@@ -65,7 +65,7 @@ def test_the_posterior_concentrates_on_the_parameters_of_a_synthetic_reference(s
     a factor 3 (a likelihood off by sqrt(n_points) = 4 in scale fails it; the estimate's own
     relative error at 8 samples is ~25%)."""
     spec = two_parameter_spec()
-    with cal.Pool(2, spec.run_timeout) as pool:
+    with cal.Pool(2, spec.run_cpu_limit) as pool:
         post = posterior_of(synthetic, spec, pool)
         vt = post.to_v(truth_x())
         s_lin = np.sqrt(np.diag(ps.gauss_newton_cov(post, vt)))
@@ -88,7 +88,7 @@ def test_on_the_toy_a_long_chain_has_the_linearised_width():
     and the spread within 30% (the estimate's relative error ~8%) of the linearised posterior's:
     the likelihood is sum (e/sigma)^2 / 2 with the points counted once."""
     spec = two_parameter_spec()
-    with cal.Pool(1, spec.run_timeout) as pool:
+    with cal.Pool(1, spec.run_cpu_limit) as pool:
         post = posterior_of(toy_reference(TRUTH), spec, pool, toy_model)
         vt = post.to_v(truth_x())
         s_lin = np.sqrt(np.diag(ps.gauss_newton_cov(post, vt)))

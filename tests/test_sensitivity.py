@@ -23,7 +23,7 @@ def toy_morris(r=4, seed=1, simulate=toy_model, spec=None, **budget):
     spec = spec or cal.spec_from_dict(repo_spec(n_points=12))
     names = calibration_params(spec)
     ref = toy_reference()
-    with cal.Pool(1, spec.run_timeout) as pool:
+    with cal.Pool(1, spec.run_cpu_limit) as pool:
         cs = CurveSet(
             calibration_curves(spec),
             names,
@@ -105,7 +105,7 @@ def test_failed_runs_are_nan_left_out_of_the_effects_and_counted():
             inputs_digest="d",
             reference="toy",
             refine=2.0,
-            run_timeout=20.0,
+            run_cpu_limit=20.0,
         ),
         None,
     )
@@ -135,7 +135,7 @@ def test_a_wall_time_budget_keeps_whole_trajectories_a_prefix_of_the_design():
             inputs_digest="d",
             reference="toy",
             refine=2.0,
-            run_timeout=20.0,
+            run_cpu_limit=20.0,
         ),
         None,
     )
@@ -185,7 +185,7 @@ def test_morris_on_the_real_model_ranks_E_above_theta_ce_on_the_elastic_start(sy
     spec = cal.spec_from_dict(data)
     names = calibration_params(spec)
     assert names == ("E", "gamma", "theta_ce")
-    with cal.Pool(1, spec.run_timeout) as pool:
+    with cal.Pool(1, spec.run_cpu_limit) as pool:
         cs = CurveSet(
             calibration_curves(spec), names, base_params(synthetic, CAMPAIGN.micro, spec.start), synthetic, spec, pool
         )

@@ -1,4 +1,4 @@
-"""pipeline.workers: jobs in order, a job past its limit killed from outside and replaced."""
+"""pipeline.workers: jobs in order, a job past its CPU-time limit killed from outside and replaced."""
 import time
 
 import pytest
@@ -34,6 +34,27 @@ def test_a_job_past_its_limit_is_killed_and_the_worker_replaced():
         assert out[0].startswith("killed 60.0 after 1") and out[3].startswith("killed 60.0")
         assert w.killed == 2
         assert w.map([0.1, 0.2]) == [0.1, 0.2]  # the replacements work
+
+
+def wait(x):
+    """Waits x s without using the CPU."""
+    time.sleep(x)
+    return x
+
+
+def test_a_job_that_waits_is_not_killed():
+    """The limit is CPU time: a job sleeping 1.5 s past a 0.3 s limit returns."""
+    with Workers(wait, 1, 0.3, lambda j, s: "killed") as w:
+        assert w.map([1.5]) == [1.5] and w.killed == 0
+
+
+def test_cpu_seconds_counts_a_process_cpu_time():
+    import os
+
+    from pipeline.workers import cpu_seconds
+    c0, p0 = cpu_seconds(os.getpid()), time.process_time()
+    job(0.3)
+    assert cpu_seconds(os.getpid()) - c0 == pytest.approx(time.process_time() - p0, abs=0.05)
 
 
 def test_no_workers_is_an_error():

@@ -88,7 +88,7 @@ def main(args) -> int:
     jobs = getattr(args, "jobs", None) or min(2, os.cpu_count() or 1)
     starts = dem_starts(campaign, ROOT / "data" / "dem" / args.preset)
     result = calibrate(reference, spec, campaign.micro, campaign.path, jobs=jobs,
-                       check=lambda p: check_campaign(p, campaign.path, jobs, spec.run_timeout, e0=starts))
+                       check=lambda p: check_campaign(p, campaign.path, jobs, spec.run_cpu_limit, e0=starts))
     checks = result.checks
     failed = [n for n, (err, _) in checks.items() if err]
     e0 = {t: starts.get(campaign.test(t).specimen.name, campaign.test(t).specimen.e0) for t in spec.calibration_tests}

@@ -15,14 +15,14 @@ from pipeline.calibrate.spec import Spec
 from pipeline.campaign import Heating, load_campaign, started_at
 from pipeline.compare import curve_on_grid, curve_range, je_grid
 from pipeline.errors import UserError
-from pipeline.model_run import MODEL_FAILURES, time_limit, with_retry
+from pipeline.model_run import MODEL_FAILURES, cpu_limit, with_retry
 from pipeline.workers import Workers
 
 #: model runs end this far past the last J_e a curve needs, so the interpolation is covered
 JE_MARGIN = 1.02
 #: scaled residual of a point the model could not reach (its run failed): 100% of the range
 PENALTY = 1.0
-#: seconds a worker may run past its job's own limit before the parent kills it (`workers`)
+#: CPU seconds a worker may use past its job's own limit before the parent kills it (`workers`)
 KILL_GRACE = 5.0
 
 #: simulate(params, heating test, refine) -> table: the model (reference.model_table) or a stand-in
@@ -32,23 +32,23 @@ Simulate = Callable[[Params, Heating, float], dict]
 @dataclass(frozen=True)
 class RunJob:
     """One model run: `test` (its e0 and Je_end set) with `params` through `simulate` at the
-    driver's step factor `refine`, within `timeout` [s]; `wanted` {key: (column, J_e grid)}
-    names the curves read off its table."""
+    driver's step factor `refine`, within `cpu_limit` [s of CPU time]; `wanted` {key: (column,
+    J_e grid)} names the curves read off its table."""
 
     simulate: Simulate
     params: Params
     test: Heating
     refine: float
-    timeout: float
+    cpu_limit: float
     wanted: dict
 
 
 def run_job(job: RunJob) -> dict | str:
     """Worker: {key: column at its grid} of the job's run, or the error text if the model did
-    not converge (MODEL_FAILURES: retried once with halved steps) or took longer than the
-    job's timeout. Any other exception is a bug and propagates."""
+    not converge (MODEL_FAILURES: retried once with halved steps) or used more CPU time than
+    the job's cpu_limit (a RunTimeout, one of them). Any other exception is a bug and propagates."""
     def run(refine: float):
-        with time_limit(job.timeout):
+        with cpu_limit(job.cpu_limit):
             return job.simulate(job.params, job.test, refine)
 
     try:
@@ -59,21 +59,21 @@ def run_job(job: RunJob) -> dict | str:
 
 
 def _killed_run(job: RunJob, seconds: float) -> str:
-    return (f"RunTimeout: model run exceeded {job.timeout:g} s (killed after {seconds:.0f} s: "
-            "a compiled kernel did not return to take the alarm)")
+    return (f"RunTimeout: model run exceeded {job.cpu_limit:g} s of CPU time (killed after {seconds:.0f} s of "
+            "CPU time: a compiled kernel did not return to take the signal)")
 
 
 class Pool:
     """Runs jobs serially (jobs = 1) or on `jobs` worker processes; counts model runs and
-    failures. A worker whose job (both attempts, if the first failed) outlives run_timeout +
-    KILL_GRACE is killed (pipeline.workers) and the run counts as failed, as a run that took
-    the alarm does."""
+    failures. A worker whose job (both attempts, if the first failed) uses more than
+    run_cpu_limit + KILL_GRACE seconds of CPU time is killed (pipeline.workers) and the run
+    counts as failed, as a run that took the signal of its own limit does."""
 
-    def __init__(self, jobs: int, run_timeout: float = 60.0):
+    def __init__(self, jobs: int, run_cpu_limit: float = 60.0):
         self.jobs = jobs
         self.runs = 0
         self.failures = 0
-        self._ex = Workers(run_job, jobs, run_timeout + KILL_GRACE, _killed_run) if jobs > 1 else None
+        self._ex = Workers(run_job, jobs, run_cpu_limit + KILL_GRACE, _killed_run) if jobs > 1 else None
 
     def map(self, jobs: list[RunJob]) -> list:
         self.runs += len(jobs)
@@ -104,7 +104,7 @@ class Problem:
                  simulate: Simulate, campaign_path):
         self.curves, self.names, self.base = tuple(curves), tuple(names), base
         self.pool, self.simulate = pool, simulate
-        self.refine, self.timeout = spec.refine, spec.run_timeout
+        self.refine, self.cpu_limit = spec.refine, spec.run_cpu_limit
         self.grids, self.dem, self.weights = [], [], []
         for c in self.curves:
             table = reference.tables[c.test]
@@ -131,7 +131,7 @@ class Problem:
     def jobs(self, x) -> list[RunJob]:
         """The model runs of one parameter vector, one per test."""
         p = self.params(x)
-        return [RunJob(self.simulate, p, test, self.refine, self.timeout,
+        return [RunJob(self.simulate, p, test, self.refine, self.cpu_limit,
                        {i: (c.column, g) for i, (c, g) in enumerate(zip(self.curves, self.grids)) if c.test == t})
                 for t, test in self.tests.items()]
 

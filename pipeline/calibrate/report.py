@@ -32,10 +32,10 @@ def _joint_verdict(result: Result) -> str:
     return f"not kept: it lowered the joint RMSE, but the refined set fails on {', '.join(failed)}"
 
 
-def _check_table(checks: dict, timeout: float, failed_note: str) -> list[str]:
+def _check_table(checks: dict, cpu_limit: float, failed_note: str) -> list[str]:
     failed = [n for n, (err, _) in checks.items() if err]
     return [f"Each test of the campaign run as `phasebench model run` does (and from the DEM specimens' initial "
-            f"void ratio, as the figures do: rows marked{DEM_START}), at most {timeout:g} s each: "
+            f"void ratio, as the figures do: rows marked{DEM_START}), at most {cpu_limit:g} s of CPU time each: "
             + (f"**{len(failed)} of {len(checks)} fail{failed_note}.**" if failed else f"all {len(checks)} run."),
             "", "| test | result | wall [s] |", "|---|---|---|"] + \
         [f"| {n} | {err or 'ok'} | {wall:.1f} |" for n, (err, wall) in checks.items()]
@@ -99,7 +99,7 @@ def report(result: Result, header: dict) -> str:
               f"{st.seconds:.0f} s; optimizer: {st.message}", ""]
         if st is result.joint and result.joint_checks is not None and not result.joint_kept:
             L += ["The refined set on every campaign test:", ""] + \
-                _check_table(result.joint_checks, spec.run_timeout, "; the staged set is kept") + [""]
+                _check_table(result.joint_checks, spec.run_cpu_limit, "; the staged set is kept") + [""]
     ident = result.identifiability()
     cal = dataclasses.asdict(result.params.quasi_static)
     L += ["## The calibrated set beside Table 3", "",
@@ -128,5 +128,5 @@ def report(result: Result, header: dict) -> str:
         L.append(f"| {t} | " + " | ".join(f"{result.fit[(t, c)]:.4f}" for c in CURVES) + " |")
     if result.checks is not None:
         L += ["", "## The calibrated set on every campaign test", ""] + \
-            _check_table(result.checks, spec.run_timeout, "; the parameters are not written")
+            _check_table(result.checks, spec.run_cpu_limit, "; the parameters are not written")
     return "\n".join(L) + "\n"

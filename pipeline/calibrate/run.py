@@ -78,7 +78,7 @@ def calibrate(reference: Reference, spec: Spec, micro: Micro, campaign_path=None
                   quasi_static=QuasiStatic(**spec.start))
     x = dict(spec.start)
     all_stages = spec.stages + ((spec.joint,) if spec.joint else ())
-    with Pool(jobs, spec.run_timeout) as pool:
+    with Pool(jobs, spec.run_cpu_limit) as pool:
         def run(k: int, stage: Stage) -> StageResult:
             problem = Problem(stage.curves, stage.params, dataclasses.replace(base, quasi_static=QuasiStatic(**x)),
                               reference, spec, pool, simulate, campaign.path)

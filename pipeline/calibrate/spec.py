@@ -49,8 +49,8 @@ class Spec:
     e_cc and e_ce), stages in order, the optional joint refinement, start values and bounds of
     the 13 (SI), and the numerics: n_points J_e values per curve, driver time step refine [-]
     (the driver's step-size factor: its adaptive step limits times this), diff_step (relative
-    finite-difference step), run_timeout [s] per model run (beyond it the run counts as
-    failed), profile_rmse and identify_tol [-]."""
+    finite-difference step), run_cpu_limit [s of CPU time] per model run (beyond it the run
+    counts as failed), profile_rmse and identify_tol [-]."""
 
     compression: str
     extension: str
@@ -60,7 +60,7 @@ class Spec:
     bounds: dict
     n_points: int
     refine: float
-    run_timeout: float
+    run_cpu_limit: float
     diff_step: float
     profile_rmse: float
     identify_tol: float
@@ -142,7 +142,10 @@ def spec_from_dict(data: dict, where: str = "calibration spec") -> Spec:
     _keys(where, data, {"tests", "settings", "start", "bounds", "stages", "joint"})
     tests = _keys(f"{where} [tests]", data["tests"], {"compression", "extension"})
     s = _keys(f"{where} [settings]", data["settings"],
-              {"n_points", "refine", "run_timeout", "diff_step", "max_nfev", "profile_rmse", "identify_tol"})
+              {"n_points", "refine", "diff_step", "max_nfev", "profile_rmse", "identify_tol"},
+              {"run_cpu_limit", "run_timeout"})
+    if "run_cpu_limit" not in s:
+        s = dict(s, run_cpu_limit=s.get("run_timeout"))
     max_nfev = int(_number(f"{where} settings.max_nfev", s["max_nfev"], 1, 10_000))
     start = {n: _number(f"{where} start.{n}", v)
              for n, v in _keys(f"{where} [start]", data["start"], set(QS_NAMES)).items()}
@@ -173,7 +176,7 @@ def spec_from_dict(data: dict, where: str = "calibration spec") -> Spec:
                 _name(f"{where} tests.extension", tests["extension"]), tuple(stages), joint, start, bounds,
                 n_points=int(_number(f"{where} settings.n_points", s["n_points"], 4, 10_000)),
                 refine=_number(f"{where} settings.refine", s["refine"], 0.05, 20.0),
-                run_timeout=_number(f"{where} settings.run_timeout", s["run_timeout"], 0.1, 3600.0),
+                run_cpu_limit=_number(f"{where} settings.run_cpu_limit", s["run_cpu_limit"], 0.1, 3600.0),
                 diff_step=_number(f"{where} settings.diff_step", s["diff_step"], 1e-8, 0.5),
                 profile_rmse=_number(f"{where} settings.profile_rmse", s["profile_rmse"], 1e-6, 1.0),
                 identify_tol=_number(f"{where} settings.identify_tol", s["identify_tol"], 1e-6, 10.0))
