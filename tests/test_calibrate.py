@@ -290,6 +290,11 @@ def test_a_bad_run_cpu_limit_is_one_line_naming_the_key(value):
         cal.spec_from_dict(repo_spec(run_cpu_limit=value))
 
 
+def test_a_wall_time_limit_key_is_an_unknown_key():
+    with pytest.raises(UserError, match=r"unknown key\(s\) run_timeout; allowed: .*run_cpu_limit"):
+        cal.spec_from_dict(repo_spec(run_timeout=20.0))
+
+
 STARTS = []
 
 

@@ -142,10 +142,7 @@ def spec_from_dict(data: dict, where: str = "calibration spec") -> Spec:
     _keys(where, data, {"tests", "settings", "start", "bounds", "stages", "joint"})
     tests = _keys(f"{where} [tests]", data["tests"], {"compression", "extension"})
     s = _keys(f"{where} [settings]", data["settings"],
-              {"n_points", "refine", "diff_step", "max_nfev", "profile_rmse", "identify_tol"},
-              {"run_cpu_limit", "run_timeout"})
-    if "run_cpu_limit" not in s:
-        s = dict(s, run_cpu_limit=s.get("run_timeout"))
+              {"n_points", "refine", "run_cpu_limit", "diff_step", "max_nfev", "profile_rmse", "identify_tol"})
     max_nfev = int(_number(f"{where} settings.max_nfev", s["max_nfev"], 1, 10_000))
     start = {n: _number(f"{where} start.{n}", v)
              for n, v in _keys(f"{where} [start]", data["start"], set(QS_NAMES)).items()}
