@@ -61,7 +61,7 @@ def build(inp, out: Path, campaign_path: Path) -> tuple[list, str]:
     drawn = [contact_law.draw(inp.dem_dir)] + [f(inp) for m in MODULES for f in m.FIGURES]
     metrics = {w: all_metrics(inp, w) for w in ("cal", "paper")}
     md = text.report(inp, drawn, metrics, code=code_digest(campaign_path), git=code_version(),
-                     n_runs=len(inp._runs))
+                     n_runs=inp.n_runs)
     return drawn, md
 
 

@@ -49,7 +49,7 @@ class DriverRunner:
 
         if isinstance(test, Cooling):
             start = self.heating(test.source, params)
-            return self._retry(lambda refine: run_cooling(params, start, test.decel, test.rest_time, refine=refine))
+            return self.retry(lambda refine: run_cooling(params, start, test.decel, test.rest_time, refine=refine))
         return self.heating(test, params).table
 
     def heating(self, test: Heating, params: Params):
@@ -58,12 +58,12 @@ class DriverRunner:
 
         key = (test, params)
         if key not in self._heating:
-            self._heating[key] = self._retry(lambda refine: run_heating(
+            self._heating[key] = self.retry(lambda refine: run_heating(
                 params, test.specimen.e0, test.I1, test.lode_deg, test.control, test.Je_dot_f, test.accel,
                 test.Je_end, refine=refine), table=False)
         return self._heating[key]
 
-    def _retry(self, run, table=True):
+    def retry(self, run, table=True):
         """The run with the model's retry at halved steps (model_run.with_retry)."""
         result = with_retry(run, on_retry=self._count_retry)
         return result.table if table else result
@@ -101,6 +101,11 @@ class Inputs:
     quick: bool = False  # smaller model sweeps (Figs. 1 and 19), for tests
     _runs: dict = field(default_factory=dict, repr=False)
     failed: dict = field(default_factory=dict)  # model-only runs that failed: name -> error text
+
+    @property
+    def n_runs(self) -> int:
+        """How many model runs the report has made (each (test, parameter set) once)."""
+        return len(self._runs)
 
     def dem(self, name: str) -> dict | None:
         """The DEM table of test `name`, or None if the preset has none."""

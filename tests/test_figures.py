@@ -217,9 +217,9 @@ def test_a_failing_campaign_run_is_one_clear_error():
 
 
 def test_a_run_that_times_out_is_not_retried_but_a_failed_one_is():
-    """DriverRunner._retry: a run that fails is rerun once with halved steps, but a RunTimeout
-    (its wall-time limit, a one-shot alarm, already spent) is raised: retried, the rerun had no
-    limit left, and the report hung on one Fig. 19 arrest (F_C_H_0-100_2_1e-01s, session 7)."""
+    """DriverRunner.retry: a run that fails is rerun once with halved steps, but a RunTimeout
+    (its CPU-time limit, spent) is raised: a rerun would run without a limit, and one Fig. 19
+    arrest (F_C_H_0-100_2_1e-01s) would then hold up the report."""
     from pipeline.model_run import RunTimeout
     runner, refines = DriverRunner(), []
 
@@ -228,7 +228,7 @@ def test_a_run_that_times_out_is_not_retried_but_a_failed_one_is():
         raise RunTimeout("model run exceeded 60 s")
 
     with pytest.raises(RunTimeout):
-        runner._retry(timing_out)
+        runner.retry(timing_out)
     assert refines == [1.0] and runner.retried == 0
 
     class Done:
@@ -241,7 +241,7 @@ def test_a_run_that_times_out_is_not_retried_but_a_failed_one_is():
         return Done()
 
     refines.clear()
-    assert runner._retry(failing_once) == {"t": [0.0]}
+    assert runner.retry(failing_once) == {"t": [0.0]}
     assert refines == [1.0, 0.5] and runner.retried == 1
 
 
