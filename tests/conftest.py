@@ -24,12 +24,12 @@ XFAIL = {
         "1.13e-4 vs 1.28e-4); the paper's order needs Psi >= 0.065 (e_cc <= 0.662, outside ERRATA A1); the "
         "printed B7/B8 readings are worse; issue 2",
     "tests/test_driver.py::test_constant_volume_liquefaction_with_a_wide_surface_goes_on":
-        "session 11: with beta at its bound 5 (A = 1.68, Eq. 15) the constant-volume skeleton slides along "
+        "with beta at its bound 5 (A = 1.68, Eq. 15) the constant-volume skeleton slides along "
         "the wide surface to zero lateral stress (eta -> 3 < 2B/gamma = 3.05) before its vertex, and every "
         "update past it ends in tension ('steps collapsed' at J_e 3e-4; with beta <= 2 it goes on): with the "
         "cap-tip case below, why `make calibrate` writes no set on branch e0-loose",
     "tests/test_plasticity.py::test_a_compacting_increment_at_the_cap_tip_is_integrated":
-        "session 11: at the cap tip with an anisotropic chi the deviatoric flow (VERTEX_ANGLE "
+        "at the cap tip with an anisotropic chi the deviatoric flow (VERTEX_ANGLE "
         "regularisation) is a stiff attractor; backward Euler does not converge for a 1e-5 volumetric "
         "increment, so C_100-0_7/8 stall with the calibration on the damping-0.7 DEM tables and `make "
         "calibrate` writes no set: this blocks the merge of branch e0-loose (issue 3's campaign)",

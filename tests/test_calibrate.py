@@ -350,8 +350,8 @@ def test_check_campaign_names_a_test_the_set_cannot_run():
 
 def test_check_campaign_runs_from_the_dem_start_too():
     """The figures run the model from the DEM specimens' first-row e (measured_start), so the
-    check runs those starts as well (session 6: a set that ran C_100-0_7 from the campaign's
-    e0 0.727 in 4 s hung from the DEM's 0.710): a DEM start the set cannot run is named."""
+    check runs those starts as well (they do not fail alike: a set can run C_100-0_7 from the
+    campaign's e0 0.727 in 4 s and hang from the DEM's 0.710): a DEM start the set cannot run is named."""
     names = ["H_0-10_1", "C_10-0_9"]
     out = cal.check_campaign(Params(), CAMPAIGN.path, 1, 60.0, names, e0={"loose": 0.7102})
     assert list(out) == names + [n + cal.DEM_START for n in names]
@@ -367,8 +367,8 @@ def test_check_campaign_runs_from_the_dem_start_too():
 
 
 def test_a_joint_refinement_that_fails_a_campaign_test_is_not_kept():
-    """The refined set must run every campaign test like the calibrated set must (session 5:
-    the refinement moved the flat delta_1 to 14.7, on which H_0-100_2 stalls): a refinement that
+    """The refined set must run every campaign test like the calibrated set must (a
+    refinement can move the flat delta_1 to 14.7, on which H_0-100_2 stalls): a refinement that
     lowers the RMSE but fails the check falls back to the staged set, which is checked in turn."""
     spec = cal.spec_from_dict(cal.perturbed_start(repo_spec(n_points=20), seed=3))
     seen = []
@@ -458,8 +458,8 @@ def test_if_stale_does_nothing_when_the_set_records_the_present_inputs(tmp_path,
 
 def test_inputs_digest_is_the_same_in_every_checkout(tmp_path):
     """The digest labels its files (dem/NAME, spec, campaign, constitutive/NAME, ...), not by
-    their folders: hashing the campaign file's folder name made a fresh clone (another folder)
-    look stale and recalibrate on every `make all` (session 7)."""
+    their folders: with a folder name in the digest a fresh clone (another folder) would look
+    stale and recalibrate on every `make all`."""
     digests = []
     for where in ("main", "clone"):
         root = tmp_path / where

@@ -17,7 +17,7 @@ from pipeline.model_run import control_accuracy
 from pipeline.tables import COLUMNS, MODEL_COLUMNS
 
 P = Params()
-#: the stage-wise calibration on the damping-0.7 DEM (session 11) that `make calibrate` rejects
+#: a stage-wise calibration on the damping-0.7 DEM that `make calibrate` rejects
 S11_STAGED = Path(__file__).parent / "data" / "calibration_s11_staged.toml"
 
 
@@ -78,10 +78,10 @@ def test_constant_volume_liquefaction_slides_to_the_apex_and_goes_on():
     """A loose state far above e_c (DEM critical states, e_cc 0.660: Psi ~ 0.067) sheared at
     constant volume: the skeleton sheds its load along the surface to the vertex of Eq. 15
     within J_e ~ 6e-5, before the collisional stress has built up (T ~ 1e-10). Two things let
-    the run go on (both failed it with 'steps collapsed' before): the stress change of a step
+    the run go on (without either, its steps collapse): the stress change of a step
     is measured against at least 1e-3 of the initial stress (driver.Limits.sig_floor), and an
     isochoric shear whose elastic trial lies outside the surface keeps the stress at the apex
-    (integrator.at_apex). The values are a calibration on our DEM (session 5)."""
+    (integrator.at_apex). The values are a calibration on our DEM."""
     import dataclasses
 
     from constitutive.params import Collisional
@@ -317,14 +317,14 @@ def test_a_collapse_at_the_cap_tip_says_the_plastic_response_is_not_unique():
 
 
 def test_constant_volume_liquefaction_with_a_wide_surface_goes_on():
-    """Session 11: the stage-wise calibration on the damping-0.7 DEM tables has beta at its upper
+    """A stage-wise calibration on the damping-0.7 DEM tables has beta at its upper
     bound (5, unidentifiable), so A = 3 beta (gamma - 3) = 1.68 (Eq. 15): the surface is wide at
     small r/r_c. At constant volume from e0 0.727 the skeleton sheds its load (I1 150 kPa -> 460 Pa
     by J_e 2.99e-4, T ~ 7e-9) along the surface at rising obliquity, still at r/r_c = 0.003, until
     its lateral stress is gone (sigma_qs = (456, 1.3, 1.3) Pa, eta -> 3; near its vertex Eq. 15
     reaches eta = 2B/gamma = 3.05 > 3, i.e. lateral tension): every further step's update ends in
     tension and fails, so 'steps collapsed' (H_0-10_1_CV, H_0-100_2_CV; S_300_150kPa alike). With
-    beta <= 2 the path reaches the vertex first and all three run; like the session-5 case above,
+    beta <= 2 the path reaches the vertex first and all three run; like the constant-volume case above,
     the run should go on (a skeleton that cannot carry tension has shed its load)."""
     params = load_params(S11_STAGED)
     tb = dr.run_heating(params, 0.727, 150e3, 0.0, "constant_volume", 10.0, 1e6, 2e-3).table

@@ -1,5 +1,5 @@
-"""`make all` while a preset's DEM campaign is incomplete (issue 19: the paper campaign is rebuilt
-on a new contact law over several sessions): the calibration waits for its DEM tables and the
+"""`make all` while a preset's DEM campaign is incomplete (issue 19: its tables
+land one by one): the calibration waits for its DEM tables and the
 report says what it waits for, instead of failing; without --if-stale / --if-calibrated the same
 commands still stop with one line."""
 import shutil

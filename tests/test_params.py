@@ -34,7 +34,7 @@ def test_toml_round_trip_and_atomic_write(tmp_path):
 
 def test_atomic_output_gives_the_usual_permissions_and_leaves_nothing_on_error(tmp_path):
     """atomic_output (the parameter files, the figures and REPORT.md): 0666 less the umask,
-    not mkstemp's 0600 (the report's PNGs were owner-only, session 7); a failing writer leaves
+    not mkstemp's 0600 (which would leave the report's PNGs owner-only); a failing writer leaves
     no file and no temporary."""
     import os
 

@@ -18,7 +18,7 @@ from constitutive.params import Params, load_params
 from constitutive.tensors import eta, principal_from_invariants
 
 P = Params()
-#: the stage-wise calibration on the damping-0.7 DEM (session 11) that `make calibrate` rejects
+#: a stage-wise calibration on the damping-0.7 DEM that `make calibrate` rejects
 S11_STAGED = Path(__file__).parent / "data" / "calibration_s11_staged.toml"
 K = law.qs_consts(P)
 CHI0 = np.eye(3) / math.sqrt(3.0)
@@ -429,11 +429,11 @@ def test_a_dilating_path_on_an_elongated_surface_is_followed_not_cut_at_the_apex
 
 
 def test_a_liquefied_skeleton_below_the_resolution_near_the_vertex_ends_at_the_apex():
-    """APEX_NEAR: H_0-100_2 with a DEM-calibrated set (the one below, session 6) liquefies its
+    """APEX_NEAR: H_0-100_2 with a DEM-calibrated set (the one below) liquefies its
     skeleton at 100/s: sigma_qs slides toward the vertex (r/r_c 0.016) while the collisional
     part takes the load. Below the substeps' resolution s_floor (1% of the total stress,
     877 Pa here) the path ends at the apex at once (chi kept, sigma scaled with r_c); with no
-    floor (the rule before) it is followed on the curvature (218 pieces here; along the
+    floor (s_floor = 0) it is followed on the curvature (218 pieces here; along the
     whole run such updates took minutes each, inside one kernel call)."""
     import dataclasses
 
@@ -461,12 +461,12 @@ def test_a_liquefied_skeleton_below_the_resolution_near_the_vertex_ends_at_the_a
 
 def test_a_compacting_increment_reloads_a_liquefied_skeleton_off_the_vertex():
     """`returns_to_vertex`: C_100-0_7 (arrest from 100/s at constant I1) with a DEM-calibrated
-    set (the one below, session 6), J_e 1.003 into the arrest. The skeleton sits at the vertex
+    set (the one below), J_e 1.003 into the arrest. The skeleton sits at the vertex
     (|sigma_qs| 443 Pa, below the floor of 869 Pa; r_c 2.8e5 Pa); as T falls, the collisional
     pressure drops and the specimen compacts (tr deps > 0). The elastic trial lies outside the
     surface, yet the return along the flow meets the surface off the vertex: the path is
-    followed and the skeleton takes load back. Taken to the apex (the rule before, for every
-    trial outside) sigma_qs stays at 1e-3 r_c, the I1 residual is flat in the strain and the
+    followed and the skeleton takes load back. Taken to the apex (as the isochoric case is,
+    `integrator.at_apex`) sigma_qs would stay at 1e-3 r_c, the I1 residual is flat in the strain and the
     arrest's steps collapse (dt 7e-11 s). The isochoric part of the same increment (a constant-
     volume shear) still ends at the apex."""
     import dataclasses
@@ -509,7 +509,7 @@ def test_the_backward_euler_rest_of_a_path_is_bounded_in_pieces():
 
 
 def test_a_compacting_increment_at_the_cap_tip_is_integrated():
-    """Session 11: the stage-wise calibration on the damping-0.7 DEM tables (the values below)
+    """A stage-wise calibration on the damping-0.7 DEM tables (the values below)
     cannot run C_100-0_7/8: in the cooling from 100/s, as the collisional stress hands the load
     back to the skeleton, sigma_qs sits at the tip of the cap (sigma along an anisotropic chi,
     r/r_c = 0.99999, e 0.6605 just below e_cc) and compacts. There the deviatoric flow of Eq. 20
