@@ -37,7 +37,7 @@ def test_the_project_law_is_periodic_invariant(project):
 
 
 def test_the_check_rejects_ViscElMat(viscel):
-    """(a) The same check on YADE's ViscElMat law (the old campaign's): the contact across the
+    """(a) The same check on YADE's ViscElMat law (that of the paper-viscel tables): the contact across the
     boundary gets a shear force about 15 times that inside, of the opposite sign."""
     inv = viscel["invariance"]
     assert inv["mismatch"] > 1.0

@@ -124,7 +124,7 @@ def test_cooling_starts_from_the_heating_end_and_ends_at_rest():
     Eq. 4 with D = 0 is dE_f/dt = -Gamma ~ T^(3/2) (Eq. 5 with L = d), a homogeneous cooling
     granular gas: T^(-1/2) grows linearly in t (Haff's law, T ~ (t - t0)^-2), at the rate
     `_rest_decay_slope` (0.8% below the rigid f4 (1+e)/(3d) here, f_r ~ 2e-3). T therefore falls only to
-    ~7.6e-4 of the heating's T in 2 ms (an earlier bound of 1e-6 needed ~0.1 s of rest).
+    ~7.6e-4 of the heating's T in 2 ms (a fall to 1e-6 would need ~0.1 s of rest).
     Checked: J_e-dot = 0 and T strictly falling at rest; T^(-1/2) linear over the second
     half of the rest (Haff's law) and its slope the model's: the driver's backward Euler in T
     underestimates it at first order in the step (measured -6.5%, -3.3% at half the steps:
@@ -180,7 +180,7 @@ def test_component_control_triaxial():
     """Strain-controlled x at 1/s, stress-controlled y and z at 50 kPa (the classical triaxial
     test) from the isotropic 50 kPa state of the loose specimen (e0 = 0.727).
 
-    sigma_x is the model's, not a bound's (an earlier `> 60 kPa` had no basis: the model
+    sigma_x is the model's, not a bound's (the model
     gives 58.7 kPa at eps_x = 0.005, the loose specimen compacting while it hardens towards
     critical state). Checked independently of the driver's solver: (1) the model's pure step,
     with the lateral strains solved here for sigma_y = sigma_z = 50 kPa, over the driver's

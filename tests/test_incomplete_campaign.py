@@ -21,7 +21,7 @@ def test_calibrate_if_stale_waits_for_missing_calibration_tables(tmp_path, capsy
 def test_figures_if_calibrated_without_calibration_write_a_status_report(tmp_path, capsys):
     data = tmp_path / "data"
     data.mkdir()
-    for ext in ("csv", "json"):                              # one table of the old campaign will do
+    for ext in ("csv", "json"):                              # one table of the ViscElMat campaign will do
         shutil.copy(ROOT / "data" / "dem" / "paper-viscel" / f"H_0-10_3.{ext}", data)
     out = tmp_path / "fig"
     args = ["figures", "--preset", "tiny", "--data", str(data), "--out", str(out),

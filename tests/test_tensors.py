@@ -84,8 +84,8 @@ def test_inertial_number():
 
 
 def test_the_q_over_p_factor_has_one_value():
-    """critical_state keeps its own name for it (to become an import after issue 21's split)."""
-    from constitutive import critical_state
-    assert t.ETA_FACTOR == critical_state.ETA_FACTOR == 3.0 * math.sqrt(1.5)
+    """plastic_law (Phi of Eq. 24 in its kernels) uses tensors' ETA_FACTOR: one home for the q/p factor."""
+    from constitutive import plastic_law
+    assert t.ETA_FACTOR == plastic_law.ETA_FACTOR == 3.0 * math.sqrt(1.5)
     sig = np.diag([200e3, 150e3, 100e3])
     assert t.eta(sig) == t.ETA_FACTOR * t.J_norm(sig) / t.I1(sig)
