@@ -2,15 +2,14 @@
 Phi (Eq. 24), M_cs(alpha) (Eq. 36), and the Lode-angle interpolations theta_hat (Eq. 30)
 and xi_hat (Eq. 33).
 
-Plain floats (Lode angle alpha in radians, stresses in Pa); no project imports.
+Plain floats (Lode angle alpha in radians, stresses in Pa); sqrt(3) is constitutive.tensors'.
 """
 
 from __future__ import annotations
 
 import math
 
-SQRT3 = math.sqrt(3.0)
-ETA_FACTOR = 3.0 * math.sqrt(1.5)  # eta = 3 sqrt(3/2) J_s / I1 (Eq. 24, ERRATA B10)
+from constitutive.tensors import SQRT3
 
 
 def _lode_interp(x_c: float, x_e: float, alpha: float) -> float:

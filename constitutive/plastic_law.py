@@ -22,10 +22,10 @@ from typing import NamedTuple
 import numpy as np
 
 from constitutive import critical_state as cs
-from constitutive.critical_state import ETA_FACTOR, SQRT3
 from constitutive.jit import njit
 from constitutive.kernels import cof, cos3, ddot, det, dev, iso, lin, lode_lin, norm, trace
 from constitutive.params import Params
+from constitutive.tensors import ETA_FACTOR, SQRT3
 
 SQRT3_2 = math.sqrt(1.5)
 
