@@ -35,7 +35,7 @@ scale of the model discrepancy, and the staged set has chi^2 = n on every curve.
 a curve are correlated (a model error is smooth), so treating the n_c = n_points residuals as
 independent makes the posterior narrower than the data justify: read it, like the staged
 standard errors, as a lower bound of the uncertainty. A run that fails (non-convergence, or past
-the spec's run_timeout) has zero likelihood (log L = -inf), and is counted.
+the spec's run_cpu_limit) has zero likelihood (log L = -inf), and is counted.
 
 Walkers start in a ball around the start set (data/calibration/<stem>.toml, else the spec's
 start values), drawn from the linearised posterior there (Gauss-Newton, D extra sets), its width
@@ -46,414 +46,28 @@ then spends the short chain contracting.) The chain is written (atomically: a te
 rename) every CHECKPOINT_S seconds and at the end; sampling stops at n_steps or when the
 wall-time budget would be exceeded by one more step, whichever first, and `resume` continues a
 file from its last state and random state (same inputs digest, names and walkers).
+
+Modules: pipeline.posterior_sampler (the posterior, the start ball, the sampler),
+pipeline.posterior_file (summaries, the file, the report section), this one (the
+posterior-predictive bands and the command).
 """
 
 from __future__ import annotations
 
 import dataclasses
-import hashlib
-import json
 import math
-import sys
 import time
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
 from pipeline import calibrate as cal
-from pipeline.calibrate.cli import CODE_ROOT
 from pipeline.curveset import Box, CurveSet
 from pipeline.errors import UserError
+from pipeline.posterior_file import QUANTILES, code_sha, file_sha, read, resume_chain, write
+from pipeline.posterior_sampler import START_SPREAD, Posterior, reference_scatter, sample
 
-START_SPREAD = 0.01  # initial ball: at most this fraction of each parameter's (log-)range
-CHECKPOINT_S = 120.0  # [s] the chain is written at least this often
 DEFAULT_MINUTES = 30.0
-BURN_FRACTION = 0.5  # the first half of the steps is burn-in (the walkers leave the start ball)
-QUANTILES = (0.05, 0.5, 0.95)
-
-
-def reference_scatter(curveset: CurveSet) -> np.ndarray:
-    """The reference's own scatter per curve, over the range [-]: 1.4826 MAD of the second
-    differences of its rows within the curve's window, / sqrt(6) (the second difference of iid
-    noise has 6 times its variance; the curvature of a smooth curve is small between rows)."""
-    out = []
-    for c, s in zip(curveset.curves, curveset.inv_range):
-        tb = curveset.reference.tables[c.test]
-        je, y = np.asarray(tb["J_e"], float), np.asarray(tb[c.column], float)
-        sel = np.isfinite(je) & np.isfinite(y) & (je >= c.lo) & (je <= c.hi)
-        d2 = np.diff(y[sel], 2)
-        out.append(float(1.4826 * np.median(np.abs(d2 - np.median(d2))) / math.sqrt(6)) * s if d2.size >= 3 else 0.0)
-    return np.array(out)
-
-
-@dataclass
-class Posterior:
-    """log posterior of sampling coordinates v (log x for box.log, else x), vectorised."""
-
-    curveset: CurveSet
-    box: Box
-    sigma: np.ndarray  # noise scale per curve [-, of the reference range]
-    calls: int = 0
-    failed_sets: int = 0
-
-    def __post_init__(self):
-        self.a, self.b = self.box._ends()
-        self.n = np.array([len(d) for d in self.curveset.dem])
-        if not np.all(self.sigma > 0):
-            raise UserError(f"noise scales must be positive, got {self.sigma}")
-
-    def to_x(self, v) -> np.ndarray:
-        v = np.asarray(v, dtype=float)
-        return np.where(self.box.log, np.exp(np.where(self.box.log, v, 0.0)), v)
-
-    def to_v(self, x) -> np.ndarray:
-        x = np.asarray(x, dtype=float)
-        return np.where(self.box.log, np.log(np.where(self.box.log, x, 1.0)), x)
-
-    def log_prior(self, v) -> float:
-        v = np.asarray(v, dtype=float)
-        return 0.0 if np.all(np.isfinite(v)) and np.all(v >= self.a) and np.all(v <= self.b) else -math.inf
-
-    def log_likelihood_of(self, values) -> float:
-        errs = self.curveset.errors(values)
-        if any(e is None for e in errs):
-            return -math.inf
-        return float(sum(-0.5 * np.sum((e / s) ** 2) - len(e) * math.log(s) for e, s in zip(errs, self.sigma)))
-
-    def __call__(self, vs) -> np.ndarray:
-        """log posterior of each row of vs (emcee's vectorised call): the prior first, then the
-        runs of the sets inside the box, in parallel."""
-        vs = np.atleast_2d(vs)
-        out = np.array([self.log_prior(v) for v in vs])
-        inside = np.flatnonzero(np.isfinite(out))
-        if inside.size:
-            for k, values in zip(inside, self.curveset.evaluate([self.to_x(vs[k]) for k in inside])):
-                ll = self.log_likelihood_of(values)
-                self.failed_sets += not math.isfinite(ll)
-                out[k] += ll
-        self.calls += len(vs)
-        return out
-
-
-def gauss_newton_cov(post: Posterior, v0, step: float = 1e-3) -> np.ndarray:
-    """Covariance of the linearised posterior at v0: (J^T J + P)^-1, J the Jacobian of the
-    residuals e/sigma per unit of v (forward differences of `step` of each (log-)range, inwards
-    at an upper bound), P = diag(1/(START_SPREAD (b - a))^2) capping the directions the data
-    leave flat at the start ball's width. D extra parameter sets."""
-    v0 = np.asarray(v0, dtype=float)
-    span = post.b - post.a
-    h = step * span
-    h = np.where(v0 + h > post.b, -h, h)
-    vals = post.curveset.evaluate([post.to_x(v0 + h[i] * np.eye(len(v0))[i]) for i in range(len(v0))] + [post.to_x(v0)])
-    base = vals[-1]
-
-    def r(values):
-        errs = post.curveset.errors(values)
-        return None if any(e is None for e in errs) else np.concatenate([e / s for e, s in zip(errs, post.sigma)])
-
-    r0 = r(base)
-    if r0 is None:
-        raise UserError("the start set does not run the posterior's curves")
-    cols = []
-    for i, values in enumerate(vals[:-1]):
-        ri = r(values)
-        cols.append(np.zeros_like(r0) if ri is None else (ri - r0) / h[i])  # a failed step: no information
-    J = np.column_stack(cols)
-    return np.linalg.inv(J.T @ J + np.diag(1.0 / (START_SPREAD * span) ** 2))
-
-
-def start_ball(post: Posterior, x0, walkers: int, rng: np.random.Generator, tries: int = 20):
-    """(coords v, log posterior, covariance) of `walkers` walkers around x0: v0 + z, z normal
-    with the linearised posterior's covariance (gauss_newton_cov: the posterior's own scale where
-    the data identify a parameter, START_SPREAD of its range where they leave it flat), reflected
-    into the box; walkers whose log posterior is -inf are drawn again (`tries` times)."""
-    v0 = post.to_v(x0)
-    cov = gauss_newton_cov(post, v0)
-    L = np.linalg.cholesky(cov)
-    coords = np.empty((walkers, len(v0)))
-    lp = np.full(walkers, -math.inf)
-    todo = np.arange(walkers)
-    for _ in range(tries):
-        v = v0 + rng.standard_normal((todo.size, len(v0))) @ L.T
-        v = np.where(v < post.a, 2 * post.a - v, v)
-        v = np.where(v > post.b, 2 * post.b - v, v)
-        coords[todo] = np.clip(v, post.a, post.b)
-        lp[todo] = post(coords[todo])
-        todo = np.flatnonzero(~np.isfinite(lp))
-        if not todo.size:
-            return coords, lp, cov
-    raise UserError(
-        f"{todo.size} of {walkers} starting walkers around the start set fail in every one of "
-        f"{tries} draws: the model does not run near it"
-    )
-
-
-@dataclass
-class Chain:
-    """What a run produced: chain (steps, walkers, dims) in SI, log_prob (steps, walkers),
-    accepted (walkers,) counts, the last state (v, log_prob, emcee random state)."""
-
-    chain: np.ndarray
-    log_prob: np.ndarray
-    accepted: np.ndarray
-    last_v: np.ndarray
-    last_lp: np.ndarray
-    random_state: tuple
-    seconds: float
-    stopped_by: str
-
-
-#: emcee preallocates the chain for the iterations of one `sample` call: run in chunks of this many
-CHUNK = 50
-
-
-def sample(
-    post: Posterior,
-    x0,
-    walkers: int,
-    steps: int | None,
-    seconds: float,
-    seed: int,
-    progress: bool = True,
-    checkpoint=None,
-    resume: Chain | None = None,
-) -> Chain:
-    """Run emcee for at most `steps` steps (None: until the budget) and `seconds` of wall time;
-    checkpoint(chain) is called every CHECKPOINT_S s and at the end. With `resume`, continue
-    that chain (its steps count towards `steps`)."""
-    import emcee
-
-    k = len(post.box.names)
-    if walkers < 2 * k or walkers % 2:
-        raise UserError(
-            f"--walkers = {walkers}: emcee's stretch move needs an even number of walkers, at least 2 x "
-            f"{k} parameters = {2 * k}"
-        )
-    t0 = time.monotonic()
-    sampler = emcee.EnsembleSampler(walkers, k, post, vectorize=True)
-    if resume is not None:
-        state = emcee.State(resume.last_v, log_prob=resume.last_lp, random_state=resume.random_state)
-        prev = resume
-    else:
-        rng = np.random.default_rng(seed)
-        coords, lp, _ = start_ball(post, x0, walkers, rng)
-        state = emcee.State(coords, log_prob=lp, random_state=np.random.RandomState(seed).get_state())
-        prev = Chain(
-            np.empty((0, walkers, k)),
-            np.empty((0, walkers)),
-            np.zeros(walkers, dtype=int),
-            coords,
-            lp,
-            state.random_state,
-            0.0,
-            "start",
-        )
-    done0 = prev.chain.shape[0]
-    todo = math.inf if steps is None else max(steps - done0, 0)
-    bar = tqdm(total=steps, initial=done0, desc="emcee", unit="step", file=sys.stderr, disable=not progress)
-    last_ckpt = time.monotonic()
-    stopped = "steps"
-    step_times = []
-
-    def current(stop: str) -> Chain:
-        n = sampler.iteration
-        ch = sampler.get_chain()[:n] if n else np.empty((0, walkers, k))
-        lp = sampler.get_log_prob()[:n] if n else np.empty((0, walkers))
-        acc = sampler.backend.accepted.astype(int) if n else np.zeros(walkers, dtype=int)
-        return Chain(
-            np.concatenate([prev.chain, post.to_x(ch)]),
-            np.concatenate([prev.log_prob, lp]),
-            prev.accepted + acc,
-            np.array(state.coords),
-            np.array(state.log_prob),
-            state.random_state,
-            prev.seconds + time.monotonic() - t0,
-            stop,
-        )
-
-    try:
-        ts = time.monotonic()
-        while sampler.iteration < todo and stopped == "steps":
-            chunk = int(min(CHUNK, todo - sampler.iteration))
-            for state in sampler.sample(state, iterations=chunk, store=True, skip_initial_state_check=True):
-                now = time.monotonic()
-                step_times.append(now - ts)
-                ts = now
-                bar.update(1)
-                left = seconds - (now - t0)
-                bar.set_postfix_str(
-                    f"acceptance {sampler.acceptance_fraction.mean():.2f}, failed sets "
-                    f"{post.failed_sets}, {max(left, 0) / 60:.1f} min of the budget left"
-                )
-                if checkpoint and now - last_ckpt > CHECKPOINT_S:
-                    checkpoint(current("checkpoint"))
-                    last_ckpt = now
-                if sampler.iteration < todo and left < np.mean(step_times[-5:]):
-                    stopped = "wall-time budget"
-                    break
-    except KeyboardInterrupt:
-        stopped = "interrupted"
-    finally:
-        bar.close()
-    out = current(stopped)
-    if checkpoint:
-        checkpoint(out)
-    if stopped == "interrupted":
-        raise KeyboardInterrupt
-    return out
-
-
-# ---------------------------------------------------------------------------------------------
-# Summaries, the file and its header
-
-
-def burn_thin(n_steps: int, tau: np.ndarray | None, burn: int | None = None) -> tuple[int, int]:
-    """(burn-in steps, thinning): BURN_FRACTION of the steps (or `burn`), thinning 1 (with
-    chains this short thinning would only throw information away; tau is recorded)."""
-    return (int(BURN_FRACTION * n_steps) if burn is None else min(int(burn), n_steps)), 1
-
-
-def autocorr(chain_v: np.ndarray) -> np.ndarray:
-    """emcee's integrated autocorrelation time per parameter [steps] (tol 0: an estimate even
-    when the chain is shorter than 50 tau, emcee's reliability rule); NaN for < 4 steps."""
-    import emcee
-
-    if chain_v.shape[0] < 4:
-        return np.full(chain_v.shape[2], np.nan)
-    with np.errstate(invalid="ignore", divide="ignore"):  # a parameter no walker moved: NaN
-        return emcee.autocorr.integrated_time(chain_v, tol=0, quiet=True)
-
-
-def summarise(post: Posterior, ch: Chain, burn: int | None = None) -> dict:
-    """Samples after burn-in and thinning, quantiles, acceptance, autocorrelation."""
-    n = ch.chain.shape[0]
-    tau = autocorr(post.to_v(ch.chain)) if n else np.full(len(post.box.names), np.nan)
-    b, thin = burn_thin(n, tau, burn)
-    kept = ch.chain[b::thin]
-    samples = kept.reshape(-1, kept.shape[2]) if kept.size else np.empty((0, ch.chain.shape[2]))
-    lps = ch.log_prob[b::thin].reshape(-1)
-    q = np.quantile(samples, QUANTILES, axis=0) if len(samples) else np.full((3, samples.shape[1]), np.nan)
-    acc = ch.accepted / max(n, 1)
-    return {
-        "samples": samples,
-        "samples_log_prob": lps,
-        "burn_in": b,
-        "thin": thin,
-        "tau": tau,
-        "quantiles": q,
-        "acceptance": acc,
-        "n_eff": (len(samples) / np.nanmax(tau)) if np.all(np.isfinite(tau)) and len(samples) else math.nan,
-    }
-
-
-def file_sha(path) -> str | None:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16] if path and Path(path).exists() else None
-
-
-def code_sha() -> str:
-    """sha256 of this module and pipeline/curveset.py (the code the digest does not cover)."""
-    h = hashlib.sha256()
-    for m in ("posterior", "curveset"):
-        h.update((CODE_ROOT / "pipeline" / f"{m}.py").read_bytes())
-    return h.hexdigest()[:16]
-
-
-def write(path, post: Posterior, ch: Chain, meta: dict, burn: int | None = None) -> dict:
-    """Write the posterior file (npz, atomically) and its header beside it (JSON); returns the
-    header. The npz holds chain, log_prob, accepted, samples (after burn-in and thinning), their
-    log_prob, the last state and random state (for resume), names, curves, sigma, header."""
-    import emcee
-
-    from constitutive.params import atomic_output, atomic_write
-
-    path = Path(path)
-    s = summarise(post, ch, burn)
-    n = ch.chain.shape[0]
-    head = dict(
-        meta,
-        **{
-            "sampler": f"emcee.EnsembleSampler (emcee {emcee.__version__}), StretchMove a = 2, vectorised",
-            "n_walkers": int(ch.chain.shape[1]),
-            "n_steps": int(n),
-            "burn_in": s["burn_in"],
-            "thinning": s["thin"],
-            "n_samples": int(len(s["samples"])),
-            "wall_time_s": round(ch.seconds, 1),
-            "stopped_by": ch.stopped_by,
-            "acceptance_mean": float(np.mean(s["acceptance"])) if n else math.nan,
-            "autocorr_time_steps": {
-                k: (None if not math.isfinite(t) else round(float(t), 2)) for k, t in zip(post.box.names, s["tau"])
-            },
-            "effective_samples": None if not math.isfinite(s["n_eff"]) else round(float(s["n_eff"]), 1),
-            "converged": bool(np.all(np.isfinite(s["tau"])) and n >= 50 * np.nanmax(s["tau"])),
-            "likelihood_calls": post.calls,
-            "model_runs": post.curveset.runs,
-            "failed_runs": post.curveset.failed_runs,
-            "failed_sets": post.failed_sets,
-            "failure_causes": dict(post.curveset.failure_causes),
-            "failed_examples": list(post.curveset.failed_examples),
-            "parameters": list(post.box.names),
-            "prior": {
-                k: f"{'log-uniform' if lg else 'uniform'} on [{lo:g}, {hi:g}]"
-                for k, lg, lo, hi in zip(post.box.names, post.box.log, post.box.lo, post.box.hi)
-            },
-            "curves": list(post.curveset.labels),
-            "points_per_curve": [int(v) for v in post.n],
-            "sigma": [float(v) for v in post.sigma],
-            "median": {k: float(v) for k, v in zip(post.box.names, s["quantiles"][1])},
-            "q05": {k: float(v) for k, v in zip(post.box.names, s["quantiles"][0])},
-            "q95": {k: float(v) for k, v in zip(post.box.names, s["quantiles"][2])},
-        },
-    )
-    text = json.dumps(head, indent=2, sort_keys=True, default=str)
-    rs = ch.random_state
-    arrays = {
-        "chain": ch.chain,
-        "log_prob": ch.log_prob,
-        "accepted": ch.accepted,
-        "samples": s["samples"],
-        "samples_log_prob": s["samples_log_prob"],
-        "names": np.array(post.box.names),
-        "curves": np.array(post.curveset.labels),
-        "sigma": post.sigma,
-        "last_v": ch.last_v,
-        "last_log_prob": ch.last_lp,
-        "rs_key": rs[1],
-        "rs_meta": np.array([rs[2], rs[3], rs[4]], dtype=float),
-        "header": np.array(text),
-    }
-    # the npz (which carries the header itself) first: a failure between the two leaves the
-    # previous JSON beside a complete new npz, never a JSON describing a file that is not there
-    atomic_output(path, lambda fh: np.savez_compressed(fh, **arrays))
-    atomic_write(path.with_suffix(".json"), text + "\n")
-    return head
-
-
-def read(path) -> tuple[dict, dict]:
-    """(arrays, header) of a posterior file."""
-    path = Path(path)
-    if not path.exists():
-        raise UserError(f"{path}: no such posterior file")
-    with np.load(path, allow_pickle=False) as z:
-        arrays = {k: z[k] for k in z.files}
-    return arrays, json.loads(str(arrays["header"]))
-
-
-def resume_chain(arrays: dict, header: dict) -> Chain:
-    m = arrays["rs_meta"]
-    rs = ("MT19937", arrays["rs_key"].astype(np.uint32), int(m[0]), int(m[1]), float(m[2]))
-    return Chain(
-        arrays["chain"],
-        arrays["log_prob"],
-        arrays["accepted"].astype(int),
-        arrays["last_v"],
-        arrays["last_log_prob"],
-        rs,
-        float(header["wall_time_s"]),
-        header["stopped_by"],
-    )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -498,7 +112,7 @@ def predictive_bands(
     pick = rng.choice(len(samples), size=min(n_draws, len(samples)), replace=False)
     curves = [cal.Curve(t, c, *Je) for t in tests for c in columns]
     bands_spec = dataclasses.replace(spec, n_points=n_points)
-    with cal.Pool(jobs, spec.run_timeout) as pool:
+    with cal.Pool(jobs, spec.run_cpu_limit) as pool:
         cs = CurveSet(curves, tuple(names), base, reference, bands_spec, pool, simulate, campaign_path)
         values = cs.evaluate([samples[i] for i in pick])
     ok = [v for v in values if all(x is not None for x in v)]
@@ -578,7 +192,7 @@ def run(args, progress: bool = True):
     box = Box.from_spec(inp.spec, names)
     base = base_params(inp.reference, inp.campaign.micro, inp.start)
     x0 = np.array([inp.start[n] for n in names])
-    pool = cal.Pool(jobs, inp.spec.run_timeout)
+    pool = cal.Pool(jobs, inp.spec.run_cpu_limit)
     try:
         cs = CurveSet(
             posterior_curves(inp.spec), names, base, inp.reference, inp.spec, pool, campaign_path=inp.campaign.path
@@ -617,7 +231,7 @@ def run(args, progress: bool = True):
             e_cc=base.collisional.e_cc,
             e_ce=base.collisional.e_ce,
             refine=inp.spec.refine,
-            run_timeout=inp.spec.run_timeout,
+            run_cpu_limit=inp.spec.run_cpu_limit,
             jobs=jobs,
             budget_minutes=minutes,
             n_steps_requested=steps if steps is not None else "until the budget",
@@ -642,67 +256,3 @@ def run(args, progress: bool = True):
     finally:
         pool.close()
     return post, chain, head, path, inp, base, draws, jobs
-
-
-def markdown(head: dict, figures: dict) -> str:
-    """The calibration report's section on the Bayesian calibration."""
-    names = head["parameters"]
-    L = [
-        "## Bayesian calibration (emcee)",
-        "",
-        f"Produced by `{head['command']}` (pipeline/posterior.py), code version {head['code_version']}, "
-        f"{head['created_utc']}; inputs sha256 {head['inputs_digest']}; reference {head['reference']}; "
-        f"{head['sampler']}, seed {head['seed']}. {head['n_walkers']} walkers x {head['n_steps']} steps "
-        f"({head['stopped_by']}) in {head['wall_time_s'] / 60:.1f} min on {head['jobs']} processes, "
-        f"{head['model_runs']} model runs ({head['failed_runs']} failed; {head['failed_sets']} proposals with a "
-        "failed run, "
-        f"rejected); mean acceptance fraction {head['acceptance_mean']:.3f}. Burn-in {head['burn_in']} steps, thinning "
-        f"{head['thinning']}: {head['n_samples']} samples. Walkers started around {head['start_set']} "
-        "(the linearised posterior there, at most "
-        f"{100 * head['start_spread']:g}% of each range wide).",
-        "",
-        "Why emcee, not GrainLearning: GrainLearning's iterative Bayesian filter weights batches of quasi-random sets "
-        "with a likelihood whose width it tunes to an effective-sample-size target (its posterior spread follows that "
-        "target, "
-        "not a noise model), for models too costly for a chain; our model runs a test in about a second, so an MCMC "
-        "chain with an explicit likelihood fits the budget, and GrainLearning 2.0.5 needs numpy < 2 (the model's "
-        "kernels "
-        "are built on numpy 2). Details: pipeline/posterior.py.",
-        "",
-        "Prior: uniform on the spec's bounds, log-uniform for "
-        + ", ".join(n for n in names if head["prior"][n].startswith("log"))
-        + ". Likelihood: Gaussian, each curve's "
-        "residuals (model - reference)/range independent with a fixed scale sigma = the start set's RMS residual "
-        "of that curve, floored at the reference's own scatter. The residuals along a curve are correlated, so this "
-        "posterior is narrower than the data justify (a lower bound of the uncertainty).",
-        "",
-        "| curve | points | RMS residual of the start set | reference scatter | sigma |",
-        "|---|---|---|---|---|",
-    ]
-    for c, n, r, s, sg in zip(
-        head["curves"], head["points_per_curve"], head["rms_at_start"], head["reference_scatter"], head["sigma"]
-    ):
-        L.append(f"| {c} | {n} | {r:.4f} | {s:.4f} | {sg:.4f} |")
-    tau = head["autocorr_time_steps"]
-    taus = [t for t in tau.values() if t is not None]
-    conv = (
-        "converged by emcee's rule (steps >= 50 tau)"
-        if head["converged"]
-        else f"**not converged**: the chain is {head['n_steps']} steps, the largest autocorrelation estimate "
-        f"{max(taus) if taus else float('nan'):.1f} steps (emcee asks for 50 tau); read the bands as exploratory"
-    )
-    L += [
-        "",
-        f"Convergence: {conv}; effective samples about {head['effective_samples']}.",
-        "",
-        "| parameter | prior | start (staged) | median | 5% | 95% | tau [steps] |",
-        "|---|---|---|---|---|---|---|",
-    ]
-    for n in names:
-        L.append(
-            f"| {n} | {head['prior'][n]} | {head['start'][n]:.4g} | {head['median'][n]:.4g} | {head['q05'][n]:.4g} "
-            f"| {head['q95'][n]:.4g} | {tau[n] if tau[n] is not None else '-'} |"
-        )
-    for title, f in figures.items():
-        L += ["", f"![{title}]({f})"]
-    return "\n".join(L) + "\n"
