@@ -11,7 +11,7 @@ import math
 import numpy as np
 
 from constitutive.jit import njit
-from constitutive.kernels import lin, lin_solve, norm, normalised, pack, unpack
+from constitutive.kernels import lin, lin_solve, norm, normalised, pack, trace, unpack
 from constitutive.plastic_law import SQRT3_2, elastic_qs, flow_qs, yield_qs
 
 #: residual reduction per Newton iteration of `be_step` below which its Jacobian is reused
@@ -63,46 +63,26 @@ def be_jacobian(k, y, R, sig_tr, chi_n, lnrc_n, e1, scale, dscale, w):
 
 
 @njit(cache=True)
-def be_step(k, sig, chi, lnrc, epl, e1, deps, guess, J0, w):
-    """Plastic increment deps from a state on the surface by backward Euler: Newton on
-    `be_residual` with a forward-difference Jacobian, reused while it contracts by CHORD_RATIO,
-    and backtracking. e1: the void ratio at the end; guess: starting unknowns y (empty: the
-    start state, dLambda rigid-plastic); J0: a Jacobian to start the chord steps with (empty:
-    none).
-    Returns (sig, chi, lnrc, epl, converged, y, the last Jacobian)."""
-    sig_tr = lin(1.0, sig, 1.0, elastic_qs(k, deps))
-    scale = norm(sig) + norm(elastic_qs(k, deps))
-    dscale = norm(deps)
-    R = np.empty(14)
-    if guess.size:
-        y = guess.copy()
-        R = be_residual(k, y, sig_tr, chi, lnrc, e1, scale, dscale, w)
-    if not (guess.size and math.isfinite(R[0])):
-        y = np.empty(14)
-        pack(lin(1.0 / math.exp(lnrc), sig, 0.0, sig), y, 0)
-        pack(chi, y, 6)
-        y[12] = lnrc
-        y[13] = 1.0 / SQRT3_2  # rigid-plastic guess: dLambda |n_dev| ~ |deps|
-        R = be_residual(k, y, sig_tr, chi, lnrc, e1, scale, dscale, w)
-    if not math.isfinite(R[0]):
-        return sig, chi, lnrc, epl, False, y, J0
-    Jm = J0 if J0.size else np.empty((14, 14))
-    have_J, fresh, nr_prev = J0.size > 0, False, 0.0
+def be_newton(k, y, R, Jm, have_J, sig_tr, chi_n, lnrc_n, e1, scale, dscale, w):
+    """Newton on `be_residual` from y (R its residual there) with a forward-difference Jacobian,
+    reused while it contracts by CHORD_RATIO (Jm, when have_J, to start the chord steps with),
+    and backtracking. Returns (y, R, the last Jacobian, converged)."""
+    fresh, nr_prev = False, 0.0
     for it in range(60):
         nr = math.sqrt(np.sum(R * R))
         if nr <= 1e-11:
             break
         # a fresh Jacobian unless the one at hand still contracted by CHORD_RATIO (chord steps)
         if not have_J or (it > 0 and nr > CHORD_RATIO * nr_prev):
-            Jm, have_J, fresh = be_jacobian(k, y, R, sig_tr, chi, lnrc, e1, scale, dscale, w), True, True
+            Jm, have_J, fresh = be_jacobian(k, y, R, sig_tr, chi_n, lnrc_n, e1, scale, dscale, w), True, True
         nr_prev = nr
         solved, dy = lin_solve(Jm, -R)
         if not solved and fresh:
-            return sig, chi, lnrc, epl, False, y, Jm
+            return y, R, Jm, False
         lam, accepted = 1.0, False
         for _ in range(30 if fresh else int(solved)):  # an old Jacobian: refreshed rather than backtracked
             yn = y + lam * dy
-            Rn = be_residual(k, yn, sig_tr, chi, lnrc, e1, scale, dscale, w)
+            Rn = be_residual(k, yn, sig_tr, chi_n, lnrc_n, e1, scale, dscale, w)
             accepted = math.isfinite(Rn[0]) and math.sqrt(np.sum(Rn * Rn)) < (1.0 - 1e-4 * lam) * nr
             if accepted:
                 break
@@ -112,10 +92,52 @@ def be_step(k, sig, chi, lnrc, epl, e1, deps, guess, J0, w):
             continue
         y, R, fresh = yn, Rn, False
         if not math.isfinite(R[0]):
-            return sig, chi, lnrc, epl, False, y, Jm
-    ok = math.sqrt(np.sum(R * R)) <= 1e-9
+            return y, R, Jm, False
+    return y, R, Jm, math.sqrt(np.sum(R * R)) <= 1e-9
+
+
+@njit(cache=True)
+def start_at(k, sig_over_rc, chi, lnrc, sig_tr, e1, scale, dscale, w):
+    """The unknowns y of `be_residual` at sigma/r_c = sig_over_rc, chi, ln r_c and the
+    rigid-plastic dLambda (dLambda |n_dev| ~ |deps|), and the residual there."""
+    y = np.empty(14)
+    pack(sig_over_rc, y, 0)
+    pack(chi, y, 6)
+    y[12] = lnrc
+    y[13] = 1.0 / SQRT3_2
+    return y, be_residual(k, y, sig_tr, chi, lnrc, e1, scale, dscale, w)
+
+
+@njit(cache=True)
+def be_step(k, sig, chi, lnrc, epl, e1, deps, guess, J0, w):
+    """Plastic increment deps from a state on the surface by backward Euler (`be_newton`).
+    e1: the void ratio at the end; guess: starting unknowns y (empty: the start state, dLambda
+    rigid-plastic); J0: a Jacobian to start the chord steps with (empty: none). When Newton
+    fails from there on a compacting increment (tr deps > 0), it starts again from the tip of
+    the cap (sigma = r_c chi: r = r_c, s* = 0, on f = 0 for any chi): a cap collapsed to far
+    below the elastic trial (NUMERICS.md, "Backward Euler") is reloaded there, and Newton from a
+    start near the vertex does not cross the surface's range of r/r_c (~1e-20 with A ~ 0.08).
+    Returns (sig, chi, lnrc, epl, converged, y, the last Jacobian)."""
+    sig_tr = lin(1.0, sig, 1.0, elastic_qs(k, deps))
+    scale = norm(sig) + norm(elastic_qs(k, deps))
+    dscale = norm(deps)
+    R = np.empty(14)
+    if guess.size:
+        y = guess.copy()
+        R = be_residual(k, y, sig_tr, chi, lnrc, e1, scale, dscale, w)
+    if not (guess.size and math.isfinite(R[0])):
+        y, R = start_at(k, lin(1.0 / math.exp(lnrc), sig, 0.0, sig), chi, lnrc, sig_tr, e1, scale, dscale, w)
+    ok = False
+    Jm = J0 if J0.size else np.empty((14, 14))
+    if math.isfinite(R[0]):
+        y, R, Jm, ok = be_newton(k, y, R, Jm, J0.size > 0, sig_tr, chi, lnrc, e1, scale, dscale, w)
+    if not ok and trace(deps) > 0.0:
+        y, R = start_at(k, chi, chi, lnrc, sig_tr, e1, scale, dscale, w)
+        y, R, Jm, ok = be_newton(k, y, R, Jm, False, sig_tr, chi, lnrc, e1, scale, dscale, w)
+    if not ok:
+        return sig, chi, lnrc, epl, False, y, Jm
     lnrc1 = y[12]
     sig1 = lin(math.exp(lnrc1), unpack(y, 0), 0.0, sig)
     chi1 = normalised(unpack(y, 6))
     f, m, n, h_chi, h_lnrc, H = flow_qs(k, sig1, chi1, math.exp(lnrc1), e1, w)
-    return sig1, chi1, lnrc1, lin(1.0, epl, y[13] * dscale, n), ok, y, Jm
+    return sig1, chi1, lnrc1, lin(1.0, epl, y[13] * dscale, n), True, y, Jm

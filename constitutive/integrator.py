@@ -69,6 +69,9 @@ APEX_SHED = 0.05
 APEX_ISOCHORIC = 1e-6
 #: points along the return from an elastic trial at which `returns_to_vertex` looks for the surface
 APEX_SAMPLES = 32
+#: ln of the smallest cap size [Pa] the apex lets r_c shrink to (1e-200 Pa: far below any stress
+#: the model resolves, far above the floats' range, so that sigma = (r/r_c) r_c stays a normal float)
+LNRC_MIN = math.log(1e-200)
 
 
 # --- the substep record ------------------------------------------------------------------------
@@ -239,13 +242,15 @@ def returns_to_vertex(k, sig, chi, rc, e, trial, w):
 @njit(cache=True)
 def apex_rest(k, sig, chi, lnrc, epl, one_e, tr, a_el, deps, tau):
     """The plastic path from tau to its end at the apex: the rest of deps is plastic strain,
-    r_c follows Eq. 31 (ERRATA B7) along it with xi (Eq. 32) at the apex state, sigma scales
-    with r_c (f is homogeneous of degree 0 in (sigma, r_c): it stays on f = 0), and chi stays.
+    r_c follows Eq. 31 (ERRATA B7) along it with xi (Eq. 32) at the apex state, down to
+    exp(LNRC_MIN) at least, and chi stays. sigma, the stand-in for the vertex sigma = 0, follows
+    a shrinking r_c (f is homogeneous of degree 0 in (sigma, r_c): it stays on f = 0) and stays
+    where r_c grows (inside the surface, nearer the vertex on its scale).
     Returns (sig, chi, lnrc, epl)."""
     dp = lin((1.0 - tau) * (1.0 - a_el), deps, 0.0, deps)
     c3, psi, phi = state_fns_qs(k, sig, e_at(one_e, tr, a_el, tau))
-    dln = lnrc_rate_qs(k, dp, chi, c3, psi)
-    return lin(math.exp(dln), sig, 0.0, sig), chi, lnrc + dln, lin(1.0, epl, 1.0, dp)
+    dln = max(lnrc_rate_qs(k, dp, chi, c3, psi), min(LNRC_MIN - lnrc, 0.0))
+    return lin(math.exp(min(dln, 0.0)), sig, 0.0, sig), chi, lnrc + dln, lin(1.0, epl, 1.0, dp)
 
 
 # --- backward Euler along the path --------------------------------------------------------------

@@ -431,7 +431,7 @@ def test_a_liquefied_skeleton_below_the_resolution_near_the_vertex_ends_at_the_a
     """APEX_NEAR: H_0-100_2 with a DEM-calibrated set (the one below, session 6) liquefies its
     skeleton at 100/s: sigma_qs slides toward the vertex (r/r_c 0.016) while the collisional
     part takes the load. Below the substeps' resolution s_floor (1% of the total stress,
-    877 Pa here) the path ends at the apex at once (chi kept, sigma scaled with r_c); with no
+    877 Pa here) the path ends at the apex at once (chi kept, sigma following a shrinking r_c); with no
     floor (the rule before) it is followed on the curvature (218 pieces here; along the
     whole run such updates took minutes each, inside one kernel call)."""
     import dataclasses
@@ -451,7 +451,7 @@ def test_a_liquefied_skeleton_below_the_resolution_near_the_vertex_ends_at_the_a
     apex = itg.update(sig, chi, rc, epl, 0.6721389698683009, deps, cal, s_floor=877.0)
     assert apex.ok and apex.plastic and list(apex.substeps.kind) == [APEX] and list(apex.substeps.t) == [0.0]
     assert np.array_equal(apex.chi, chi)
-    assert np.allclose(apex.sig, sig * apex.r_c / rc, rtol=1e-12)
+    assert np.allclose(apex.sig, sig * min(1.0, apex.r_c / rc), rtol=1e-12)  # follows a shrinking cap only
     followed = itg.update(sig, chi, rc, epl, 0.6721389698683009, deps, cal, s_floor=0.0)
     assert followed.ok and followed.n_substeps > 100 and not np.any(followed.substeps.kind == APEX)
     # the two differ by less than the floor they are resolved to
