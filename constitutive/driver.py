@@ -31,6 +31,7 @@ import numpy as np
 from constitutive import model as mdl
 from constitutive import plastic_law as law
 from constitutive import step_solver as ss
+from constitutive import uniqueness
 from constitutive.params import Params
 from constitutive.tensors import SQRT2_3, SQRT3
 
@@ -267,13 +268,15 @@ class Steps:
 class Result:
     """A model test: `table` (DESIGN schema, one row per step, the first row the initial
     state), `final` State, its `loading`, the per-step control record `steps` and `stats`
-    (steps, rejected steps, Newton iterations, Jacobians, fallbacks, wall time [s])."""
+    (steps, rejected steps, Newton iterations, Jacobians, fallbacks, wall time [s]);
+    stop_reason: '' or the physical cause that stopped it early (`uniqueness.stop_reason`)."""
 
     table: dict
     final: mdl.State
     loading: object
     steps: Steps
     stats: dict = field(default_factory=dict)
+    stop_reason: str = ""  # why the run ended before its end, '' when it reached it (`uniqueness`)
 
 
 # --- the step solver ------------------------------------------------------------------------
@@ -518,22 +521,6 @@ def _changes(a: mdl.State, b: mdl.State, dJ: float, J_e: float, T_floor: float, 
     )
 
 
-def _consistency_note(params: Params, st) -> str:
-    """'' or, when the quasi-static stress is on the yield surface and the denominator of the
-    plastic multiplier (Eqs. 13-14), m : D_el : n + H, is not positive there, a note saying so:
-    no increment, strain- or stress-controlled, has a unique plastic response (the flow of
-    Eqs. 20-21 points into the surface, e.g. a dilating flow at the tip of the cap)."""
-    sig, chi = np.asarray(st.sig_qs, float), np.asarray(st.chi, float)
-    fl = law.flow(sig, chi, st.r_c, st.e, params, mdl.chi_weight(st.r_c, sig + np.asarray(st.sig_col, float)))
-    if not abs(fl["f"]) < 1e-6:
-        return ""
-    denominator = float(np.sum(fl["m"] * np.tensordot(law.D_el(params), fl["n"]))) + fl["H"]
-    if denominator > 0.0:
-        return ""
-    return (f"; m : D_el : n + H = {denominator:.3g} <= 0 there (Eqs. 13-14): the plastic response is not "
-            f"unique (r/r_c = {float(np.sum(sig * chi)) / st.r_c:.4f})")
-
-
 def _norm(a) -> float:
     return math.sqrt(float(np.vdot(a, a)))
 
@@ -571,8 +558,9 @@ def run(params: Params, state: mdl.State, program: RateProgram, control: Control
     """Integrate from `state` (its t is the program's t = 0) until J_e >= Je_end or
     t >= t_end. refine scales every step limit; stol is the quasi-static substeps' local
     error (scaled by refine too). lode_deg is the target used to start the first step's
-    strain direction and to report alpha errors. Raises RuntimeError when a step cannot be
-    solved. trace: a list to which every step's figures are appended (diagnostics)."""
+    strain direction and to report alpha errors. Stops early, with the Result's stop_reason,
+    where the steps collapse at a loss of uniqueness (`uniqueness`); raises RuntimeError when a
+    step cannot be solved otherwise. trace: a list to which every step's figures are appended (diagnostics)."""
     if not (math.isfinite(Je_end) or math.isfinite(t_end)):
         raise ValueError("give Je_end or t_end")
     wall = time.perf_counter()
@@ -592,7 +580,7 @@ def run(params: Params, state: mdl.State, program: RateProgram, control: Control
     dt = min(span * lim.knot_fraction * refine, 1e-4 * refine / max(rate_max, 1e-6))
     dt_min = 1e-4 * dt  # steps collapsing below this: the path is not integrable here, fail fast
     states, recs = [state], []  # recs: (dt, dJ programmed, dJ achieved, iterations, residual, fallback)
-    rejected = 0
+    rejected, stop_reason = 0, ""
     scale_strain = 1e-9
     state = _Point(state.t, np.diag(state.eps).copy(), state.sig_qs, state.sig_col, state.chi, state.r_c,
                    state.eps_pl, state.e, state.T, state.f_r, np.diag(state.D).copy())
@@ -624,8 +612,11 @@ def run(params: Params, state: mdl.State, program: RateProgram, control: Control
             x0 = np.full(3, v_rate * dt / 3.0)
         if dt < dt_min and dt < program.next_knot(t) - t and dt < t_end - t and \
                 not (math.isfinite(Je_end) and r_now > 0.0 and dt * r_now >= Je_end - J_e):
+            stop_reason = uniqueness.stop_reason(params, state, t)
+            if stop_reason:
+                break
             raise RuntimeError(f"steps collapsed to dt = {dt:.2g} s at t = {t:g} s (J_e = {J_e:g}, e = {state.e:.5f}, "
-                               f"r_c = {state.r_c:.3g} Pa){_consistency_note(params, state)}")
+                               f"r_c = {state.r_c:.3g} Pa)")
         sol = solver.solve(state, x0, dt, cons, dJ, scale_strain)
         if sol is None:
             rejected += 1
@@ -650,7 +641,7 @@ def run(params: Params, state: mdl.State, program: RateProgram, control: Control
         recs.append((dt, dJ, dJ_x, its, res, fb))
         states.append(new)
         if trace is not None:  # (t, dt, J_e, e, r_c, T, ratio, iterations, limiting change, substeps)
-            trace.append((t, dt, J_e, new.e, new.r_c, new.T, ratio, its, int(np.argmax(ratios)), out[8].size))
+            trace.append((t, dt, J_e, new.e, new.r_c, new.T, ratio, its, int(np.argmax(ratios)), out[8][1].size))
         state = new
         v_rate = float(np.sum(x)) / dt
         if dJ > 0.0:
@@ -666,7 +657,7 @@ def run(params: Params, state: mdl.State, program: RateProgram, control: Control
         "wall_time": time.perf_counter() - wall,
     }
     final = mdl.State(**{**state._asdict(), "eps": np.diag(state.eps), "D": np.diag(state.D)})
-    return Result(table=tb, final=final, loading=loading, steps=steps, stats=stats)
+    return Result(table=tb, final=final, loading=loading, steps=steps, stats=stats, stop_reason=stop_reason)
 
 
 def _steps(tb: dict, recs, control: Control, alpha_t: float) -> Steps:

@@ -206,14 +206,21 @@ def fig19(inp) -> Drawn:
     cmap = style.plt.get_cmap("viridis")
     rate_col = {r: cmap(k / max(1, len(rates) - 1) * 0.9) for k, r in enumerate(rates)}
     facts = {}
+    stopped = getattr(inp.runner, "stopped", {})
     for ax, base in zip(axes, SWEEP_BASES):
         lode = inp.test(base).lode_deg
         mcs = M_cs(math.radians(lode), gamma)
+        notes = []
         for rate in rates:
             tables = [inp.model(grid[(base, rate, t1)], "cal") for t1 in t1s]
-            ratio = [math.nan if t is None else at_rest(t)["eta"] / mcs for t in tables]
+            why = [stopped.get(grid[(base, rate, t1)].name) for t1 in t1s]
+            ratio = [math.nan if t is None or w else at_rest(t)["eta"] / mcs for t, w in zip(tables, why)]
             facts[(lode, rate)] = ratio
             ax.plot(t1s, ratio, marker="o", ms=4, color=rate_col[rate], **style.line("cal"))
+            notes += [f"from {rate:g}/s, t1 = {t1:.0e} s: stopped, {w.split(' (Eqs.')[0]}"
+                      for t1, w in zip(t1s, why) if w]
+        if notes:  # runs stopped by a loss of uniqueness (constitutive.uniqueness): no state at rest
+            ax.text(0.02, 0.02, "\n".join(notes), transform=ax.transAxes, fontsize=6, va="bottom", wrap=True)
         for t in inp.campaign.tests.values():  # the DEM's own arrests at this Lode angle
             if isinstance(t, Cooling) and t.lode_deg == lode and inp.dem(t.name) is not None:
                 r = at_rest(inp.dem(t.name))["eta"] / mcs
@@ -234,13 +241,15 @@ def fig19(inp) -> Drawn:
         parts.append(f"{lode:g} deg from {rate:g}/s: {num(ratio[0])} at t1 = {t1s[0]:.0e} s to "
                      f"{num(ratio[-1])} at {t1s[-1]:.0e} s")
     failed = sum(1 for t in grid.values() if (t, "cal") in inp.failed)
+    stops = [f"{t.name}: {stopped[t.name]}" for t in grid.values() if t.name in stopped]
     caption = ("Stress ratio at rest over the critical stress ratio M_cs(alpha) (Eq. 36, calibrated gamma) against the "
                "arrest time t1 of Eq. 38, for several initial strain rates: calibrated-model sweep (lines; "
                f"{len(grid)} cooling runs, each from the steady end of its heating test, then "
                f"{grid[next(iter(grid))].rest_time:g} s "
                "at rest) and the DEM's cooling tests (squares). The paper expects fast arrests from high rates to "
                "leave an almost isotropic stress (small ratio) and the effect to fade at low rates. "
-               + "; ".join(parts) + "." + (f" {failed} model runs failed and are left out." if failed else ""))
+               + "; ".join(parts) + "." + (f" {failed} model runs failed and are left out." if failed else "")
+               + (f" Stopped before rest (left out, named on the panel): {'; '.join(stops)}." if stops else ""))
     return Drawn("fig19_rest_ratio", "Fig. 19: stress ratio at rest", fig, caption,
                  {"ratio": {f"{k[0]:g}deg_{k[1]:g}": v for k, v in facts.items()}})
 

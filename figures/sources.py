@@ -38,19 +38,27 @@ class DriverRunner:
     definition as the DEM. Each heating Result is kept, so every cooling test from it starts
     from its end state without rerunning it (the Fig. 19 sweep has dozens per heating test).
     A run that fails is retried once with halved steps (the driver's `refine`), as the
-    calibration does; `retried` counts those."""
+    calibration does; `retried` counts those. A run the driver stopped early for a physical
+    cause (its Result's stop_reason) keeps its table up to there; `stopped` maps its test name
+    to the cause."""
 
     def __init__(self):
         self._heating = {}
         self.retried = 0
+        self.stopped = {}
 
     def __call__(self, test, params: Params) -> dict:
         from constitutive.driver import run_cooling  # the model is imported only when a run is needed
 
         if isinstance(test, Cooling):
             start = self.heating(test.source, params)
-            return self._retry(lambda refine: run_cooling(params, start, test.decel, test.rest_time, refine=refine))
-        return self.heating(test, params).table
+            result = self._retry(lambda refine: run_cooling(params, start, test.decel, test.rest_time, refine=refine),
+                                 table=False)
+        else:
+            result = self.heating(test, params)
+        if result.stop_reason:
+            self.stopped[test.name] = result.stop_reason
+        return result.table
 
     def heating(self, test: Heating, params: Params):
         """The driver's Result of heating `test` (kept for the cooling tests that start from it)."""

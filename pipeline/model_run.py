@@ -122,7 +122,7 @@ def main(args) -> int:
         "params_file": str(args.params) if args.params else "defaults (the paper's values)",
         "params": params_to_dict(params),
         "loading": dataclasses.asdict(result.loading),
-        "driver": result.stats, "control": control_accuracy(result),
+        "driver": result.stats, "stop_reason": result.stop_reason, "control": control_accuracy(result),
         "wall_time": time.perf_counter() - wall, **provenance(),
     }
     write_table(out, result.table, meta)

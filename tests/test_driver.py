@@ -10,6 +10,7 @@ import pytest
 
 from constitutive import driver as dr
 from constitutive import model as mdl
+from constitutive import uniqueness
 from constitutive.params import Params, load_params
 from pipeline.model_run import control_accuracy
 from pipeline.tables import COLUMNS, MODEL_COLUMNS
@@ -284,14 +285,14 @@ def test_axisymmetric_steps_keep_the_symmetry_and_agree_with_the_general_solve(l
     assert gen.table["e"][-1] == pytest.approx(tb["e"][-1], abs=1e-10)
 
 
-def test_a_collapse_at_the_cap_tip_says_the_plastic_response_is_not_unique():
+def test_the_stop_at_the_cap_tip_says_the_plastic_response_is_not_unique():
     """driver._consistency_note: the Fig. 19 arrest from 100/s over 0.1 s with the DEM
-    calibration (below) collapses its steps at the tip of the cap (r = r_c, sigma_qs along chi,
+    calibration (below) stops (uniqueness.stop_reason) at the tip of the cap (r = r_c, sigma_qs along chi,
     whose obliquity is near critical: Phi = -0.10), in a dense state (e 0.6526 < e_cc:
     Psi = -0.011). There the normal m is almost isotropic and the flow of Eq. 21, F_d =
     delta_1 Psi - delta_2 Phi (ERRATA B8) = -0.157 with the calibrated delta_2 = 0.031,
-    dilates: m : D_el : n + H < 0, no increment has a unique plastic response, and the error
-    says so. Table 3's delta_2 = 0.8 still dilates there; with delta_2 = 3 the flow compacts
+    dilates: m : D_el : n + H < 0, no increment has a unique plastic response, and the stop
+    reason says so. Table 3's delta_2 = 0.8 still dilates there; with delta_2 = 3 the flow compacts
     and the note is empty."""
     import dataclasses
     from types import SimpleNamespace
@@ -307,11 +308,13 @@ def test_a_collapse_at_the_cap_tip_says_the_plastic_response_is_not_unique():
                          chi=np.diag([0.6405161948631207, 0.5430188781792347, 0.5430188781792347]),
                          r_c=37.51331486531692, e=0.6525563748514303,
                          sig_col=np.diag([56471.654596773435, 46731.788087876, 46731.788087876]))
-    note = dr._consistency_note(cal, st)
-    assert "m : D_el : n + H = -1.26e+05 <= 0" in note and "r/r_c = 1.0000" in note
+    st.sig = st.sig_qs + st.sig_col
+    note = uniqueness.stop_reason(cal, st, 0.0878)
+    assert note.startswith("loss of uniqueness: m : D_el : n + H = -1.26e+05 < 0 at t = 0.0878 s")
+    assert "r/r_c = 1.0000" in note
     for delta_2, empty in ((0.8, False), (3.0, True)):
         other = dataclasses.replace(cal, quasi_static=dataclasses.replace(qs, delta_2=delta_2))
-        assert (dr._consistency_note(other, st) == "") == empty
+        assert (uniqueness.stop_reason(other, st, 0.0) == "") == empty
 
 
 def test_constant_volume_liquefaction_with_a_wide_surface_goes_on():
