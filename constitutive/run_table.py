@@ -39,13 +39,15 @@ class Steps:
 class Result:
     """A model test: `table` (DESIGN schema, one row per step, the first row the initial
     state), `final` State, its `loading`, the per-step control record `steps` and `stats`
-    (steps, rejected steps, Newton iterations, Jacobians, fallbacks, wall time [s])."""
+    (steps, rejected steps, Newton iterations, Jacobians, fallbacks, wall time [s]);
+    stop_reason: '' or the physical cause that stopped it early (`uniqueness.stop_reason`)."""
 
     table: dict
     final: mdl.State
     loading: object
     steps: Steps
     stats: dict = field(default_factory=dict)
+    stop_reason: str = ""  # why the run ended before its end, '' when it reached it (`uniqueness`)
 
 
 class Point(NamedTuple):
