@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
+import textwrap
 
 import numpy as np
 from matplotlib.lines import Line2D
@@ -197,6 +199,24 @@ def sweep_tests(inp) -> dict:
     return out
 
 
+#: characters per line of a Fig. 19 stop note (inside the upper-left corner of a panel, which
+#: the sweep leaves empty: the ratio at rest grows with t1 and with the rate)
+NOTE_WIDTH = 36
+
+
+def stop_note(rate: float, t1: float, reason: str) -> str:
+    """The panel note of a Fig. 19 run stopped before rest, from its Result's stop_reason (a loss
+    of uniqueness: the criterion, its value, where and when; the equations it cites, without the
+    state figures that follow them), wrapped to NOTE_WIDTH characters without breaking the
+    criterion or a time inside a line."""
+    head, _, tail = reason.partition(" (")
+    cite = f" ({tail.split(';')[0].rstrip(')')})" if tail.startswith("Eq") else ""
+    text = f"from {rate:g}/s, t1 = {t1:.0e} s: stopped, {head}{cite}"
+    keep = re.sub(r"m : D_el : n \+ H = \S+ [<>]=? 0|\bt1? = \S+ s|Eqs?\. \S+",
+                  lambda m: m.group(0).replace(" ", "\xa0"), text)
+    return textwrap.fill(keep, NOTE_WIDTH, break_long_words=False, break_on_hyphens=False).replace("\xa0", " ")
+
+
 def fig19(inp) -> Drawn:
     """Fig. 19: eta/M_cs(alpha) at rest against the arrest time t1, compression and extension."""
     fig, axes = style.figure(1, 2, height=3.8)
@@ -217,10 +237,10 @@ def fig19(inp) -> Drawn:
             ratio = [math.nan if t is None or w else at_rest(t)["eta"] / mcs for t, w in zip(tables, why)]
             facts[(lode, rate)] = ratio
             ax.plot(t1s, ratio, marker="o", ms=4, color=rate_col[rate], **style.line("cal"))
-            notes += [f"from {rate:g}/s, t1 = {t1:.0e} s: stopped, {w.split(' (Eqs.')[0]}"
-                      for t1, w in zip(t1s, why) if w]
+            notes += [stop_note(rate, t1, w) for t1, w in zip(t1s, why) if w]
         if notes:  # runs stopped by a loss of uniqueness (constitutive.uniqueness): no state at rest
-            ax.text(0.02, 0.02, "\n".join(notes), transform=ax.transAxes, fontsize=6, va="bottom", wrap=True)
+            ax.text(0.03, 0.97, "\n".join(notes), transform=ax.transAxes, fontsize=7, va="top", ha="left",
+                    bbox={"boxstyle": "round,pad=0.3", "fc": "white", "ec": "0.6", "alpha": 0.9}, zorder=6)
         for t in inp.campaign.tests.values():  # the DEM's own arrests at this Lode angle
             if isinstance(t, Cooling) and t.lode_deg == lode and inp.dem(t.name) is not None:
                 r = at_rest(inp.dem(t.name))["eta"] / mcs

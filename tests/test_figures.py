@@ -253,3 +253,18 @@ def test_the_report_says_why_each_left_out_run_failed():
                          (b, "paper"): "RuntimeError: steps collapsed; m : D_el : n + H = -1e5 <= 0 there"})
     assert lines == ["  - C_100-0_7 (paper): RuntimeError: steps collapsed; m : D_el : n + H = -1e5 <= 0 there",
                      "  - H_0-10_5 (cal): RunTimeout: model run exceeded 60 s"]
+
+
+def test_a_fig19_stop_note_names_the_criterion_on_whole_lines():
+    """Fig. 19's note of a run stopped by a loss of uniqueness (`uniqueness.stop_reason`) names the
+    run, the criterion with its value and the equations, each on one line of at most NOTE_WIDTH
+    characters (the note sits inside the panel's upper-left corner)."""
+    from figures.cooling import NOTE_WIDTH, stop_note
+
+    reason = ("loss of uniqueness: m : D_el : n + H = -4.69e+04 < 0 at the tip of the cap at t = 0.0878551 s "
+              "(Eqs. 13-14; r/r_c = 0.9999, e = 0.65248)")
+    lines = stop_note(100.0, 0.1, reason).split("\n")
+    assert lines[0] == "from 100/s, t1 = 1e-01 s: stopped,"
+    assert any(ln.startswith("m : D_el : n + H = -4.69e+04 < 0") for ln in lines)
+    assert lines[-1].endswith("t = 0.0878551 s (Eqs. 13-14)")
+    assert all(len(ln) <= NOTE_WIDTH for ln in lines) and "r/r_c" not in " ".join(lines)
