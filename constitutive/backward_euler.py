@@ -11,7 +11,7 @@ import math
 import numpy as np
 
 from constitutive.jit import njit
-from constitutive.kernels import lin, lin_solve, norm, normalised, pack, trace, unpack
+from constitutive.kernels import lin, lu_factor, lu_solve, norm, normalised, pack, trace, unpack
 from constitutive.plastic_law import SQRT3_2, elastic_qs, flow_qs, yield_qs
 
 #: residual reduction per Newton iteration of `be_step` below which its Jacobian is reused
@@ -67,7 +67,8 @@ def be_newton(k, y, R, Jm, have_J, sig_tr, chi_n, lnrc_n, e1, scale, dscale, w):
     """Newton on `be_residual` from y (R its residual there) with a forward-difference Jacobian,
     reused while it contracts by CHORD_RATIO (Jm, when have_J, to start the chord steps with),
     and backtracking. Returns (y, R, the last Jacobian, converged)."""
-    fresh, nr_prev = False, 0.0
+    fresh, nr_prev, factored, solved = False, 0.0, False, False
+    M, F, piv = np.empty((0, 0)), np.empty((0, 0)), np.empty(0, np.int64)
     for it in range(60):
         nr = math.sqrt(np.sum(R * R))
         if nr <= 1e-11:
@@ -75,8 +76,12 @@ def be_newton(k, y, R, Jm, have_J, sig_tr, chi_n, lnrc_n, e1, scale, dscale, w):
         # a fresh Jacobian unless the one at hand still contracted by CHORD_RATIO (chord steps)
         if not have_J or (it > 0 and nr > CHORD_RATIO * nr_prev):
             Jm, have_J, fresh = be_jacobian(k, y, R, sig_tr, chi_n, lnrc_n, e1, scale, dscale, w), True, True
+            factored = False
         nr_prev = nr
-        solved, dy = lin_solve(Jm, -R)
+        if not factored:  # a chord step reuses the elimination of its Jacobian
+            solved, M, F, piv = lu_factor(Jm)
+            factored = True
+        dy = lu_solve(M, F, piv, -R) if solved else -R
         if not solved and fresh:
             return y, R, Jm, False
         lam, accepted = 1.0, False

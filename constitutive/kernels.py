@@ -120,27 +120,54 @@ def unpack(v, off):
 
 
 @njit(cache=True)
-def lin_solve(A, b):
-    """x with A x = b (Gaussian elimination with partial pivoting, as LAPACK's gesv);
-    (False, x) when A is singular."""
-    n = b.size
+def lu_factor(A):
+    """Gaussian elimination with partial pivoting of A, kept for `lu_solve`: (False, ...) when A
+    is singular, else (True, M (upper triangle: U), F (the multipliers of each elimination
+    step, in the row order of that step), the pivot row of each step)."""
+    n = A.shape[0]
     M = A.copy()
-    x = b.copy()
+    F = np.zeros((n, n))
+    piv = np.empty(n, np.int64)
     for p in range(n):
         q = p + np.argmax(np.abs(M[p:, p]))
+        piv[p] = q
         if M[q, p] == 0.0:
-            return False, x
+            return False, M, F, piv
         if q != p:
             for j in range(n):
                 M[p, j], M[q, j] = M[q, j], M[p, j]
-            x[p], x[q] = x[q], x[p]
         for i in range(p + 1, n):
             f = M[i, p] / M[p, p]
+            F[i, p] = f
             for j in range(p, n):
                 M[i, j] -= f * M[p, j]
-            x[i] -= f * x[p]
+    return True, M, F, piv
+
+
+@njit(cache=True)
+def lu_solve(M, F, piv, b):
+    """x with A x = b from `lu_factor`'s elimination of A: the same operations on b, in the same
+    order, as `lin_solve` (so the same x, bit for bit)."""
+    n = b.size
+    x = b.copy()
+    for p in range(n):
+        q = piv[p]
+        if q != p:
+            x[p], x[q] = x[q], x[p]
+        for i in range(p + 1, n):
+            x[i] -= F[i, p] * x[p]
     for i in range(n - 1, -1, -1):
         for j in range(i + 1, n):
             x[i] -= M[i, j] * x[j]
         x[i] /= M[i, i]
-    return True, x
+    return x
+
+
+@njit(cache=True)
+def lin_solve(A, b):
+    """x with A x = b (Gaussian elimination with partial pivoting, as LAPACK's gesv);
+    (False, x) when A is singular."""
+    ok, M, F, piv = lu_factor(A)
+    if not ok:
+        return False, b.copy()
+    return True, lu_solve(M, F, piv, b)
