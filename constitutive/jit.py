@@ -211,6 +211,16 @@ class Lazy:
         return getattr(self.dispatcher, name)
 
 
+def direct(kernel):
+    """The compiled copy of an exported kernel without `Lazy`'s per-call argument checks, for a
+    caller whose every call passes the exported types (`ENTRIES`; the driver's step solve, whose
+    check cost ~25 us a step): the AOT function while the kernel is a Lazy with one, else the
+    kernel itself (numba's dispatcher, or a Lazy that compiles on its first call)."""
+    if type(kernel) is Lazy and kernel.dispatcher is None and kernel.aot is not None:
+        return kernel.aot
+    return kernel
+
+
 def _materialize() -> None:
     """Compile every Lazy kernel with numba and put the dispatchers where the Lazies were (the
     globals the kernels are compiled against, and the package's modules)."""

@@ -49,8 +49,22 @@ class RateProgram:
         return cls(((0.0, Je_dot_0), (Je_dot_0 / decel, 0.0)))
 
     def rate(self, t: float) -> float:
-        ts, rs = zip(*self.knots)
-        return float(np.interp(t, ts, rs))
+        """J_e-dot at t: np.interp's arithmetic on the knots, in plain floats (the run loop asks
+        for it several times a step)."""
+        ks = self.knots
+        if not t < ks[-1][0]:
+            return float(ks[-1][1]) if t == t else float(np.interp(t, *zip(*ks)))
+        if not t > ks[0][0]:
+            return float(ks[0][1])
+        j = 0
+        while not t < ks[j + 1][0]:
+            j += 1
+        (t0, r0), (t1, r1) = ks[j], ks[j + 1]
+        if t0 == t:
+            return float(r0)
+        slope = (r1 - r0) / (t1 - t0)
+        v = slope * (t - t0) + r0
+        return float(v) if v == v else float(np.interp(t, *zip(*ks)))
 
     def increment(self, t0: float, t1: float) -> float:
         """Exact integral of J_e-dot over [t0, t1] (the rate is linear between knots)."""

@@ -16,6 +16,7 @@ import numpy as np
 
 from constitutive import model as mdl
 from constitutive import step_solver as ss
+from constitutive.jit import direct
 from constitutive.loading import DeviatoricRate, EqualStrain, Isochoric, LodeAngle
 from constitutive.params import Params
 from constitutive.tensors import SQRT2_3, SQRT3
@@ -114,6 +115,8 @@ class Solver:
         self.n_fallback = 0
         self.n_eval = 0
         self.tol = 1e-9
+        self.newton = direct(ss.newton)  # its arguments below have the exported types on every call
+        self.x_of_z = direct(ss.x_of_z)
 
     def solve(self, st: mdl.State, x0, dt: float, cons, dJ: float, strain_scale: float):
         """(x, kernel output, iterations, residual, fallback) or None if unsolved."""
@@ -130,13 +133,13 @@ class Solver:
         fresh = J is None or abs(math.log(dt / J_dt)) > math.log(1.5)
         if J is None:
             J = np.zeros((u.n, u.n))
-        status, z, out, its, res, J, substeps, n_eval, n_jac = ss.newton(
+        status, z, out, its, res, J, substeps, n_eval, n_jac = self.newton(
             self.k, sv, us, u.rows, dt, strain_scale, u.z(x0), J, fresh, self.tol)
         self.n_eval += n_eval
         self.n_jac += n_jac
         if status == ss.CONVERGED:
             self.J[jkey] = (J, dt)
-            return ss.x_of_z(us, z), out, its, res, False
+            return self.x_of_z(us, z), out, its, res, False
         if status != ss.NOT_CONVERGED:
             return None
         self.J.pop(jkey, None)
