@@ -159,7 +159,7 @@ _LAZY: list["Lazy"] = []
 _CHECKED: dict[int, object] = {}  # id -> constants tuple already checked (kept alive here)
 
 
-def _ok(spec: str, x) -> bool:
+def has_type(spec: str, x) -> bool:
     """Whether x has the AOT argument type `spec` (the module docstring of ENTRIES)."""
     if spec == "f":
         return type(x) is float or type(x) is np.float64
@@ -173,13 +173,13 @@ def _ok(spec: str, x) -> bool:
         return type(x) is bool or type(x) is np.bool_
     if spec in TUPLES:
         sub = TUPLES[spec]
-        return type(x) is tuple and len(x) == len(sub) and all(_ok(s, v) for s, v in zip(sub, x))
+        return type(x) is tuple and len(x) == len(sub) and all(has_type(s, v) for s, v in zip(sub, x))
     name, fields = CONSTS[spec]
     if _CHECKED.get(id(x)) is x:
         return True
     good = (type(x).__name__ == name and isinstance(x, tuple) and
             (all(type(v) is float for v in x) if fields is None else
-             len(x) == len(fields) and all(_ok(s, v) for s, v in zip(fields, x))))
+             len(x) == len(fields) and all(has_type(s, v) for s, v in zip(fields, x))))
     if good and len(_CHECKED) < 256:
         _CHECKED[id(x)] = x
     return good
@@ -200,7 +200,7 @@ class Lazy:
 
     def __call__(self, *args):
         if self.dispatcher is None:
-            if self.aot is not None and len(args) == len(self.spec) and all(map(_ok, self.spec, args)):
+            if self.aot is not None and len(args) == len(self.spec) and all(map(has_type, self.spec, args)):
                 return self.aot(*args)
             _materialize()
         return self.dispatcher(*args)

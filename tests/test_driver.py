@@ -332,3 +332,18 @@ def test_constant_volume_liquefaction_with_a_wide_surface_goes_on():
     tb = dr.run_heating(params, 0.727, 150e3, 0.0, "constant_volume", 10.0, 1e6, 2e-3).table
     assert tb["J_e"][-1] == pytest.approx(2e-3, rel=1e-6)
     assert tb["I1"][tb["J_e"] > 1e-3].max() < 1e-2 * 150e3
+
+
+def test_the_rate_program_reads_as_np_interp_does():
+    """RateProgram.rate, in plain floats, equals np.interp on its knots bit for bit: at the knots,
+    the floats next to them, before the first and after the last, and inside."""
+    import math
+
+    rng = np.random.default_rng(0)
+    for prog in (dr.RateProgram.heating(10.0, 1e6), dr.RateProgram.cooling(100.0, 1e4), dr.RateProgram(((0.0, 1.0),)),
+                 dr.RateProgram(((0.0, 0.0), (1e-5, 10.0), (3e-3, 2.0)))):
+        ts, rs = zip(*prog.knots)
+        pts = [-1.0, 1e300, *ts, *(math.nextafter(t, 1.0) for t in ts), *(math.nextafter(t, -1.0) for t in ts),
+               *rng.uniform(0.0, 1.5 * max(ts[-1], 1e-6), 2000)]
+        for t in pts:
+            assert prog.rate(float(t)) == float(np.interp(float(t), ts, rs)), (prog, t)
