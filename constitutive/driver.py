@@ -167,7 +167,7 @@ def run(params: Params, state: mdl.State, program: RateProgram, control: Control
         if trace is not None:  # (t, dt, J_e, e, r_c, T, ratio, iterations, limiting change, substeps)
             trace.append((t, dt, J_e, new.e, new.r_c, new.T, ratio, its, int(np.argmax(ratios)), out[8][1].size))
         state = new
-        v_rate = float(np.sum(x)) / dt
+        v_rate = float(x.sum()) / dt
         if dJ > 0.0:
             moved = (moved + [(x / dJ, dt)])[-2:]
         dt *= min(2.0, max(0.3, 0.9 / max(ratio, 1e-12)))

@@ -10,6 +10,7 @@ so the residual is smooth.
 """
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -36,13 +37,19 @@ def axisymmetric(cons, st: mdl.State):
     angle b) and the state's symmetry (`symmetrised`) keeps the response symmetric where
     it is unstable (the quasi-static update amplifies a y-z asymmetry of 1e-13 in the strain
     increment to ~1 Pa in one step, which a finite-difference step in b cannot resolve)."""
-    alpha = next((c.alpha for c in cons if isinstance(c, LodeAngle)), None)
+    alpha = lode_target(cons)
     for n, (a, (i, j), _) in enumerate(AXI):
         if alpha is not None and abs(alpha - a) < 1e-12:
             near = all(abs(m[i, i] - m[j, j]) <= 1e-12 * max(abs(m[i, i]), abs(m[j, j]))
                        for m in (st.sig_qs, st.sig_col, st.chi, st.eps_pl))
             return n if near else None
     return None
+
+
+@functools.lru_cache(maxsize=64)
+def lode_target(cons) -> float | None:
+    """The Lode angle [rad] a phase's constraints prescribe (its LodeAngle), None if none."""
+    return next((c.alpha for c in cons if isinstance(c, LodeAngle)), None)
 
 
 def symmetrised(m, axi: int | None) -> np.ndarray:
@@ -93,10 +100,11 @@ class Unknowns:
         """The z whose x is closest to x (inverse of `x_of_z` on its range)."""
         if self.mode == ss.FREE:
             return np.array(x, dtype=float)
-        v = [] if self.fix_v else [float(np.sum(x))]
+        x = np.asarray(x)
+        v = [] if self.fix_v else [float(x.sum())]
         if self.mode in (ss.ISO, ss.AXI):
             return np.array(v)
-        d = np.asarray(x) - np.sum(x) / 3.0
+        d = x - x.sum() / 3.0
         return np.array(v + [math.atan2(SQRT3 * (d[1] - d[2]), 2.0 * d[0] - d[1] - d[2])])
 
 
