@@ -11,8 +11,20 @@ import math
 import numpy as np
 
 from constitutive.jit import njit
-from constitutive.kernels import lin, lu_factor, lu_solve, norm, normalised, pack, trace, unpack
-from constitutive.plastic_law import SQRT3_2, elastic_qs, flow_qs, yield_qs
+from constitutive.kernels import (
+    lin,
+    lin_to,
+    lu_factor,
+    lu_solve,
+    norm,
+    normalised,
+    normalised_to,
+    pack,
+    trace,
+    unpack,
+    unpack_to,
+)
+from constitutive.plastic_law import FLOW_SLOTS, SQRT3_2, elastic_qs, elastic_to, flow_qs, flow_to, yield_to
 
 #: residual reduction per Newton iteration of `be_step` below which its Jacobian is reused
 CHORD_RATIO = 0.1
@@ -30,15 +42,18 @@ def be_residual(k, y, sig_tr, chi_n, lnrc_n, e1, scale, dscale, w):
         R[:] = np.inf
         return R
     rc = math.exp(lnrc)
-    sig = lin(rc, unpack(y, 0), 0.0, sig_tr)
-    chi = unpack(y, 6)
-    if not math.isfinite(yield_qs(k, sig, chi, rc)):
+    ws = np.empty((FLOW_SLOTS + 6, 3, 3))  # scratch: flow_to's slots, then this residual's
+    b = FLOW_SLOTS
+    sig = lin_to(ws[b + 1], rc, unpack_to(ws[b], y, 0), 0.0, sig_tr)
+    chi = unpack_to(ws[b + 2], y, 6)
+    if not math.isfinite(yield_to(k, sig, chi, rc, ws[b + 3])):
         R[:] = np.inf
         return R
-    f, m, n, h_chi, h_lnrc, H = flow_qs(k, sig, chi, rc, e1, w)
+    f, m, n, h_chi, h_lnrc, H = flow_to(k, sig, chi, rc, e1, w, ws)
     dl = y[13] * dscale
-    pack(lin(1.0 / scale, lin(1.0, sig, -1.0, sig_tr), dl / scale, elastic_qs(k, n)), R, 0)
-    pack(lin(1.0, chi, -1.0, normalised(lin(1.0, chi_n, dl, h_chi))), R, 6)
+    pack(lin_to(ws[b + 3], 1.0 / scale, lin_to(ws[b + 3], 1.0, sig, -1.0, sig_tr), dl / scale,
+                elastic_to(k, ws[b + 4], n)), R, 0)
+    pack(lin_to(ws[b + 5], 1.0, chi, -1.0, normalised_to(ws[b + 5], lin_to(ws[b + 5], 1.0, chi_n, dl, h_chi))), R, 6)
     R[12] = lnrc - lnrc_n - dl * h_lnrc
     R[13] = f
     return R
@@ -49,16 +64,18 @@ def be_jacobian(k, y, R, sig_tr, chi_n, lnrc_n, e1, scale, dscale, w):
     """Forward-difference Jacobian of `be_residual` at y (R its value there); a column whose
     forward point is outside the domain is taken backwards."""
     Jm = np.empty((14, 14))
+    yp = y.copy()
     for j in range(14):
-        yp = y.copy()
         h = 1e-7 * max(1.0, abs(y[j]))
-        yp[j] += h
+        yp[j] = y[j] + h
         Rp = be_residual(k, yp, sig_tr, chi_n, lnrc_n, e1, scale, dscale, w)
         if not math.isfinite(Rp[0]):
             yp[j] -= 2.0 * h
             Rp = be_residual(k, yp, sig_tr, chi_n, lnrc_n, e1, scale, dscale, w)
             h = -h
-        Jm[:, j] = (Rp - R) / h
+        for i in range(14):
+            Jm[i, j] = (Rp[i] - R[i]) / h
+        yp[j] = y[j]
     return Jm
 
 
@@ -86,7 +103,9 @@ def be_newton(k, y, R, Jm, have_J, sig_tr, chi_n, lnrc_n, e1, scale, dscale, w):
             return y, R, Jm, False
         lam, accepted = 1.0, False
         for _ in range(30 if fresh else int(solved)):  # an old Jacobian: refreshed rather than backtracked
-            yn = y + lam * dy
+            yn = np.empty(14)
+            for i in range(14):
+                yn[i] = y[i] + lam * dy[i]
             Rn = be_residual(k, yn, sig_tr, chi_n, lnrc_n, e1, scale, dscale, w)
             accepted = math.isfinite(Rn[0]) and math.sqrt(np.sum(Rn * Rn)) < (1.0 - 1e-4 * lam) * nr
             if accepted:

@@ -23,11 +23,13 @@ from constitutive.jit import njit
 from constitutive.kernels import ddot, lin, norm, normalised, pack, trace
 from constitutive.params import Params
 from constitutive.plastic_law import (
+    FLOW_SLOTS,
     QSConsts,
     as_floats,
     chi_weight_arg,
     elastic_qs,
     flow_qs,
+    flow_to,
     gradients_qs,
     lnrc_rate_qs,
     qs_consts,
@@ -166,7 +168,7 @@ def plastic_rates(k, sig, chi, lnrc, e, deps, w):
     """Forward-Euler increments over a strain increment deps on the yield surface:
     dLambda = m:D:deps / (m:D:n + H) (consistency, Eqs. 13-14), >= 0 (w: see `flow_qs`);
     returns (dsig, dchi, dlnrc, deps_pl, dLambda)."""
-    f, m, n, h_chi, h_lnrc, H = flow_qs(k, sig, chi, math.exp(lnrc), e, w)
+    f, m, n, h_chi, h_lnrc, H = flow_to(k, sig, chi, math.exp(lnrc), e, w, np.empty((FLOW_SLOTS, 3, 3)))
     Dm = elastic_qs(k, m)
     num = ddot(Dm, deps)
     den = ddot(Dm, n) + H

@@ -13,9 +13,9 @@ from constitutive.jit import njit
 
 
 @njit(cache=True)
-def lin(a, x, b, y):
-    """a x + b y of 3x3 tensors x, y (new array)."""
-    o = np.empty((3, 3))
+def lin_to(o, a, x, b, y):
+    """o = a x + b y of 3x3 tensors x, y (o may be x or y); returns o. The `*_to` kernels write
+    into a given array: a new 3x3 array costs ~60 ns, more than the arithmetic of most kernels."""
     for i in range(3):
         for j in range(3):
             o[i, j] = a * x[i, j] + b * y[i, j]
@@ -23,12 +23,26 @@ def lin(a, x, b, y):
 
 
 @njit(cache=True)
-def iso(x, c):
-    """x + c I (new array)."""
-    o = x.copy()
+def lin(a, x, b, y):
+    """a x + b y of 3x3 tensors x, y (new array)."""
+    return lin_to(np.empty((3, 3)), a, x, b, y)
+
+
+@njit(cache=True)
+def iso_to(o, x, c):
+    """o = x + c I (o may be x); returns o."""
+    for i in range(3):
+        for j in range(3):
+            o[i, j] = x[i, j]
     for i in range(3):
         o[i, i] += c
     return o
+
+
+@njit(cache=True)
+def iso(x, c):
+    """x + c I (new array)."""
+    return iso_to(np.empty((3, 3)), x, c)
 
 
 @njit(cache=True)
@@ -53,9 +67,15 @@ def trace(a):
 
 
 @njit(cache=True)
+def dev_to(o, a):
+    """o = the deviator of a (o may be a); returns o."""
+    return iso_to(o, a, -trace(a) / 3.0)
+
+
+@njit(cache=True)
 def dev(a):
     """Deviator of a 3x3 tensor (new array)."""
-    return iso(a, -trace(a) / 3.0)
+    return dev_to(np.empty((3, 3)), a)
 
 
 @njit(cache=True)
@@ -66,32 +86,50 @@ def det(a):
 
 
 @njit(cache=True)
-def cof(a):
-    """d det(a) / d a for symmetric a: a.a - tr(a) a + (1/2)(tr^2 a - tr a.a) I (Cayley-Hamilton)."""
-    aa = np.empty((3, 3))
+def cof_to(o, aa, a):
+    """o = d det(a) / d a for symmetric a: a.a - tr(a) a + (1/2)(tr^2 a - tr a.a) I
+    (Cayley-Hamilton), aa (for a.a) and o neither of them a; returns o."""
     for i in range(3):
         for j in range(3):
             aa[i, j] = a[i, 0] * a[0, j] + a[i, 1] * a[1, j] + a[i, 2] * a[2, j]
     tr = trace(a)
-    return iso(lin(1.0, aa, -tr, a), 0.5 * (tr * tr - trace(aa)))
+    return iso_to(o, lin_to(o, 1.0, aa, -tr, a), 0.5 * (tr * tr - trace(aa)))
+
+
+@njit(cache=True)
+def cof(a):
+    """`cof_to` into a new array."""
+    return cof_to(np.empty((3, 3)), np.empty((3, 3)), a)
+
+
+@njit(cache=True)
+def normalised_to(o, a):
+    """o = a / |a| (o may be a); returns o."""
+    return lin_to(o, 1.0 / norm(a), a, 0.0, a)
 
 
 @njit(cache=True)
 def normalised(a):
     """a / |a| (new array)."""
-    return lin(1.0 / norm(a), a, 0.0, a)
+    return normalised_to(np.empty((3, 3)), a)
+
+
+@njit(cache=True)
+def cos3_to(s, u):
+    """cos 3 alpha of a deviator s: (3 sqrt 3 / 2) det s / J2^(3/2), J2 = s:s/2; 1 if s = 0.
+    Evaluated on u = s/|s| (J2 = 1/2; u a scratch array): det s would underflow for
+    |s| < 1e-100 (a liquefied quasi-static stress under constant volume falls that far)."""
+    n = norm(s)
+    if not n > 0.0:
+        return 1.0
+    c = 3.0 * math.sqrt(6.0) * det(lin_to(u, 1.0 / n, s, 0.0, s))  # (3 sqrt 3 / 2) det(u) / (1/2)^(3/2)
+    return min(1.0, max(-1.0, c))
 
 
 @njit(cache=True)
 def cos3(s):
-    """cos 3 alpha of a deviator s: (3 sqrt 3 / 2) det s / J2^(3/2), J2 = s:s/2; 1 if s = 0.
-    Evaluated on s/|s| (J2 = 1/2): det s would underflow for |s| < 1e-100 (a liquefied
-    quasi-static stress under constant volume falls that far)."""
-    n = norm(s)
-    if not n > 0.0:
-        return 1.0
-    c = 3.0 * math.sqrt(6.0) * det(lin(1.0 / n, s, 0.0, s))  # (3 sqrt 3 / 2) det(u) / (1/2)^(3/2)
-    return min(1.0, max(-1.0, c))
+    """`cos3_to` with its own scratch array."""
+    return cos3_to(s, np.empty((3, 3)))
 
 
 @njit(cache=True)
@@ -109,14 +147,19 @@ def pack(a, v, off):
 
 
 @njit(cache=True)
-def unpack(v, off):
-    """The symmetric 3x3 tensor of v[off:off + 6] (inverse of `pack`)."""
-    a = np.empty((3, 3))
+def unpack_to(a, v, off):
+    """a = the symmetric 3x3 tensor of v[off:off + 6] (inverse of `pack`); returns a."""
     a[0, 0], a[1, 1], a[2, 2] = v[off], v[off + 1], v[off + 2]
     a[0, 1] = a[1, 0] = v[off + 3]
     a[1, 2] = a[2, 1] = v[off + 4]
     a[0, 2] = a[2, 0] = v[off + 5]
     return a
+
+
+@njit(cache=True)
+def unpack(v, off):
+    """The symmetric 3x3 tensor of v[off:off + 6] (inverse of `pack`)."""
+    return unpack_to(np.empty((3, 3)), v, off)
 
 
 @njit(cache=True)

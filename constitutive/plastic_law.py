@@ -23,7 +23,7 @@ import numpy as np
 
 from constitutive import critical_state as cs
 from constitutive.jit import njit
-from constitutive.kernels import cof, cos3, ddot, det, dev, iso, lin, lode_lin, norm, trace
+from constitutive.kernels import cof_to, cos3_to, ddot, det, dev_to, iso_to, lin_to, lode_lin, norm, trace
 from constitutive.params import Params
 from constitutive.tensors import ETA_FACTOR, SQRT3
 
@@ -100,13 +100,19 @@ def qs_consts(params: Params, ftol: float = 1e-10, stol: float = 1e-5, b8_sign: 
 
 
 @njit(cache=True)
-def elastic_qs(k, a):
-    """D_el : a = lambda tr(a) I + 2 mu a (linear isotropic elasticity, 3.2.1)."""
-    o = np.empty((3, 3))
+def elastic_to(k, o, a):
+    """o = D_el : a = lambda tr(a) I + 2 mu a (linear isotropic elasticity, 3.2.1; o may be a)."""
+    c = k.lam * trace(a)
     for i in range(3):
         for j in range(3):
             o[i, j] = 2.0 * k.mu * a[i, j]
-    return iso(o, k.lam * trace(a))
+    return iso_to(o, o, c)
+
+
+@njit(cache=True)
+def elastic_qs(k, a):
+    """D_el : a (`elastic_to`, new array)."""
+    return elastic_to(k, np.empty((3, 3)), a)
 
 
 # --- yield function (Eqs. 15-19) --------------------------------------------------------------
@@ -114,7 +120,13 @@ def elastic_qs(k, a):
 
 @njit(cache=True)
 def yield_qs(k, sig, chi, rc):
-    """f (Eq. 15) with r = sigma:chi (16), J2* (17), J3* (18), s* = sigma - r chi (19).
+    """f (Eq. 15): `yield_to` with its own scratch array."""
+    return yield_to(k, sig, chi, rc, np.empty((3, 3)))
+
+
+@njit(cache=True)
+def yield_to(k, sig, chi, rc, t):
+    """f (Eq. 15), t a scratch array, with r = sigma:chi (16), J2* (17), J3* (18), s* = sigma - r chi (19).
 
     +inf outside the closed surface: where r <= 0, and beyond the apex, where the deviatoric
     part g(t) = 3 B t:t - 9 sqrt(3) gamma det t of Eq. 15 (t = s*/r) decreases outward along
@@ -123,7 +135,7 @@ def yield_qs(k, sig, chi, rc):
     r = ddot(sig, chi)
     if not (r > 0.0 and rc > 0.0 and math.isfinite(r / rc)):
         return np.inf
-    t = lin(1.0 / r, sig, -1.0, chi)  # s*/r
+    t = lin_to(t, 1.0 / r, sig, -1.0, chi)  # s*/r
     tt, dt = ddot(t, t), det(t)
     if 6.0 * k.B * tt - 27.0 * SQRT3 * k.gamma * dt < 0.0:  # t : dg/dt < 0 (t : cof t = 3 det t)
         return np.inf
@@ -132,17 +144,24 @@ def yield_qs(k, sig, chi, rc):
 
 @njit(cache=True)
 def gradients_qs(k, sig, chi, rc):
-    """(f, df/dsigma, df/dchi, df/d ln r_c) of Eq. 15. With t = s*/r and
-    G = df/dt = 6 B t - 9 sqrt(3) gamma cof(t):
+    """(f, df/dsigma, df/dchi, df/d ln r_c) of Eq. 15 (`gradients_to`, new arrays)."""
+    f, m, dchi, dlnrc = gradients_to(k, sig, chi, rc, np.empty((FLOW_SLOTS, 3, 3)))
+    return f, m.copy(), dchi.copy(), dlnrc
+
+
+@njit(cache=True)
+def gradients_to(k, sig, chi, rc, ws):
+    """(f, df/dsigma, df/dchi, df/d ln r_c) of Eq. 15, the tensors in slots 0-5 of the scratch
+    ws (FLOW_SLOTS, 3, 3). With t = s*/r and G = df/dt = 6 B t - 9 sqrt(3) gamma cof(t):
     df/dsigma = [A chi + G - (G:sigma) chi / r] / r,  df/dchi = A sigma/r - (G:sigma) sigma/r^2 - G,
     df/d ln r_c = -A."""
     r = ddot(sig, chi)
-    t = lin(1.0 / r, sig, -1.0, chi)
+    t = lin_to(ws[0], 1.0 / r, sig, -1.0, chi)
     f = k.A * math.log(r / rc) + k.B * 3.0 * ddot(t, t) - k.gamma * 9.0 * SQRT3 * det(t)
-    G = lin(6.0 * k.B, t, -9.0 * SQRT3 * k.gamma, cof(t))
+    G = lin_to(ws[3], 6.0 * k.B, t, -9.0 * SQRT3 * k.gamma, cof_to(ws[2], ws[1], t))
     Gs = ddot(G, sig)
-    m = lin(1.0 / r, G, (k.A - Gs / r) / r, chi)
-    dchi = lin((k.A - Gs / r) / r, sig, -1.0, G)
+    m = lin_to(ws[4], 1.0 / r, G, (k.A - Gs / r) / r, chi)
+    dchi = lin_to(ws[5], (k.A - Gs / r) / r, sig, -1.0, G)
     return f, m, dchi, -k.A
 
 
@@ -160,11 +179,18 @@ def unit_scale(x, w):
 
 @njit(cache=True)
 def state_fns_qs(k, sig, e):
+    """(cos 3 alpha, Psi, Phi) of sigma_qs and e (`state_fns_to`)."""
+    return state_fns_to(k, sig, e, np.empty((3, 3)), np.empty((3, 3)))
+
+
+@njit(cache=True)
+def state_fns_to(k, sig, e, s, u):
     """(cos 3 alpha, Psi, Phi) of sigma_qs and e: Psi Eq. 22 with e_c(alpha) Eq. 12,
-    Phi = eta - M_cs(alpha) Eq. 24, M_cs Eq. 36; alpha the Lode angle of sigma_qs."""
-    s = dev(sig)
+    Phi = eta - M_cs(alpha) Eq. 24, M_cs Eq. 36; alpha the Lode angle of sigma_qs; s, u
+    scratch arrays."""
+    s = dev_to(s, sig)
     I1 = trace(sig)
-    c3 = cos3(s)
+    c3 = cos3_to(s, u)
     psi = Psi_compiled(e, lode_lin(k.ec_0, k.ec_60, c3), I1, k.a, k.E_p)
     phi = ETA_FACTOR * norm(s) / I1 - M_cs_compiled(math.acos(c3) / 3.0, k.gamma)
     return c3, psi, phi
@@ -172,17 +198,35 @@ def state_fns_qs(k, sig, e):
 
 @njit(cache=True)
 def lnrc_rate_qs(k, v, chi, c3, psi):
+    """d ln r_c along a plastic strain (rate) v (`lnrc_rate_to`)."""
+    return lnrc_rate_to(k, v, chi, c3, psi, np.empty((3, 3)))
+
+
+@njit(cache=True)
+def lnrc_rate_to(k, v, chi, c3, psi, u):
     """d ln r_c along a plastic strain (rate) v, Eqs. 31-33 (ERRATA B7: sqrt(3) on the
     pseudo-volumetric term; B9: ':' contractions), xi (Eq. 32 with Eq. 33) at cos 3 alpha = c3
-    and Psi = psi."""
+    and Psi = psi; u a scratch array."""
     vc = ddot(v, chi)
     xi = lode_lin(k.xi_0, k.xi_60, c3) - k.xi_psi * psi
-    return (SQRT3 * vc + xi * norm(lin(1.0, v, -vc, chi))) / k.B_p
+    return (SQRT3 * vc + xi * norm(lin_to(u, 1.0, v, -vc, chi))) / k.B_p
 
 
 @njit(cache=True)
 def flow_qs(k, sig, chi, rc, e, w):
-    """Everything the rate equations need at one state.
+    """Everything the rate equations need at one state (`flow_to`, new arrays)."""
+    f, m, n, h_chi, h_lnrc, H = flow_to(k, sig, chi, rc, e, w, np.empty((FLOW_SLOTS, 3, 3)))
+    return f, m.copy(), n.copy(), h_chi.copy(), h_lnrc, H
+
+
+#: 3x3 slots of the scratch array of `flow_to` (and `gradients_to`: slots 0-5)
+FLOW_SLOTS = 15
+
+
+@njit(cache=True)
+def flow_to(k, sig, chi, rc, e, w, ws):
+    """Everything the rate equations need at one state, the tensors in the scratch ws
+    (FLOW_SLOTS, 3, 3).
 
     w in [0, 1]: the weight of the kinematic hardening, h_chi = w x Eq. 25's rate (1 in the
     quasi-static regime, 0 in the collisional one: the back stress is frozen where kinetic
@@ -190,34 +234,34 @@ def flow_qs(k, sig, chi, rc, e, w):
     Returns (f, m = df/dsigma, n (Eq. 20), h_chi = d chi/d Lambda (Eqs. 25-30),
     h_lnrc = d ln r_c/d Lambda (Eqs. 31-33), H (Eq. 14)).
     """
-    f, m, dchi, dlnrc = gradients_qs(k, sig, chi, rc)
-    c3, psi, phi = state_fns_qs(k, sig, e)
+    f, m, dchi, dlnrc = gradients_to(k, sig, chi, rc, ws)
+    c3, psi, phi = state_fns_to(k, sig, e, ws[6], ws[7])
     # Eq. 20: associated in the deviatoric plane; Eq. 21 (ERRATA B8 sign of delta_2 Phi)
     Fd = k.delta_1 * psi + k.b8_sign * k.delta_2 * phi
-    md = dev(m)
+    md = dev_to(ws[8], m)
     nm = norm(md)
     # READINGS R2: Eq. 20's unit deviatoric direction is undefined where dev m = 0 (the point of the
     # surface whose normal is isotropic, which isotropic compaction drives the stress to: a vertex of
     # the flow rule); regularised for normals within k.vertex of the isotropic axis (exact beyond),
     # the limit being the purely volumetric n = (F_d/3) I (the flow at the isotropic initial state)
     sc = SQRT3_2 * unit_scale(nm, k.vertex * norm(m))
-    n = iso(lin(sc, md, 0.0, md), Fd / 3.0)
+    n = iso_to(ws[9], lin_to(ws[9], sc, md, 0.0, md), Fd / 3.0)
     n_norm = norm(n)  # Eq. 26 per unit Lambda: sqrt(eps_p-dot : eps_p-dot) (ERRATA B9)
     # Eqs. 27-30: kinematic hardening towards chi_hat
     cp = k.c_pc - k.c_ppsi * psi
     r = ddot(sig, chi)
-    d = dev(lin(SQRT3 / r, sig, -SQRT3, chi))  # Eq. 29: sqrt(3) dev(s*)/r
+    d = dev_to(ws[11], lin_to(ws[10], SQRT3 / r, sig, -SQRT3, chi))  # Eq. 29: sqrt(3) dev(s*)/r
     nd = norm(d)
     th = lode_lin(k.th_0, k.th_60, c3) - k.theta_psi * psi  # Eq. 30
     # Eq. 28; READINGS R3: d/|d| is undefined at the tip of the cap (s* = 0, sigma along chi, where
     # isotropic compaction drives the stress), and flips across it: regularised over |d| < k.tip
     # (exact beyond, so that r_c-dot = 0 at critical state still), the limit being the average of
     # the two sides, chi_hat = cos(theta_hat) I/sqrt(3)
-    chi_hat = iso(lin(math.sin(th) * unit_scale(nd, k.tip), d, 0.0, d), math.cos(th) / SQRT3)
+    chi_hat = iso_to(ws[12], lin_to(ws[12], math.sin(th) * unit_scale(nd, k.tip), d, 0.0, d), math.cos(th) / SQRT3)
     wc = w * cp * n_norm  # Eqs. 25-26, weighted by w (READINGS R1)
-    h_chi = lin(wc, chi_hat, -wc * ddot(chi, chi_hat), chi)
+    h_chi = lin_to(ws[13], wc, chi_hat, -wc * ddot(chi, chi_hat), chi)
     # Eqs. 31-33 (ERRATA B7: sqrt(3) on the pseudo-volumetric term; B9: ':' contractions)
-    h_lnrc = lnrc_rate_qs(k, n, chi, c3, psi)
+    h_lnrc = lnrc_rate_to(k, n, chi, c3, psi, ws[14])
     H = -(dlnrc * h_lnrc + ddot(dchi, h_chi))  # Eq. 14
     return f, m, n, h_chi, h_lnrc, H
 
