@@ -38,11 +38,15 @@ def axisymmetric(cons, st: mdl.State):
     it is unstable (the quasi-static update amplifies a y-z asymmetry of 1e-13 in the strain
     increment to ~1 Pa in one step, which a finite-difference step in b cannot resolve)."""
     alpha = lode_target(cons)
+    if alpha is None:
+        return None
     for n, (a, (i, j), _) in enumerate(AXI):
-        if alpha is not None and abs(alpha - a) < 1e-12:
-            near = all(abs(m[i, i] - m[j, j]) <= 1e-12 * max(abs(m[i, i]), abs(m[j, j]))
-                       for m in (st.sig_qs, st.sig_col, st.chi, st.eps_pl))
-            return n if near else None
+        if abs(alpha - a) < 1e-12:
+            for m in (st.sig_qs, st.sig_col, st.chi, st.eps_pl):
+                mi, mj = float(m[i, i]), float(m[j, j])
+                if not abs(mi - mj) <= 1e-12 * max(abs(mi), abs(mj)):
+                    return None
+            return n
     return None
 
 
