@@ -2,7 +2,9 @@
 method on the residual of the implicit update, for the stiff, stalled or collapsed-cap parts
 of a strain path (`integrator`; why and when: NUMERICS.md, "Backward Euler").
 
-Unknowns y (14): sigma/r_c (6 components, `kernels.pack`), chi (6), ln r_c, dLambda/|deps|.
+Unknowns y (14): sigma/r_c (6 components, `kernels.pack`), chi (6), ln r_c, dLambda/|deps|; on
+a principal increment (sigma, chi and deps diagonal, `be_size`) the 8 of their diagonal
+components, ln r_c and dLambda/|deps| (the other 6 stay exactly 0; NUMERICS.md, "Speed").
 """
 from __future__ import annotations
 
@@ -21,7 +23,6 @@ from constitutive.kernels import (
     normalised_to,
     pack,
     trace,
-    unpack,
     unpack_to,
 )
 from constitutive.plastic_law import FLOW_SLOTS, SQRT3_2, elastic_qs, elastic_to, flow_qs, flow_to, yield_to
@@ -31,31 +32,78 @@ CHORD_RATIO = 0.1
 
 
 @njit(cache=True)
+def diagonal(a):
+    """Whether the off-diagonal components of the 3x3 a are exactly 0."""
+    return a[0, 1] == 0.0 and a[1, 0] == 0.0 and a[1, 2] == 0.0 and a[2, 1] == 0.0 and a[0, 2] == 0.0 and a[2, 0] == 0.0
+
+
+@njit(cache=True)
+def be_size(sig, chi, deps):
+    """The number of unknowns of an increment: 8 when sigma, chi and deps are diagonal, else 14."""
+    return 8 if diagonal(sig) and diagonal(chi) and diagonal(deps) else 14
+
+
+@njit(cache=True)
+def pack_y(a, v, off, nt):
+    """The nt (6: `kernels.pack`; 3: the diagonal) components of the symmetric 3x3 a into v[off:]."""
+    if nt == 6:
+        pack(a, v, off)
+    else:
+        v[off], v[off + 1], v[off + 2] = a[0, 0], a[1, 1], a[2, 2]
+
+
+@njit(cache=True)
+def unpack_y(a, v, off, nt):
+    """a = the symmetric 3x3 tensor of the nt components v[off:off + nt] (inverse of `pack_y`)."""
+    if nt == 6:
+        return unpack_to(a, v, off)
+    for i in range(3):
+        for j in range(3):
+            a[i, j] = 0.0
+    a[0, 0], a[1, 1], a[2, 2] = v[off], v[off + 1], v[off + 2]
+    return a
+
+
+@njit(cache=True)
+def unknowns(sig_over_rc, chi, lnrc, dl, n):
+    """The n unknowns y (module docstring) of sigma/r_c, chi, ln r_c and dLambda/|deps|."""
+    nt = (n - 2) // 2
+    y = np.empty(n)
+    pack_y(sig_over_rc, y, 0, nt)
+    pack_y(chi, y, nt, nt)
+    y[n - 2], y[n - 1] = lnrc, dl
+    return y
+
+
+@njit(cache=True)
 def be_residual(k, y, sig_tr, chi_n, lnrc_n, e1, scale, dscale, w):
     """Backward-Euler residual over one plastic increment, unknowns y (module docstring):
     sigma = sigma_tr - dLambda D:n, chi and ln r_c advanced by dLambda times their rates, all at
     the end state, and f = 0 there. +inf outside the domain, and for dLambda < 0 (Kuhn-Tucker:
     NUMERICS.md, "Backward Euler"). scale [Pa], dscale: the stress and strain scales of y."""
-    R = np.empty(14)
-    lnrc = y[12]
-    if not (abs(lnrc) < 700.0 and y[13] >= 0.0):
+    ny = y.size
+    nt = (ny - 2) // 2
+    R = np.empty(ny)
+    lnrc = y[ny - 2]
+    if not (abs(lnrc) < 700.0 and y[ny - 1] >= 0.0):
         R[:] = np.inf
         return R
     rc = math.exp(lnrc)
     ws = np.empty((FLOW_SLOTS + 6, 3, 3))  # scratch: flow_to's slots, then this residual's
     b = FLOW_SLOTS
-    sig = lin_to(ws[b + 1], rc, unpack_to(ws[b], y, 0), 0.0, sig_tr)
-    chi = unpack_to(ws[b + 2], y, 6)
+    sig = lin_to(ws[b + 1], rc, unpack_y(ws[b], y, 0, nt), 0.0, sig_tr)
+    chi = unpack_y(ws[b + 2], y, nt, nt)
     if not math.isfinite(yield_to(k, sig, chi, rc, ws[b + 3])):
         R[:] = np.inf
         return R
     f, m, n, h_chi, h_lnrc, H = flow_to(k, sig, chi, rc, e1, w, ws)
-    dl = y[13] * dscale
-    pack(lin_to(ws[b + 3], 1.0 / scale, lin_to(ws[b + 3], 1.0, sig, -1.0, sig_tr), dl / scale,
-                elastic_to(k, ws[b + 4], n)), R, 0)
-    pack(lin_to(ws[b + 5], 1.0, chi, -1.0, normalised_to(ws[b + 5], lin_to(ws[b + 5], 1.0, chi_n, dl, h_chi))), R, 6)
-    R[12] = lnrc - lnrc_n - dl * h_lnrc
-    R[13] = f
+    dl = y[ny - 1] * dscale
+    pack_y(lin_to(ws[b + 3], 1.0 / scale, lin_to(ws[b + 3], 1.0, sig, -1.0, sig_tr), dl / scale,
+                  elastic_to(k, ws[b + 4], n)), R, 0, nt)
+    pack_y(lin_to(ws[b + 5], 1.0, chi, -1.0, normalised_to(ws[b + 5], lin_to(ws[b + 5], 1.0, chi_n, dl, h_chi))),
+           R, nt, nt)
+    R[ny - 2] = lnrc - lnrc_n - dl * h_lnrc
+    R[ny - 1] = f
     return R
 
 
@@ -63,9 +111,10 @@ def be_residual(k, y, sig_tr, chi_n, lnrc_n, e1, scale, dscale, w):
 def be_jacobian(k, y, R, sig_tr, chi_n, lnrc_n, e1, scale, dscale, w):
     """Forward-difference Jacobian of `be_residual` at y (R its value there); a column whose
     forward point is outside the domain is taken backwards."""
-    Jm = np.empty((14, 14))
+    ny = y.size
+    Jm = np.empty((ny, ny))
     yp = y.copy()
-    for j in range(14):
+    for j in range(ny):
         h = 1e-7 * max(1.0, abs(y[j]))
         yp[j] = y[j] + h
         Rp = be_residual(k, yp, sig_tr, chi_n, lnrc_n, e1, scale, dscale, w)
@@ -73,7 +122,7 @@ def be_jacobian(k, y, R, sig_tr, chi_n, lnrc_n, e1, scale, dscale, w):
             yp[j] -= 2.0 * h
             Rp = be_residual(k, yp, sig_tr, chi_n, lnrc_n, e1, scale, dscale, w)
             h = -h
-        for i in range(14):
+        for i in range(ny):
             Jm[i, j] = (Rp[i] - R[i]) / h
         yp[j] = y[j]
     return Jm
@@ -103,8 +152,8 @@ def be_newton(k, y, R, Jm, have_J, sig_tr, chi_n, lnrc_n, e1, scale, dscale, w):
             return y, R, Jm, False
         lam, accepted = 1.0, False
         for _ in range(30 if fresh else int(solved)):  # an old Jacobian: refreshed rather than backtracked
-            yn = np.empty(14)
-            for i in range(14):
+            yn = np.empty(y.size)
+            for i in range(y.size):
                 yn[i] = y[i] + lam * dy[i]
             Rn = be_residual(k, yn, sig_tr, chi_n, lnrc_n, e1, scale, dscale, w)
             accepted = math.isfinite(Rn[0]) and math.sqrt(np.sum(Rn * Rn)) < (1.0 - 1e-4 * lam) * nr
@@ -121,14 +170,10 @@ def be_newton(k, y, R, Jm, have_J, sig_tr, chi_n, lnrc_n, e1, scale, dscale, w):
 
 
 @njit(cache=True)
-def start_at(k, sig_over_rc, chi, lnrc, sig_tr, e1, scale, dscale, w):
-    """The unknowns y of `be_residual` at sigma/r_c = sig_over_rc, chi, ln r_c and the
+def start_at(k, sig_over_rc, chi, lnrc, sig_tr, e1, scale, dscale, w, ny):
+    """The ny unknowns y of `be_residual` at sigma/r_c = sig_over_rc, chi, ln r_c and the
     rigid-plastic dLambda (dLambda |n_dev| ~ |deps|), and the residual there."""
-    y = np.empty(14)
-    pack(sig_over_rc, y, 0)
-    pack(chi, y, 6)
-    y[12] = lnrc
-    y[13] = 1.0 / SQRT3_2
+    y = unknowns(sig_over_rc, chi, lnrc, 1.0 / SQRT3_2, ny)
     return y, be_residual(k, y, sig_tr, chi, lnrc, e1, scale, dscale, w)
 
 
@@ -145,23 +190,26 @@ def be_step(k, sig, chi, lnrc, epl, e1, deps, guess, J0, w):
     sig_tr = lin(1.0, sig, 1.0, elastic_qs(k, deps))
     scale = norm(sig) + norm(elastic_qs(k, deps))
     dscale = norm(deps)
-    R = np.empty(14)
-    if guess.size:
+    ny = be_size(sig, chi, deps)
+    nt = (ny - 2) // 2
+    has_guess, has_J = guess.size == ny, J0.shape[0] == ny
+    R = np.empty(ny)
+    if has_guess:
         y = guess.copy()
         R = be_residual(k, y, sig_tr, chi, lnrc, e1, scale, dscale, w)
-    if not (guess.size and math.isfinite(R[0])):
-        y, R = start_at(k, lin(1.0 / math.exp(lnrc), sig, 0.0, sig), chi, lnrc, sig_tr, e1, scale, dscale, w)
+    if not (has_guess and math.isfinite(R[0])):
+        y, R = start_at(k, lin(1.0 / math.exp(lnrc), sig, 0.0, sig), chi, lnrc, sig_tr, e1, scale, dscale, w, ny)
     ok = False
-    Jm = J0 if J0.size else np.empty((14, 14))
+    Jm = J0 if has_J else np.empty((ny, ny))
     if math.isfinite(R[0]):
-        y, R, Jm, ok = be_newton(k, y, R, Jm, J0.size > 0, sig_tr, chi, lnrc, e1, scale, dscale, w)
+        y, R, Jm, ok = be_newton(k, y, R, Jm, has_J, sig_tr, chi, lnrc, e1, scale, dscale, w)
     if not ok and trace(deps) > 0.0:
-        y, R = start_at(k, chi, chi, lnrc, sig_tr, e1, scale, dscale, w)
+        y, R = start_at(k, chi, chi, lnrc, sig_tr, e1, scale, dscale, w, ny)
         y, R, Jm, ok = be_newton(k, y, R, Jm, False, sig_tr, chi, lnrc, e1, scale, dscale, w)
     if not ok:
         return sig, chi, lnrc, epl, False, y, Jm
-    lnrc1 = y[12]
-    sig1 = lin(math.exp(lnrc1), unpack(y, 0), 0.0, sig)
-    chi1 = normalised(unpack(y, 6))
+    lnrc1 = y[ny - 2]
+    sig1 = lin(math.exp(lnrc1), unpack_y(np.empty((3, 3)), y, 0, nt), 0.0, sig)
+    chi1 = normalised(unpack_y(np.empty((3, 3)), y, nt, nt))
     f, m, n, h_chi, h_lnrc, H = flow_qs(k, sig1, chi1, math.exp(lnrc1), e1, w)
-    return sig1, chi1, lnrc1, lin(1.0, epl, y[13] * dscale, n), True, y, Jm
+    return sig1, chi1, lnrc1, lin(1.0, epl, y[ny - 1] * dscale, n), True, y, Jm

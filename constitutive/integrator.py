@@ -18,9 +18,9 @@ from typing import NamedTuple
 
 import numpy as np
 
-from constitutive.backward_euler import be_step
+from constitutive.backward_euler import be_size, be_step, unknowns
 from constitutive.jit import njit
-from constitutive.kernels import ddot, lin, norm, normalised, pack, trace
+from constitutive.kernels import ddot, lin, norm, normalised, trace
 from constitutive.params import Params
 from constitutive.plastic_law import (
     FLOW_SLOTS,
@@ -266,18 +266,16 @@ def implicit_piece(k, sig, chi, lnrc, epl, one_e, tr, a_el, deps, t0, t1, chain,
     starts from their linear extrapolation with that Jacobian (a replay repeats it exactly).
     Returns (sig, chi, lnrc, epl, converged, chain of this piece)."""
     length = t1 - t0
-    y0 = np.empty(14)
-    pack(lin(1.0 / math.exp(lnrc), sig, 0.0, sig), y0, 0)
-    pack(chi, y0, 6)
-    y0[12], y0[13] = lnrc, 0.0
-    guess, J0 = np.empty(0), np.empty((0, 14))
-    if chain[2] > 0.0:
+    piece = lin(length * (1.0 - a_el), deps, 0.0, deps)
+    ny = be_size(sig, chi, piece)
+    y0 = unknowns(lin(1.0 / math.exp(lnrc), sig, 0.0, sig), chi, lnrc, 0.0, ny)
+    guess, J0 = np.empty(0), np.empty((0, ny))
+    if chain[2] > 0.0 and chain[1].size == ny:
         guess = chain[1] + (length / chain[2]) * (chain[1] - chain[0])
-        guess[13] = chain[1][13]
+        guess[ny - 1] = chain[1][ny - 1]
         J0 = chain[3].copy()
     e1 = e_at(one_e, tr, a_el, t1)
-    s1, c1, l1, p1, good, y1, J1 = be_step(k, sig, chi, lnrc, epl, e1, lin(length * (1.0 - a_el), deps, 0.0, deps),
-                                           guess, J0, w)
+    s1, c1, l1, p1, good, y1, J1 = be_step(k, sig, chi, lnrc, epl, e1, piece, guess, J0, w)
     return s1, c1, l1, p1, good, (y0, y1, length, J1)
 
 
