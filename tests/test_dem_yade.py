@@ -34,8 +34,9 @@ def phasebench(cwd, *args, check=True):
     return p
 
 
-def kill_once(cwd, args, ready, timeout=240):
-    """Start `phasebench ARGS` and kill it (SIGKILL, whole group) once ready() holds."""
+def kill_once(cwd, args, ready, timeout=1800):
+    """Start `phasebench ARGS` and kill it (SIGKILL, whole group) once ready() holds (or it
+    ended, or after `timeout` s, a safety net only: the caller asserts what it waited for)."""
     cmd = [sys.executable, "-m", "pipeline.cli", "--campaign", str(cwd / "campaign.toml"), *args]
     proc = subprocess.Popen(cmd, cwd=cwd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                             start_new_session=True, env=dict(os.environ, PYTHONPATH=str(ROOT)))
@@ -43,7 +44,8 @@ def kill_once(cwd, args, ready, timeout=240):
     while not ready() and time.time() < deadline and proc.poll() is None:
         time.sleep(0.2)
     time.sleep(1.0)
-    os.killpg(proc.pid, signal.SIGKILL)
+    if proc.poll() is None:
+        os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()
 
 
@@ -97,46 +99,60 @@ def test_specimen_is_static_at_its_pressure(work):
     assert meta["contact"]["ks"] == pytest.approx(0.3 * meta["contact"]["kn"], rel=1e-9)  # ERRATA A4
 
 
-def test_specimens_differing_in_I1_share_stage_II(work, tmp_path):
-    """loose_15kPa reuses loose's stage I-II state; that is the same as recomputing it."""
-    table(work, "H_0-10_1")
-    phasebench(work, "dem", "specimen", "loose_15kPa", "--preset", PRESET)
+def shared_specimen(work):
+    """loose_50kPa made in the module's work/ from loose's stage I-II state (module cache)."""
     spec_dir = work / "work" / "dem" / PRESET / "specimens"
-    loose, shared = (json.loads((spec_dir / f"{n}.json").read_text()) for n in ("loose", "loose_15kPa"))
+    table(work, "H_0-10_1")
+    if not (spec_dir / "loose_50kPa.json").exists():
+        phasebench(work, "dem", "specimen", "loose_50kPa", "--preset", PRESET)
+    return spec_dir
+
+
+def test_specimens_differing_in_I1_share_stage_II(work):
+    """loose_50kPa reuses loose's stage I-II state (that this is the state it would have made
+    itself is checked by test_killed_preparation_resumes_to_the_same_specimen)."""
+    spec_dir = shared_specimen(work)
+    loose, shared = (json.loads((spec_dir / f"{n}.json").read_text()) for n in ("loose", "loose_50kPa"))
     assert shared["stage_II_shared_from"] == "loose" and loose["stage_II_shared_from"] is None
     assert shared["e_after_stage_II"] == loose["e_after_stage_II"]
     stages = ("IIa", "IIb", "IIc")
     assert {k: shared["steps"][k] for k in stages} == {k: loose["steps"][k] for k in stages}
-    assert shared["I1"] == pytest.approx(15e3, rel=2e-3)
+    assert shared["I1"] == pytest.approx(50e3, rel=2e-3)
     assert shared["e0"] > loose["e0"]                     # less compressed in stage III
-    shutil.copy(work / "campaign.toml", tmp_path / "campaign.toml")
-    phasebench(tmp_path, "dem", "specimen", "loose_15kPa", "--preset", PRESET)
-    fresh = tmp_path / "work" / "dem" / PRESET / "specimens"
-    assert json.loads((fresh / "loose_15kPa.json").read_text())["stage_II_shared_from"] is None
-    assert (fresh / "loose_15kPa.spherepack.txt").read_bytes() == (spec_dir / "loose_15kPa.spherepack.txt").read_bytes()
 
 
 def test_killed_preparation_resumes_to_the_same_specimen(work, tmp_path):
-    """Killed in stage II, then in stage III, started again each time: the specimen equals the
-    uninterrupted one (checkpoints saved and loaded again, -j1). A checkpoint named for other
-    inputs (another digest) is not resumed but removed."""
-    table(work, "H_0-10_1")                       # the module's loose specimen, uninterrupted
+    """From scratch in a new folder: loose_50kPa, killed in stage II and started again, then
+    loose from that stage I-II state, killed in stage III and started again. Each equals, byte
+    for byte, the module's uninterrupted one, which came the other way round (loose made stages
+    I-II, loose_50kPa shared them). So a resumed preparation is the uninterrupted one
+    (checkpoints saved and loaded again, -j1), and a shared stage I-II state is the one the
+    specimen would have made itself. A checkpoint named for other inputs (another digest) is not
+    resumed but removed."""
+    reference = shared_specimen(work)
     shutil.copy(work / "campaign.toml", tmp_path / "campaign.toml")
     spec_dir = tmp_path / "work" / "dem" / PRESET / "specimens"
     spec_dir.mkdir(parents=True)
     foreign = spec_dir / "loose.0123456789abcdef.partial.yade.gz"
     foreign.write_text("a checkpoint made with other inputs")
-    args = ("dem", "specimen", "loose", "--preset", PRESET)
-    kill_once(tmp_path, args, lambda: any(spec_dir.glob("stage2/*.partial.yade.gz")))
+
+    def made(name, shared_from, resumed):
+        meta = json.loads((spec_dir / f"{name}.json").read_text())
+        assert meta["stage_II_shared_from"] == shared_from
+        assert [len(meta["resumed_at_step"][p]) for p in ("I-II", "III")] == resumed
+        assert meta["steps"] == json.loads((reference / f"{name}.json").read_text())["steps"]
+        assert (spec_dir / f"{name}.spherepack.txt").read_bytes() == (reference / f"{name}.spherepack.txt").read_bytes()
+
+    first = ("dem", "specimen", "loose_50kPa", "--preset", PRESET)
+    kill_once(tmp_path, first, lambda: any(spec_dir.glob("stage2/*.partial.yade.gz")))
     assert any(spec_dir.glob("stage2/*.partial.yade.gz")) and not any(spec_dir.glob("stage2/*[0-9a-f].yade.gz"))
-    kill_once(tmp_path, args, lambda: any(p != foreign for p in spec_dir.glob("loose.*.partial.yade.gz")))
-    assert any(spec_dir.glob("stage2/*[0-9a-f].yade.gz")) and not (spec_dir / "loose.json").exists()
-    phasebench(tmp_path, *args)
-    meta = json.loads((spec_dir / "loose.json").read_text())
-    assert [len(meta["resumed_at_step"][p]) for p in ("I-II", "III")] == [1, 1]
-    reference = work / "work" / "dem" / PRESET / "specimens"
-    assert meta["steps"] == json.loads((reference / "loose.json").read_text())["steps"]
-    assert (spec_dir / "loose.spherepack.txt").read_bytes() == (reference / "loose.spherepack.txt").read_bytes()
+    phasebench(tmp_path, *first)
+    made("loose_50kPa", None, [1, 0])
+    second = ("dem", "specimen", "loose", "--preset", PRESET)
+    kill_once(tmp_path, second, lambda: any(p != foreign for p in spec_dir.glob("loose.*.partial.yade.gz")))
+    assert not (spec_dir / "loose.json").exists()
+    phasebench(tmp_path, *second)
+    made("loose", "loose_50kPa", [1, 1])      # stage I-II's resume is that of the state it shares
     assert not list(spec_dir.rglob("*.partial.yade.gz"))
 
 
