@@ -178,14 +178,28 @@ def section53(facts) -> str:
 
 def contact_law_section() -> str:
     """Why the DEM was rebuilt (issue 19), in one paragraph."""
-    return ("Every DEM table up to session 11 was made with YADE's `ViscElMat` law, which builds a contact's relative "
-            "velocity across the periodic boundary with the wrong sign of the cell's shift velocity: while the cell "
-            "deforms, every boundary contact (13% of them) slides spuriously, and the packing's steady q/p fell to "
-            "0.42, about what frictionless spheres give, where YADE's own `PeriTriaxController` with a correct linear "
-            "law reaches about 0.70 on the same specimen. The reference data are now made with `FrictViscoMat` "
-            "(a linear spring-dashpot of restitution 0.9 and a Coulomb slider; dem/README.md \"Contact law\"); the "
-            "old campaign is kept in `data/dem/paper-viscel/` and its report in `figures/paper-viscel/`. "
-            "The figure compares the steady states of both campaigns.\n")
+    return (
+        "The first DEM campaign (now `data/dem/paper-viscel/`) was made with YADE's `ViscElMat` law, which "
+        "builds a contact's relative velocity across the periodic boundary with the wrong sign of the cell's "
+        "shift velocity: while the cell deforms, every boundary contact (13% of them) slides spuriously, and "
+        "the packing's steady q/p fell to 0.42, about what frictionless spheres give, where YADE's own "
+        "`PeriTriaxController` with a correct linear law reaches about 0.70 on the same specimen. The "
+        "reference data are now made with `FrictViscoMat` (a linear spring-dashpot of restitution 0.9 and a "
+        "Coulomb slider; dem/README.md \"Contact law\"); the old campaign's report is kept in "
+        "`figures/paper-viscel/`. The figure compares the steady states of both campaigns.\n")
+
+
+def specimens_line(dem_dir) -> str:
+    """The specimens committed in DEM_DIR/specimens/ (rule specimen), with e0 against its target
+    and q/p at the start of shearing (eta0)."""
+    import json
+    from pathlib import Path
+
+    done = []
+    for side in sorted((Path(dem_dir) / "specimens").glob("*.inputs.json")):
+        meta = json.loads(side.with_name(side.name.replace(".inputs.json", ".json")).read_text())
+        done.append(f"{meta['name']} (e0 {meta['e0']:.4f}, target {meta['e0_target']:g}; eta0 {meta['eta0']:.4f})")
+    return f"Specimens committed: {', '.join(done)}." if done else "Specimens committed: none yet."
 
 
 def status_report(preset: str, dem_dir, calibration, present: list[str], tests: list[str], drawn, *, git: str) -> str:
@@ -200,7 +214,7 @@ def status_report(preset: str, dem_dir, calibration, present: list[str], tests: 
              + ". The model-against-DEM figures are drawn once it is there (`make all`).", "",
              f"DEM tables present: {len(present)} of {len(tests)}"
              + (f" ({', '.join(present)})" if present else "") + "."
-             + (f" Missing: {', '.join(missing)}." if missing else ""), ""]
+             + (f" Missing: {', '.join(missing)}." if missing else ""), "", specimens_line(dem_dir), ""]
     lines += [f"## {SECTIONS[0][0]}", "", contact_law_section()]
     for d in drawn:
         lines += [f"### {d.title}", "", f"![{d.title}]({d.stem}.png)", "", d.caption, ""]

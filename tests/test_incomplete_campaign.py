@@ -23,6 +23,9 @@ def test_figures_if_calibrated_without_calibration_write_a_status_report(tmp_pat
     data.mkdir()
     for ext in ("csv", "json"):                              # one table of the old campaign will do
         shutil.copy(ROOT / "data" / "dem" / "paper-viscel" / f"H_0-10_3.{ext}", data)
+    (data / "specimens").mkdir()                            # and a committed specimen (its record)
+    shutil.copy(ROOT / "data" / "dem" / "paper" / "specimens" / "dense.json", data / "specimens")
+    (data / "specimens" / "dense.inputs.json").write_text("{}")
     out = tmp_path / "fig"
     args = ["figures", "--preset", "tiny", "--data", str(data), "--out", str(out),
             "--calibration", str(tmp_path / "none.toml")]
@@ -32,5 +35,6 @@ def test_figures_if_calibrated_without_calibration_write_a_status_report(tmp_pat
     report = (out / "REPORT.md").read_text()
     assert "NO CALIBRATION YET" in report and "calibration tests H_0-10_1, H_0-10_5 are not in" in report
     assert "DEM tables present: 1 of 17 (H_0-10_3)" in report
+    assert "Specimens committed: dense (e0 0.6599, target 0.657; eta0 0.0003)." in report
     assert (out / "fig00_contact_law.png").stat().st_size > 0
     assert sorted(p.name for p in out.iterdir()) == ["REPORT.md", "fig00_contact_law.png"]
