@@ -9,13 +9,15 @@ import numpy as np
 import pytest
 
 from constitutive import driver as dr
+from constitutive import mixed_step, uniqueness
 from constitutive import model as mdl
+from constitutive.loading import StrainRate, StressComponent
 from constitutive.params import Params, load_params
 from pipeline.model_run import control_accuracy
 from pipeline.tables import COLUMNS, MODEL_COLUMNS
 
 P = Params()
-#: the stage-wise calibration on the damping-0.7 DEM (session 11) that `make calibrate` rejects
+#: a stage-wise calibration on the damping-0.7 DEM that `make calibrate` rejects
 S11_STAGED = Path(__file__).parent / "data" / "calibration_s11_staged.toml"
 
 
@@ -76,10 +78,10 @@ def test_constant_volume_liquefaction_slides_to_the_apex_and_goes_on():
     """A loose state far above e_c (DEM critical states, e_cc 0.660: Psi ~ 0.067) sheared at
     constant volume: the skeleton sheds its load along the surface to the vertex of Eq. 15
     within J_e ~ 6e-5, before the collisional stress has built up (T ~ 1e-10). Two things let
-    the run go on (both failed it with 'steps collapsed' before): the stress change of a step
-    is measured against at least 1e-3 of the initial stress (driver._Limits.sig_floor), and an
+    the run go on (without either, its steps collapse): the stress change of a step
+    is measured against at least 1e-3 of the initial stress (driver.Limits.sig_floor), and an
     isochoric shear whose elastic trial lies outside the surface keeps the stress at the apex
-    (integrator.at_apex). The values are a calibration on our DEM (session 5)."""
+    (integrator.at_apex). The values are a calibration on our DEM."""
     import dataclasses
 
     from constitutive.params import Collisional
@@ -122,7 +124,7 @@ def test_cooling_starts_from_the_heating_end_and_ends_at_rest():
     Eq. 4 with D = 0 is dE_f/dt = -Gamma ~ T^(3/2) (Eq. 5 with L = d), a homogeneous cooling
     granular gas: T^(-1/2) grows linearly in t (Haff's law, T ~ (t - t0)^-2), at the rate
     `_rest_decay_slope` (0.8% below the rigid f4 (1+e)/(3d) here, f_r ~ 2e-3). T therefore falls only to
-    ~7.6e-4 of the heating's T in 2 ms (an earlier bound of 1e-6 needed ~0.1 s of rest).
+    ~7.6e-4 of the heating's T in 2 ms (a fall to 1e-6 would need ~0.1 s of rest).
     Checked: J_e-dot = 0 and T strictly falling at rest; T^(-1/2) linear over the second
     half of the rest (Haff's law) and its slope the model's: the driver's backward Euler in T
     underestimates it at first order in the step (measured -6.5%, -3.3% at half the steps:
@@ -178,7 +180,7 @@ def test_component_control_triaxial():
     """Strain-controlled x at 1/s, stress-controlled y and z at 50 kPa (the classical triaxial
     test) from the isotropic 50 kPa state of the loose specimen (e0 = 0.727).
 
-    sigma_x is the model's, not a bound's (an earlier `> 60 kPa` had no basis: the model
+    sigma_x is the model's, not a bound's (the model
     gives 58.7 kPa at eps_x = 0.005, the loose specimen compacting while it hardens towards
     critical state). Checked independently of the driver's solver: (1) the model's pure step,
     with the lateral strains solved here for sigma_y = sigma_z = 50 kPa, over the driver's
@@ -194,8 +196,8 @@ def test_component_control_triaxial():
 
     st0 = mdl.initial_state(P, 0.727, 150e3)
     rate, stol = 1.0, 1e-4
-    ctl = dr.Control((dr.StrainRate(0, rate), dr.StressComponent(1, 50e3, 50e3), dr.StressComponent(2, 50e3, 50e3)),
-                     (dr.StrainRate(0, 0.0), dr.StressComponent(1, 50e3, 50e3), dr.StressComponent(2, 50e3, 50e3)))
+    ctl = dr.Control((StrainRate(0, rate), StressComponent(1, 50e3, 50e3), StressComponent(2, 50e3, 50e3)),
+                     (StrainRate(0, 0.0), StressComponent(1, 50e3, 50e3), StressComponent(2, 50e3, 50e3)))
     prog = dr.RateProgram(((0.0, rate),))  # only used to size the steps here
     tb = dr.run(P, st0, prog, ctl, t_end=0.005, stol=stol).table
     np.testing.assert_allclose(tb["sig_y"], 50e3, rtol=1e-6)
@@ -265,7 +267,7 @@ _PAIRS = {0.0: ("y", "z"), 60.0: ("x", "y")}  # the principal components equal b
 @pytest.mark.parametrize("lode_deg", [0.0, 60.0])
 def test_axisymmetric_steps_keep_the_symmetry_and_agree_with_the_general_solve(lode_deg, monkeypatch):
     """At Lode 0 (y = z) and 60 deg (x = y) the driver solves along the fixed axisymmetric
-    strain direction (`driver._axisymmetric`): the pair of principal components stays equal to
+    strain direction (`mixed_step.axisymmetric`): the pair of principal components stays equal to
     round-off in the total, quasi-static and collisional stress and in chi, and the run agrees
     with the general two-unknown solve (v, b; forced here) within the solver's tolerance
     (1e-9 on the residuals). Up to J_e = 0.05: further on, the general solve drifts off the
@@ -276,7 +278,7 @@ def test_axisymmetric_steps_keep_the_symmetry_and_agree_with_the_general_solve(l
     for col in ("sig_", "sigqs_", "sigcol_"):
         assert np.max(np.abs(tb[col + i] - tb[col + j]) / tb["I1"]) < 1e-13, col
     assert np.max(np.abs(tb[f"chi_{i}{i}"] - tb[f"chi_{j}{j}"])) < 1e-13
-    monkeypatch.setattr(dr, "_axisymmetric", lambda cons, st: None)
+    monkeypatch.setattr(mixed_step, "axisymmetric", lambda cons, st: None)
     gen = dr.run_heating(P, 0.727, 150e3, lode_deg, "drained", 10.0, 1e6, 0.05)
     assert gen.stats["fallbacks"] == 0
     assert np.max(np.abs(gen.table["sig_" + i] - gen.table["sig_" + j]) / gen.table["I1"]) > 1e-13  # really general
@@ -284,14 +286,14 @@ def test_axisymmetric_steps_keep_the_symmetry_and_agree_with_the_general_solve(l
     assert gen.table["e"][-1] == pytest.approx(tb["e"][-1], abs=1e-10)
 
 
-def test_a_collapse_at_the_cap_tip_says_the_plastic_response_is_not_unique():
-    """driver._consistency_note: the Fig. 19 arrest from 100/s over 0.1 s with the DEM
-    calibration (below) collapses its steps at the tip of the cap (r = r_c, sigma_qs along chi,
+def test_the_stop_at_the_cap_tip_says_the_plastic_response_is_not_unique():
+    """uniqueness.stop_reason: the Fig. 19 arrest from 100/s over 0.1 s with the DEM
+    calibration (below) stops (uniqueness.stop_reason) at the tip of the cap (r = r_c, sigma_qs along chi,
     whose obliquity is near critical: Phi = -0.10), in a dense state (e 0.6526 < e_cc:
     Psi = -0.011). There the normal m is almost isotropic and the flow of Eq. 21, F_d =
     delta_1 Psi - delta_2 Phi (ERRATA B8) = -0.157 with the calibrated delta_2 = 0.031,
-    dilates: m : D_el : n + H < 0, no increment has a unique plastic response, and the error
-    says so. Table 3's delta_2 = 0.8 still dilates there; with delta_2 = 3 the flow compacts
+    dilates: m : D_el : n + H < 0, no increment has a unique plastic response, and the stop
+    reason says so. Table 3's delta_2 = 0.8 still dilates there; with delta_2 = 3 the flow compacts
     and the note is empty."""
     import dataclasses
     from types import SimpleNamespace
@@ -307,22 +309,24 @@ def test_a_collapse_at_the_cap_tip_says_the_plastic_response_is_not_unique():
                          chi=np.diag([0.6405161948631207, 0.5430188781792347, 0.5430188781792347]),
                          r_c=37.51331486531692, e=0.6525563748514303,
                          sig_col=np.diag([56471.654596773435, 46731.788087876, 46731.788087876]))
-    note = dr._consistency_note(cal, st)
-    assert "m : D_el : n + H = -1.26e+05 <= 0" in note and "r/r_c = 1.0000" in note
+    st.sig = st.sig_qs + st.sig_col
+    note = uniqueness.stop_reason(cal, st, 0.0878)
+    assert note.startswith("loss of uniqueness: m : D_el : n + H = -1.26e+05 < 0 at t = 0.0878 s")
+    assert "r/r_c = 1.0000" in note
     for delta_2, empty in ((0.8, False), (3.0, True)):
         other = dataclasses.replace(cal, quasi_static=dataclasses.replace(qs, delta_2=delta_2))
-        assert (dr._consistency_note(other, st) == "") == empty
+        assert (uniqueness.stop_reason(other, st, 0.0) == "") == empty
 
 
 def test_constant_volume_liquefaction_with_a_wide_surface_goes_on():
-    """Session 11: the stage-wise calibration on the damping-0.7 DEM tables has beta at its upper
+    """A stage-wise calibration on the damping-0.7 DEM tables has beta at its upper
     bound (5, unidentifiable), so A = 3 beta (gamma - 3) = 1.68 (Eq. 15): the surface is wide at
     small r/r_c. At constant volume from e0 0.727 the skeleton sheds its load (I1 150 kPa -> 460 Pa
     by J_e 2.99e-4, T ~ 7e-9) along the surface at rising obliquity, still at r/r_c = 0.003, until
     its lateral stress is gone (sigma_qs = (456, 1.3, 1.3) Pa, eta -> 3; near its vertex Eq. 15
     reaches eta = 2B/gamma = 3.05 > 3, i.e. lateral tension): every further step's update ends in
     tension and fails, so 'steps collapsed' (H_0-10_1_CV, H_0-100_2_CV; S_300_150kPa alike). With
-    beta <= 2 the path reaches the vertex first and all three run; like the session-5 case above,
+    beta <= 2 the path reaches the vertex first and all three run; like the constant-volume case above,
     the run should go on (a skeleton that cannot carry tension has shed its load)."""
     params = load_params(S11_STAGED)
     tb = dr.run_heating(params, 0.727, 150e3, 0.0, "constant_volume", 10.0, 1e6, 2e-3).table

@@ -1,5 +1,5 @@
-"""`make all` while a preset's DEM campaign is incomplete (issue 19: the paper campaign is rebuilt
-on a new contact law over several sessions): the calibration waits for its DEM tables and the
+"""`make all` while a preset's DEM campaign is incomplete (issue 19: its tables
+land one by one): the calibration waits for its DEM tables and the
 report says what it waits for, instead of failing; without --if-stale / --if-calibrated the same
 commands still stop with one line."""
 import shutil
@@ -21,7 +21,7 @@ def test_calibrate_if_stale_waits_for_missing_calibration_tables(tmp_path, capsy
 def test_figures_if_calibrated_without_calibration_write_a_status_report(tmp_path, capsys):
     data = tmp_path / "data"
     data.mkdir()
-    for ext in ("csv", "json"):                              # one table of the old campaign will do
+    for ext in ("csv", "json"):                              # one table of the ViscElMat campaign will do
         shutil.copy(ROOT / "data" / "dem" / "paper-viscel" / f"H_0-10_3.{ext}", data)
     (data / "specimens").mkdir()                            # and a committed specimen (its record)
     shutil.copy(ROOT / "data" / "dem" / "paper" / "specimens" / "dense.json", data / "specimens")
