@@ -26,6 +26,7 @@ _COMMANDS = {
     "figures": "figures.report",
     "sensitivity": "figures.calibration_uq",  # issue 20 items 3, 4: computed in pipeline.sensitivity /
     "posterior": "figures.calibration_uq",    # pipeline.posterior, drawn there
+    "protocols": "figures.protocols",         # issue 20 item 5: pipeline.protocols, metrics of figures.metrics
 }
 
 
@@ -70,6 +71,17 @@ def build_parser() -> argparse.ArgumentParser:
     cal.add_argument("--if-stale", action="store_true",
                      help="do nothing when the calibrated set records the digest of the present inputs, "
                           "or when the DEM tables of the calibration tests are not there yet")
+
+    pro = sub.add_parser("protocols", help="the paper's and the extended calibration protocol, validated on the "
+                                           "tests each holds out")
+    pro.add_argument("--preset", required=True)
+    pro.add_argument("--data", default=None, help="DEM tables (default: data/dem/PRESET); outputs are named after "
+                                                  "this folder")
+    pro.add_argument("--out", default=None, help="output folder (default: data/calibration)")
+    pro.add_argument("--spec", default=None, help="protocol (a) (default: data/calibration/stages.toml)")
+    pro.add_argument("--extended-spec", default=None,
+                     help="protocol (b) (default: data/calibration/stages_extended.toml)")
+    pro.add_argument("--jobs", type=int, default=None, help="model runs in parallel (default: min(2, cores))")
 
     fig = sub.add_parser("figures", help="every figure and figures/REPORT.md")
     fig.add_argument("--preset", required=True)

@@ -1,7 +1,8 @@
 """The sensitivity and posterior sections of the calibration report (issue 20, items 3 and 4).
 
-`phasebench sensitivity` and `phasebench posterior` write their sections as <stem>_sensitivity.md
-(<stem>_sensitivity-box<f>.md for a sub-box) and <stem>_posterior.md beside the calibrated set <stem>.toml,
+`phasebench sensitivity`, `phasebench posterior` and `phasebench protocols` (item 5) write their
+sections as <stem>_sensitivity.md (<stem>_sensitivity-box<f>.md for a sub-box), <stem>_posterior.md and
+<stem>_protocols.md beside the calibrated set <stem>.toml,
 and put them into <stem>_report.md
 (the calibration report) between markers (`attach`); `phasebench calibrate`, which rewrites
 that report, puts them back (`sections`), with a line saying when a section was computed on
@@ -49,7 +50,8 @@ def sections(stem, digest: str | None = None) -> str:
     is not `digest` is marked as computed on other inputs."""
     out = []
     stem = Path(stem)
-    found = sorted(stem.parent.glob(f"{stem.name}_sensitivity*.md")) + [Path(f"{stem}_posterior.md")]
+    found = sorted(stem.parent.glob(f"{stem.name}_sensitivity*.md")) + [Path(f"{stem}_{k}.md")
+                                                                        for k in ("posterior", "protocols")]
     for md in found:
         kind = md.stem[len(stem.name) + 1 :]
         js = Path(f"{str(md)[: -len('.md')]}.json")  # not with_suffix: "-box0.2.md" has two dots

@@ -104,6 +104,8 @@ def test_every_figure_and_table_is_produced(fixture, two_runs):
             assert len(cells) == 8 and all(cells[:3]), row
             assert any(c.endswith("%") for c in cells[:3]), row
     assert "n/a" not in md.split("## Section 4")[1].split("### Fig. 5")[0]  # calibration numbers all present
+    protocols = md.split("## Protocols", 1)[1].split("\n## ", 1)[0]  # no protocols file: says so and how
+    assert "no `calibration_protocols.json`" in protocols and "phasebench protocols --preset tiny --data" in protocols
 
 
 def test_two_runs_give_the_same_report_and_figures(two_runs):

@@ -19,6 +19,7 @@ from pipeline.calibrate.reference import (
     load_reference,
     model_table,
     steady_point,
+    steady_window,
     synthetic_reference,
 )
 from pipeline.calibrate.report import report
@@ -29,6 +30,7 @@ from pipeline.calibrate.spec import (
     Curve,
     Spec,
     Stage,
+    check_tests,
     load_spec,
     perturbed_start,
     spec_from_dict,
@@ -37,7 +39,7 @@ from pipeline.calibrate.spec import (
 __all__ = [
     "DEFAULT_SPEC", "DEM_START", "INPUTS_LINE", "PENALTY", "PIPELINE_CODE", "QS_NAMES", "REOPT", "Curve", "Pool",
     "Problem", "Reference", "Result", "RunJob", "Spec", "Stage", "StageResult", "calibrate", "check_campaign",
-    "critical_void_ratio", "dem_starts", "fit_stage", "inputs_digest", "load_reference", "load_spec",
+    "check_tests", "critical_void_ratio", "dem_starts", "fit_stage", "inputs_digest", "load_reference", "load_spec",
     "model_table", "perturbed_start", "profile_rise", "recorded_digest", "report", "spec_from_dict",
-    "standard_errors", "steady_point", "synthetic_reference",
+    "standard_errors", "steady_point", "steady_window", "synthetic_reference",
 ]

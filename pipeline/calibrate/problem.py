@@ -10,7 +10,7 @@ from typing import Callable
 import numpy as np
 
 from constitutive.params import Params
-from pipeline.calibrate.reference import Reference
+from pipeline.calibrate.reference import Reference, steady_window
 from pipeline.calibrate.spec import Spec
 from pipeline.campaign import Heating, load_campaign, started_at
 from pipeline.compare import curve_on_grid, curve_range, je_grid
@@ -109,9 +109,10 @@ class Problem:
         for c in self.curves:
             table = reference.tables[c.test]
             Je_max = float(np.nanmax(table["J_e"]))
-            if c.lo >= Je_max:
+            lo, hi = steady_window(table) if c.steady else (c.lo, c.hi)
+            if lo >= Je_max:
                 raise UserError(f"curve {c.label()}: the reference test reaches only J_e = {Je_max:g}")
-            grid = je_grid(c.lo, min(c.hi, Je_max), spec.n_points)
+            grid = je_grid(lo, min(hi, Je_max), spec.n_points)
             d = curve_on_grid(table, c.column, grid)
             ok = np.isfinite(d)
             self.grids.append(grid[ok])

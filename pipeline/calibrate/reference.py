@@ -42,6 +42,13 @@ def steady_point(table) -> tuple[float, float, bool]:
     return res.means["e"], res.means["I1"], bool(res.steady)
 
 
+def steady_window(table) -> tuple[float, float]:
+    """[Je_start, Je_end] [-] of the window detect_steady judges a test's end by (its last
+    window_Je of J_e): where a steady-state curve of a spec (Je = "steady") is compared."""
+    res = detect_steady(table)
+    return res.Je_start, res.Je_end
+
+
 def load_reference(dem_dir: str | os.PathLike, tests) -> Reference:
     """The DEM tables data/dem/<preset>/<test>.csv of `tests`; UserError if one is missing."""
     dem_dir = Path(dem_dir)

@@ -54,13 +54,18 @@ class Result:
 
 def calibrate(reference: Reference, spec: Spec, micro: Micro, campaign_path=None, jobs: int = 1,
               simulate: Simulate = model_table, progress: bool = True, final_refine: float = 1.0,
-              check=None) -> Result:
+              check=None, prior: Result | None = None) -> Result:
     """Run every stage of `spec` on `reference`, then the joint refinement, then the final fit.
 
     check: None, or params -> {test: (error or None, wall [s])} (`check.check_campaign`). Given,
     the joint refinement is kept only if its set passes it too, and the calibrated set is
     checked. The final fit runs both calibration tests whole with the driver's step factor
     final_refine (1: its default steps) and gives compare.nrmse of every curve of CURVES.
+
+    prior: a finished calibration whose stages are the same fits as this one's (`same_stages`:
+    the same stages, start values, bounds, numerics and reference tables): its stage results
+    are taken as they are, and only the joint refinement is run (the extended protocol of
+    pipeline.protocols shares the paper's stages).
     """
     t0 = time.perf_counter()
     campaign = load_campaign(campaign_path)
@@ -87,7 +92,12 @@ def calibrate(reference: Reference, spec: Spec, micro: Micro, campaign_path=None
                              bounds[:, 0], bounds[:, 1], spec, f"stage {k}/{len(all_stages)} {stage.name}", progress)
 
         results = []
-        for k, stage in enumerate(spec.stages, 1):
+        if prior is not None and same_stages(prior, spec, reference):
+            print(f"calibrate: stages 1-{len(spec.stages)} are those of the prior calibration (same fits): "
+                  "taken as they are", file=sys.stderr)
+            results = list(prior.stages)
+            x.update(prior.staged)
+        for k, stage in enumerate(spec.stages[len(results):], len(results) + 1):
             results.append(run(k, stage))
             x.update(zip(stage.params, results[-1].x))
         staged = dict(x)
@@ -116,6 +126,25 @@ def calibrate(reference: Reference, spec: Spec, micro: Micro, campaign_path=None
                   time.perf_counter() - t0,
                   runs + 2, jobs, reference, spec,
                   {t: campaign.test(t).specimen.e0 for t in reference.tables})
+
+
+def same_stages(prior: Result, spec: Spec, reference: Reference) -> bool:
+    """Whether `prior`'s stages are the very fits `spec`'s stages would make on `reference` (with
+    the same model: the caller's to ensure): the same stages, start values, bounds and numerics,
+    and the same reference tables (values) of the stages' tests and of the calibration tests
+    (their steady states give e_cc and e_ce)."""
+    numerics = ("compression", "extension", "stages", "start", "bounds", "n_points", "refine", "run_cpu_limit",
+                "diff_step", "profile_rmse", "identify_tol")
+    if any(getattr(prior.spec, k) != getattr(spec, k) for k in numerics):
+        return False
+    tests = {c.test for st in spec.stages for c in st.curves} | set(spec.calibration_tests)
+    return all(t in prior.reference.tables and t in reference.tables
+               and _same_table(prior.reference.tables[t], reference.tables[t]) for t in tests)
+
+
+def _same_table(a, b) -> bool:
+    return set(a.keys()) == set(b.keys()) and all(
+        np.array_equal(np.asarray(a[k], float), np.asarray(b[k], float), equal_nan=True) for k in a.keys())
 
 
 def _checked(check, params: Params, what: str) -> dict:

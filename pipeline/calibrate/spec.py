@@ -21,15 +21,18 @@ DEFAULT_SPEC = ROOT / "data" / "calibration" / "stages.toml"
 
 @dataclass(frozen=True)
 class Curve:
-    """One residual block: `column` of `test` against J_e on [lo, hi] [-]."""
+    """One residual block: `column` of `test` against J_e on [lo, hi] [-]; with `steady`, on the
+    reference's steady window instead (the last window of its steady detection,
+    reference.steady_window; lo and hi are then unused)."""
 
     test: str
     column: str
     lo: float
     hi: float
+    steady: bool = False
 
     def label(self) -> str:
-        return f"{self.test} {self.column}-J_e [{self.lo:g}, {self.hi:g}]"
+        return f"{self.test} {self.column}-J_e [{'steady window' if self.steady else f'{self.lo:g}, {self.hi:g}'}]"
 
 
 @dataclass(frozen=True)
@@ -123,12 +126,14 @@ def _curve(where: str, t: dict) -> Curve:
     if t["column"] not in CURVES:
         raise UserError(f"{where}.column = {t['column']!r}; allowed: {', '.join(CURVES)}")
     je = t["Je"]
+    if je == "steady":
+        return Curve(_name(f"{where}.test", t["test"]), t["column"], 0.0, 0.0, steady=True)
     if not (isinstance(je, list) and len(je) == 2):
-        raise UserError(f"{where}.Je must be [lo, hi]")
+        raise UserError(f"{where}.Je must be [lo, hi] or \"steady\"")
     lo, hi = (_number(f"{where}.Je", v, 0.0, 10.0) for v in je)
     if not lo < hi:
         raise UserError(f"{where}.Je = {je}: need lo < hi")
-    return Curve(str(t["test"]), t["column"], lo, hi)
+    return Curve(_name(f"{where}.test", t["test"]), t["column"], lo, hi)
 
 
 def _params_list(where: str, names) -> tuple[str, ...]:
@@ -177,6 +182,18 @@ def spec_from_dict(data: dict, where: str = "calibration spec") -> Spec:
                 diff_step=_number(f"{where} settings.diff_step", s["diff_step"], 1e-8, 0.5),
                 profile_rmse=_number(f"{where} settings.profile_rmse", s["profile_rmse"], 1e-6, 1.0),
                 identify_tol=_number(f"{where} settings.identify_tol", s["identify_tol"], 1e-6, 10.0))
+
+
+def check_tests(spec: Spec, campaign, where: str = "calibration spec") -> None:
+    """UserError (one line) if the spec names a test the campaign does not have."""
+    for key, name in (("tests.compression", spec.compression), ("tests.extension", spec.extension)):
+        if name not in campaign.tests:
+            raise UserError(f"{where}: {key} = {name!r} is not a campaign test ({campaign.path.name})")
+    for st in spec.stages + ((spec.joint,) if spec.joint else ()):
+        for c in st.curves:
+            if c.test not in campaign.tests:
+                raise UserError(f"{where}: stage {st.name!r} names test {c.test!r}, not a campaign test "
+                                f"({campaign.path.name})")
 
 
 def load_spec(path: str | os.PathLike = DEFAULT_SPEC) -> Spec:
