@@ -133,11 +133,12 @@ def _pct(v, threshold) -> str:
     return f"**{s}**" if v > threshold else s
 
 
-def _status(key: str, p: dict) -> str:
+def _status(p: dict) -> str:
     if p["written"]:
         return f"set `{p['set']}` (admissible, runs every campaign test)"
     return (f"**no set written** ({p['why']}); the numbers below are those of the fitted set, shown for what "
-            "they say, and count for no verdict" if not p["admissible"] else
+            "they say: they count for no verdict, only for the one with the admissibility condition waived"
+            if not p["admissible"] else
             f"**no set written** ({p['why']}); the set is admissible and its numbers count")
 
 
@@ -145,7 +146,7 @@ def protocol_table(key: str, doc: dict) -> list[str]:
     """The held-out nRMSE table of protocol `key` (Markdown lines)."""
     p, thr = doc["protocols"][key], doc["threshold"]
     other = {t for k, q in doc["protocols"].items() if k != key and q for t in q["fitted"]}
-    lines = [f"Spec `{p['spec']}`; fitted on {', '.join(p['fitted'])}; {_status(key, p)}; report `{p['report']}`.",
+    lines = [f"Spec `{p['spec']}`; fitted on {', '.join(p['fitted'])}; {_status(p)}; report `{p['report']}`.",
              "", "| held-out test | conditions | " + " | ".join(f"nRMSE {c}-J_e" for c in doc["curves"]) + " |",
              "|---|---|" + "---|" * len(doc["curves"])]
     for t in p["held_out"]:
