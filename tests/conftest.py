@@ -1,6 +1,5 @@
-"""Known gaps of the model (issue 2) and the DEM servo (issue 3), still open,
-marked here in one place so that `make test`
-stays meaningful while they are fixed. Each entry names why; remove it when the cause is gone.
+"""Known gaps of the model, marked here in one place so that `make test` stays meaningful
+while they are fixed. Each entry names why; remove it when the cause is gone.
 
 xfail entries still run (non-strict: a test that passes shows as XPASS); skip entries are not
 run because they do not terminate in reasonable time. Nothing else is marked.
@@ -26,13 +25,12 @@ XFAIL = {
     "tests/test_driver.py::test_constant_volume_liquefaction_with_a_wide_surface_goes_on":
         "with beta at its bound 5 (A = 1.68, Eq. 15) the constant-volume skeleton slides along "
         "the wide surface to zero lateral stress (eta -> 3 < 2B/gamma = 3.05) before its vertex, and every "
-        "update past it ends in tension ('steps collapsed' at J_e 3e-4; with beta <= 2 it goes on): with the "
-        "cap-tip case below, why `make calibrate` writes no set on branch e0-loose",
+        "update past it ends in tension ('steps collapsed' at J_e 3e-4; with beta <= 2 it goes on)",
     "tests/test_plasticity.py::test_a_compacting_increment_at_the_cap_tip_is_integrated":
         "at the cap tip with an anisotropic chi the deviatoric flow (VERTEX_ANGLE "
         "regularisation) is a stiff attractor; backward Euler does not converge for a 1e-5 volumetric "
-        "increment, so C_100-0_7/8 stall with the calibration on the damping-0.7 DEM tables and `make "
-        "calibrate` writes no set: this blocks the merge of branch e0-loose (issue 3's campaign)",
+        "increment, so C_100-0_7/8 stall with sets calibrated on DEM tables of loose specimens prepared "
+        "with damping 0.7",
 }
 SKIP = {}
 
