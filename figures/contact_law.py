@@ -57,18 +57,25 @@ def draw(dem_dir) -> Drawn:
             style.no_data(ax, ", ".join(missing))
     facts = {law: None if pts is None else {
         "n": int(len(pts["I"])), "n_steady": int(pts["steady"].sum()),
-        "eta_base": _at(pts, "H_0-10_1", "eta"), "e_base": _at(pts, "H_0-10_1", "e")} for law, pts in data.items()}
+        **{f"{q}_{t}": _at(pts, t, q) for t in BASE for q in ("eta", "e")}} for law, pts in data.items()}
+
+    def at_base(q, fmt):
+        return " against ".join(
+            ", ".join(num(facts[law] and facts[law][f"{q}_{t}"], fmt) for t in BASE) + f" ({law})"
+            for law, _, _ in LAWS)
     caption = ("Steady stress ratio q/p and void ratio e against the inertial number, drained compression at "
                "constant I1 (Fig. 1's sweep), for the campaign made with YADE's ViscElMat law (squares; "
                f"data/dem/paper-viscel/) and with FrictViscoMat (circles; data/dem/{dem_dir.name}/); hollow: "
                "not steady "
-               "by the criterion. At 150 kPa and 10/s (H_0-10_1): q/p "
-               + " against ".join(f"{num(facts[law] and facts[law]['eta_base'])} ({law})" for law, _, _ in LAWS)
-               + ", e " + " against ".join(f"{num(facts[law] and facts[law]['e_base'], '.4f')} ({law})"
-                                           for law, _, _ in LAWS) + ". "
+               "by the criterion. At 150 kPa and 10/s, loose (H_0-10_1) and dense (H_0-10_3): q/p "
+               + at_base("eta", ".3f") + ", e " + at_base("e", ".4f") + ". "
                + two_sphere_sentence()
                + (f" No steady table yet for: {', '.join(missing)} (campaign running)." if missing else ""))
     return Drawn("fig00_contact_law", "The contact law (issue 19)", fig, caption, facts)
+
+
+#: the paper's 10/s, 150 kPa tests of the loose and the dense specimen, named in the caption
+BASE = ("H_0-10_1", "H_0-10_3")
 
 
 def _at(pts, test, q):

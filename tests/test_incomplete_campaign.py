@@ -36,5 +36,7 @@ def test_figures_if_calibrated_without_calibration_write_a_status_report(tmp_pat
     assert "NO CALIBRATION YET" in report and "calibration tests H_0-10_1, H_0-10_5 are not in" in report
     assert "DEM tables present: 1 of 17 (H_0-10_3)" in report
     assert "Specimens committed: dense (e0 0.6599, target 0.657; eta0 0.0003)." in report
+    # fig00 names the steady q/p of both 10/s, 150 kPa tests (paper-viscel's steady table)
+    assert "loose (H_0-10_1) and dense (H_0-10_3): q/p 0.419, 0.435 (ViscElMat) against n/a, n/a" in report
     assert (out / "fig00_contact_law.png").stat().st_size > 0
     assert sorted(p.name for p in out.iterdir()) == ["REPORT.md", "fig00_contact_law.png"]
