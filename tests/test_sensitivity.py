@@ -19,6 +19,11 @@ from pipeline.tables import ROOT
 COMPRESSION, EXTENSION = calibration_tests()
 
 
+#: the provenance a Markdown report of the toy needs
+REPORT_META = dict(command="t", code_version="v", created_utc="now", inputs_digest="d", reference="toy",
+                   refine=2.0, run_cpu_limit=20.0)
+
+
 def toy_morris(r=4, seed=1, simulate=toy_model, spec=None, **budget):
     spec = spec or cal.spec_from_dict(repo_spec(n_points=12))
     names = calibration_params(spec)
@@ -98,15 +103,7 @@ def test_failed_runs_are_nan_left_out_of_the_effects_and_counted():
         assert res.stats["nrmse"]["mu_star"][i, 0] == pytest.approx(np.mean(np.abs(finite)))
     text = sa.markdown(
         res,
-        dict(
-            command="t",
-            code_version="v",
-            created_utc="now",
-            inputs_digest="d",
-            reference="toy",
-            refine=2.0,
-            run_cpu_limit=20.0,
-        ),
+        REPORT_META,
         None,
     )
     assert f"Failed runs: **{res.failed_runs} of {res.runs}**" in text
@@ -128,15 +125,7 @@ def test_a_wall_time_budget_keeps_whole_trajectories_a_prefix_of_the_design():
     assert np.all(cut.stats["nrmse"]["n_ee"] <= 1)
     text = sa.markdown(
         cut,
-        dict(
-            command="t",
-            code_version="v",
-            created_utc="now",
-            inputs_digest="d",
-            reference="toy",
-            refine=2.0,
-            run_cpu_limit=20.0,
-        ),
+        REPORT_META,
         None,
     )
     assert "(of 4 planned: stopped by the wall-time budget)" in text
