@@ -37,7 +37,7 @@ def main(argv=None) -> int:
     campaign = load_campaign(args.campaign)
     truth = Params(micro=campaign.micro)
     t0 = time.perf_counter()
-    ref = cal.synthetic_reference(truth, spec.tests, campaign.path, refine=args.refine or spec.refine)
+    ref = cal.synthetic_reference(truth, spec.reference_tests, campaign.path, refine=args.refine or spec.refine)
     res = cal.calibrate(ref, spec, campaign.micro, campaign.path, jobs=args.jobs,
                         final_refine=args.refine or spec.refine)
     wall = time.perf_counter() - t0
@@ -58,11 +58,13 @@ def main(argv=None) -> int:
         within = abs(err) <= spec.identify_tol
         if ok and not within:
             failed.append(n)
+        how = "set by the steady states" if n in spec.critical.fixed else ("yes" if ok else "no")
         lines.append(f"| {n} | {true[n]:.4g} | {spec.start[n]:.4g} | {got[n]:.4g} | {100 * err:+.2f}% | "
-                     f"{'yes' if ok else 'no'} | {'yes' if within else 'NO'} |")
+                     f"{how} | {'yes' if within else 'NO'} |")
     for key, true_ec in (("e_cc", truth.collisional.e_cc), ("e_ce", truth.collisional.e_ce)):
-        lines.append(f"| {key} (from the steady state) | {true_ec:.4g} | - | {res.critical[key][0]:.4g} | "
-                     f"{res.critical[key][0] - true_ec:+.1e} (abs.) | - | - |")
+        got_ec = getattr(res.critical, key)
+        lines.append(f"| {key} (from the steady state) | {true_ec:.4g} | - | {got_ec:.4g} | "
+                     f"{got_ec - true_ec:+.1e} (abs.) | - | - |")
     lines.append("")
     lines.append("Identifiable and not recovered within 5%: " + (", ".join(failed) if failed else "none") + ".")
     atomic_write(ROOT / args.out if not args.out.startswith("/") else args.out,

@@ -1,8 +1,9 @@
 """Critical-state parameters from the DEM's steady states (Section 4; issue 20, item 2).
 
 Critical state is the steady state at a vanishing inertial number. From the steady table of a
-preset (pipeline.postprocess.preset_tables, read with pipeline.tables.read_records), drained
-tests whose last window meets the steady criterion, at I <= I_QS (the quasi-static end of Fig. 1):
+preset (pipeline.postprocess.preset_tables, read with pipeline.tables.read_records) or the same
+columns of some tests' tables (steady_records), drained tests whose last window meets the steady
+criterion, at I <= I_QS (the quasi-static end of Fig. 1):
   - each point's jamming void ratio from Eq. 22 at Psi = 0: e_c = e + 2 I1 / (3 a E_p), a(mu_p) of
     Eq. 23 (I1 of the total stress: the kinetic part is below 1e-3 of it at these I);
   - compression (alpha 0): e_cc and M_cs(0) as the intercepts at I = 0 of straight lines through the
@@ -20,6 +21,7 @@ from scipy.optimize import brentq
 
 from constitutive import critical_state as cs
 from constitutive.params import Micro
+from pipeline.postprocess import detect_steady, window_inertial
 
 I_QS = 0.01          # [-] largest inertial number taken as quasi-static
 GAMMA_MAX = 1.0e3    # Eq. 36 needs gamma > 3; M_cs(0) rises from 0 at gamma = 3 toward 3 as gamma grows
@@ -44,6 +46,19 @@ def gamma_from_M(M0: float) -> float:
     if f(lo) * f(hi) > 0:
         raise ValueError(f"M_cs(0) = {M0:g} is outside Eq. 36's range [{cs.M_cs(0.0, hi):.4f}, {cs.M_cs(0.0, lo):.4f}]")
     return brentq(f, lo, hi, xtol=1e-12)
+
+
+def steady_records(tables: dict, campaign, micro: Micro) -> pd.DataFrame:
+    """The steady-table columns from_steady reads (test, control, lode_deg, steady, I, e, eta, I1) of
+    heating tables {test: columns} (DEM or model tables) of `campaign`: each test's last window by
+    the post-processing's criterion (detect_steady), I its window mean (window_inertial)."""
+    rows = []
+    for name, columns in tables.items():
+        test, r = campaign.test(name), detect_steady(columns)
+        rows.append({"test": name, "control": test.control, "lode_deg": test.lode_deg, "steady": float(r.steady),
+                     "I": window_inertial(columns, r, micro),
+                     **{k: r.means[k] for k in ("e", "eta", "I1")}})
+    return pd.DataFrame(rows, columns=["test", "control", "lode_deg", "steady", "I", "e", "eta", "I1"])
 
 
 def _intercept(inertial: np.ndarray, y: np.ndarray) -> float:

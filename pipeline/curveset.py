@@ -29,9 +29,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from constitutive.params import Collisional, Micro, Params, QuasiStatic
+from constitutive.params import Params
 from pipeline import calibrate as cal
-from pipeline.calibrate.spec import calibration_tests
+from pipeline.calibrate.critical import derive as derive_critical
 from pipeline.errors import UserError
 from pipeline.tables import ROOT, rel
 
@@ -116,17 +116,11 @@ class Box:
         return "log" if self.log[self.names.index(name)] else "linear"
 
 
-def base_params(reference: cal.Reference, micro: Micro, quasi_static: dict) -> Params:
-    """The parameter set the runs start from: Table 1 (micro), e_cc and e_ce from the reference's
-    steady states as the staged calibration derives them (calibrate.critical_void_ratio), e_m
-    (ERRATA A3), and `quasi_static` (the 13)."""
-    compression, extension = calibration_tests()
-    for t in (compression, extension):
-        if t not in reference.steady:
-            raise UserError(f"{reference.source}: no reference table for calibration test {t}")
-    e_cc = cal.critical_void_ratio(*reference.steady[compression][:2], micro)
-    e_ce = cal.critical_void_ratio(*reference.steady[extension][:2], micro)
-    return Params(micro=micro, collisional=Collisional(e_cc=e_cc, e_ce=e_ce), quasi_static=QuasiStatic(**quasi_static))
+def base_params(reference: cal.Reference, spec: cal.Spec, campaign, quasi_static: dict) -> Params:
+    """The parameter set the runs start from: Table 1 (micro), the critical-state inputs of the
+    spec on the reference as the staged calibration derives them (calibrate.critical.derive: e_cc,
+    e_ce, and gamma when the steady states set it), e_m (ERRATA A3), and `quasi_static` (the 13)."""
+    return derive_critical(reference, spec, campaign, campaign.micro).params(campaign.micro, quasi_static)
 
 
 class CurveSet:
@@ -278,7 +272,7 @@ def load_inputs(args) -> Inputs:
     if not data.is_dir():
         raise UserError(f"{data}: no such DEM data folder")
     stem = data.name
-    reference = cal.load_reference(data, tuple(dict.fromkeys(spec.tests + spec.calibration_tests)))
+    reference = cal.load_reference(data, spec.reference_tests)
     out = Path(args.out) if getattr(args, "out", None) else ROOT / "data" / "calibration"
     start_path = Path(args.calibration) if getattr(args, "calibration", None) else out / f"{stem}.toml"
     if getattr(args, "calibration", None) and not start_path.exists():

@@ -190,7 +190,7 @@ def run(args, progress: bool = True):
         if old.get("seed") != seed:
             raise UserError(f"--resume: {path} was sampled with seed {old.get('seed')}, not {seed}")
     box = Box.from_spec(inp.spec, names)
-    base = base_params(inp.reference, inp.campaign.micro, inp.start)
+    base = base_params(inp.reference, inp.spec, inp.campaign, inp.start)
     x0 = np.array([inp.start[n] for n in names])
     pool = cal.Pool(jobs, inp.spec.run_cpu_limit)
     try:

@@ -249,6 +249,14 @@ STEADY_COLUMNS = (
 )
 
 
+def window_inertial(columns, result: SteadyResult, micro) -> float:
+    """The mean over the steady window of `result` of the per-row inertial number [-]
+    (constitutive.tensors.inertial_number of Je_dot, d, rho_p and I1)."""
+    sel = np.asarray(columns["J_e"]) >= result.Je_start
+    return float(np.mean(inertial_number(np.asarray(columns["Je_dot"])[sel], micro.d, micro.rho_p,
+                                         np.asarray(columns["I1"])[sel])))
+
+
 def steady_point(test, columns, micro, criterion: SteadyCriterion = SteadyCriterion()) -> tuple[dict, SteadyResult]:
     """One row of the steady table for a heating test, and the detection behind it.
 
@@ -256,7 +264,6 @@ def steady_point(test, columns, micro, criterion: SteadyCriterion = SteadyCriter
     means (robust where E_kf fluctuates).
     """
     r = detect_steady(columns, criterion)
-    sel = np.asarray(columns["J_e"]) >= r.Je_start
     m = r.means
     row = {
         "test": test.name, "control": test.control, "lode_deg": test.lode_deg, "I1_target": test.I1,
@@ -264,8 +271,7 @@ def steady_point(test, columns, micro, criterion: SteadyCriterion = SteadyCriter
         "onset_Je": math.nan if r.onset_Je is None else r.onset_Je,
         "Je_start": r.Je_start, "Je_end": r.Je_end,
         "rows": r.rows,
-        "I": float(np.mean(inertial_number(np.asarray(columns["Je_dot"])[sel], micro.d, micro.rho_p,
-                                           np.asarray(columns["I1"])[sel]))),
+        "I": window_inertial(columns, r, micro),
         "E_el_over_E_kf": m["E_el"] / m["E_kf"] if m["E_kf"] > 0 else math.inf,
     }
     row.update({k: m[k] for k in ("e", "eta", "T", "Z", "I1", "Je_dot", "alpha_sigma", "J_s", "E_el", "E_kf")})

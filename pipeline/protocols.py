@@ -44,8 +44,8 @@ def doc_path(cal_dir, stem: str) -> Path:
 
 
 def fitted(spec: Spec) -> tuple[str, ...]:
-    """The tests a protocol's fit uses: its calibration tests and every test of its curves."""
-    return tuple(dict.fromkeys(spec.calibration_tests + spec.tests))
+    """The tests a protocol's fit uses: its calibration tests, its curves' and its critical states'."""
+    return spec.reference_tests
 
 
 def held_out(campaign: Campaign, spec: Spec) -> list[str]:

@@ -448,7 +448,7 @@ def run(args, progress: bool = True):
     inp = load_inputs(args)
     names = calibration_params(inp.spec)
     box = Box.from_spec(inp.spec, names).around([inp.start[n] for n in names], fraction)
-    base = base_params(inp.reference, inp.campaign.micro, inp.start)
+    base = base_params(inp.reference, inp.spec, inp.campaign, inp.start)
     kind = "sensitivity" + ("" if fraction == 1.0 else f"-box{fraction:g}")
     out_base = inp.out / f"{inp.stem}_{kind}"
     extra = dict(command=f"phasebench sensitivity --preset {args.preset} --data {rel(inp.data)} "

@@ -48,10 +48,16 @@ def toy_reference(params=Params()) -> cal.Reference:
                          {t: "toy" for t in tables})
 
 
-def repo_spec(**settings) -> dict:
+def toy_spec(**settings) -> dict:
+    """The repo's stages (data/calibration/stages.toml) with `settings`, its critical states read
+    as [critical] source "ends" and gamma fitted in the yield-function stage: the toy tables have
+    no eta or Je_dot (so no steady states), and the machinery tests fit gamma as a strong parameter."""
     with open(cal.DEFAULT_SPEC, "rb") as fh:
         data = tomllib.load(fh)
     data["settings"].update(settings)
+    data["critical"] = {"source": "ends"}
+    stage = next(st for st in data["stages"] if st["name"] == "yield function")
+    stage["params"] = ["gamma"] + stage["params"]
     return data
 
 
@@ -94,12 +100,12 @@ def test_critical_void_ratio_adds_the_pressure_term_of_eq22():
 
 
 def test_staged_toy_recovers_identifiable_parameters_and_names_flat_ones():
-    data = cal.perturbed_start(repo_spec(n_points=30), seed=3)
+    data = cal.perturbed_start(toy_spec(n_points=30), seed=3)
     spec = cal.spec_from_dict(data)
     ref = toy_reference()
     res = cal.calibrate(ref, spec, CAMPAIGN.micro, jobs=1, simulate=toy_model, progress=False)
-    assert res.critical["e_cc"][0] == pytest.approx(0.69, abs=1e-4)  # derived from the steady state
-    assert res.critical["e_ce"][0] == pytest.approx(0.705, abs=1e-4)
+    assert res.critical.e_cc == pytest.approx(0.69, abs=1e-4)  # derived from the steady state
+    assert res.critical.e_ce == pytest.approx(0.705, abs=1e-4)
     ident = res.identifiability()
     flat = {n for n, (ok, _, _) in ident.items() if not ok}
     # by construction c_ppsi and B_p enter nowhere, and E and nu only through G: flat profiles
@@ -119,7 +125,7 @@ def test_staged_toy_recovers_identifiable_parameters_and_names_flat_ones():
 
 
 def test_pool_of_two_gives_the_serial_residuals():
-    spec = cal.spec_from_dict(repo_spec(n_points=12))
+    spec = cal.spec_from_dict(toy_spec(n_points=12))
     ref = toy_reference()
     base = Params()
     xs = [np.array([0.14, 30.0]), np.array([0.15, 40.0])]
@@ -134,19 +140,19 @@ def test_pool_of_two_gives_the_serial_residuals():
 
 
 def test_spec_errors_are_one_clear_line():
-    data = repo_spec()
+    data = toy_spec()
     data["start"]["E"] = 1e12
     with pytest.raises(UserError, match=r"start.E = 1e\+12 lies outside bounds.E"):
         cal.spec_from_dict(data)
-    data = repo_spec()
+    data = toy_spec()
     data["stages"][0]["params"] = ["E", "zeta"]
     with pytest.raises(UserError, match="zeta"):
         cal.spec_from_dict(data)
-    data = repo_spec()
+    data = toy_spec()
     data["settings"]["speed"] = 1
     with pytest.raises(UserError, match="unknown key"):
         cal.spec_from_dict(data)
-    data = repo_spec()
+    data = toy_spec()
     data["bounds"]["gamma"] = [2.0, 8.0]  # gamma <= 3 is no valid parameter (Eq. 36)
     with pytest.raises(UserError, match="bounds.gamma"):
         cal.spec_from_dict(data)
@@ -159,7 +165,7 @@ def test_missing_dem_table_is_a_user_error(tmp_path):
 
 def test_cli_bad_input_exits_2_with_one_line_and_writes_nothing(tmp_path, monkeypatch, capsys):
     import tomli_w
-    bad = repo_spec()
+    bad = toy_spec()
     bad["bounds"]["c_pc"] = [40.0, 500.0]  # excludes the start 35
     spec = tmp_path / "bad.toml"
     spec.write_text(tomli_w.dumps(bad))
@@ -186,7 +192,7 @@ def test_identifiability_fast_variant_on_the_real_model():
     reverse order the J_s stage, with theta_cc and c_pc still off, stops at gamma +1.2% and
     only 10% of its start RMSE. The full variant (all 13, every stage, joint refinement) is
     bench/bench_identifiability.py."""
-    data = repo_spec(n_points=16)
+    data = toy_spec(n_points=16)
     data["settings"]["max_nfev"] = 10
     data["stages"] = [
         {"name": "kinematic hardening", "params": ["theta_cc", "c_pc"],
@@ -205,7 +211,7 @@ def test_identifiability_fast_variant_on_the_real_model():
     ident = res.identifiability()
     got = dataclasses.asdict(res.params.quasi_static)
     # e_cc from the synthetic steady state: the model at J_e = 1 is close to, not at, Psi = 0
-    assert res.critical["e_cc"][0] == pytest.approx(truth.collisional.e_cc, abs=2e-3)
+    assert res.critical.e_cc == pytest.approx(truth.collisional.e_cc, abs=2e-3)
     assert {n for n, (ok, _, _) in ident.items() if ok} == set(factors)
     for n in factors:
         assert got[n] == pytest.approx(true[n], rel=0.05), (n, got[n], true[n])
@@ -262,7 +268,7 @@ def waiting_toy(params, test, refine):
 def test_a_run_beyond_run_cpu_limit_counts_as_failed_with_the_penalty(jobs):
     """In process (jobs 1) and in a worker (jobs 2), a run past its CPU-time limit is the
     model's failure (a penalty), not an error of the calibration."""
-    spec = cal.spec_from_dict(repo_spec(n_points=12, run_cpu_limit=0.2))
+    spec = cal.spec_from_dict(toy_spec(n_points=12, run_cpu_limit=0.2))
     with cal.Pool(jobs, spec.run_cpu_limit) as pool:
         prob = cal.Problem(spec.stages[1].curves, ("c_pc",), Params(), toy_reference(), spec, pool, slow_toy,
                            CAMPAIGN.path)
@@ -274,7 +280,7 @@ def test_a_run_beyond_run_cpu_limit_counts_as_failed_with_the_penalty(jobs):
 def test_the_run_cpu_limit_does_not_count_time_spent_waiting():
     """The limit is CPU time, not wall time: a run that waits 0.6 s (as on a loaded machine)
     with a limit of 0.2 s runs to its end, and the curve is the toy's own."""
-    spec = cal.spec_from_dict(repo_spec(n_points=12, run_cpu_limit=0.2))
+    spec = cal.spec_from_dict(toy_spec(n_points=12, run_cpu_limit=0.2))
     with cal.Pool(1, spec.run_cpu_limit) as pool:
         prob = cal.Problem(spec.stages[1].curves, ("c_pc",), Params(), toy_reference(), spec, pool, waiting_toy,
                            CAMPAIGN.path)
@@ -287,12 +293,12 @@ def test_the_run_cpu_limit_does_not_count_time_spent_waiting():
 def test_a_bad_run_cpu_limit_is_one_line_naming_the_key(value):
     with pytest.raises(UserError, match=r"^calibration spec settings.run_cpu_limit = .*: must be a number in "
                                         r"\[0.1, 3600.0\]$"):
-        cal.spec_from_dict(repo_spec(run_cpu_limit=value))
+        cal.spec_from_dict(toy_spec(run_cpu_limit=value))
 
 
 def test_a_wall_time_limit_key_is_an_unknown_key():
     with pytest.raises(UserError, match=r"unknown key\(s\) run_timeout; allowed: .*run_cpu_limit"):
-        cal.spec_from_dict(repo_spec(run_timeout=20.0))
+        cal.spec_from_dict(toy_spec(run_timeout=20.0))
 
 
 STARTS = []
@@ -310,7 +316,7 @@ def test_model_runs_start_at_the_reference_initial_void_ratio():
     ref = toy_reference()
     test = CAMPAIGN.test(COMPRESSION)
     ref.tables[COMPRESSION] = toy_model(Params(), started_at(test, test.specimen.e0 - 0.017), None)
-    spec = cal.spec_from_dict(repo_spec(n_points=12))
+    spec = cal.spec_from_dict(toy_spec(n_points=12))
     STARTS.clear()
     with cal.Pool(1) as pool:
         prob = cal.Problem(spec.stages[3].curves, ("B_p",), Params(), ref, spec, pool, recording_toy, CAMPAIGN.path)
@@ -326,13 +332,13 @@ def test_model_runs_start_at_the_reference_initial_void_ratio():
 
 
 def test_perturbed_start_is_20_to_50_percent_off_inside_the_bounds():
-    data = cal.perturbed_start(repo_spec(), seed=3)
+    data = cal.perturbed_start(toy_spec(), seed=3)
     for n, v in dataclasses.asdict(QuasiStatic()).items():
         lo, hi = data["bounds"][n]
         off = abs(data["start"][n] / v - 1)
         assert 0.2 <= off <= 0.5 and lo < data["start"][n] < hi, (n, data["start"][n], v)
-    assert cal.perturbed_start(repo_spec(), seed=3) == data
-    tight = repo_spec()
+    assert cal.perturbed_start(toy_spec(), seed=3) == data
+    tight = toy_spec()
     tight["bounds"]["E"] = [0.99 * QuasiStatic().E, 1.01 * QuasiStatic().E]
     with pytest.raises(ValueError, match="no start value 20%-50% off E"):
         cal.perturbed_start(tight, seed=3)
@@ -370,7 +376,7 @@ def test_a_joint_refinement_that_fails_a_campaign_test_is_not_kept():
     """The refined set must run every campaign test like the calibrated set must (a
     refinement can move the flat delta_1 to 14.7, on which H_0-100_2 stalls): a refinement that
     lowers the RMSE but fails the check falls back to the staged set, which is checked in turn."""
-    spec = cal.spec_from_dict(cal.perturbed_start(repo_spec(n_points=20), seed=3))
+    spec = cal.spec_from_dict(cal.perturbed_start(toy_spec(n_points=20), seed=3))
     seen = []
 
     def check(params):
@@ -485,7 +491,7 @@ def test_only_the_models_non_convergence_is_a_penalty_a_bug_stops_the_fit(jobs):
     penalty; a ValueError is a bug: it stops the calibration, in a worker process too, instead
     of becoming a residual the optimiser fits around."""
     from pipeline.workers import JobError
-    spec = cal.spec_from_dict(repo_spec(n_points=12))
+    spec = cal.spec_from_dict(toy_spec(n_points=12))
     with cal.Pool(jobs) as pool:
         prob = cal.Problem(spec.stages[1].curves, ("c_pc",), Params(), toy_reference(), spec, pool, diverging_toy,
                            CAMPAIGN.path)

@@ -1,12 +1,20 @@
-"""Issue 20, item 2: gamma, e_cc and e_ce from the DEM's steady states (Section 4)."""
+"""Issue 20, item 2: gamma, e_cc and e_ce from the DEM's steady states (Section 4), and the
+calibration's [critical] spec that takes them from there."""
 import math
+import tomllib
 
 import pandas as pd
 import pytest
 
 from constitutive import critical_state as cs
+from constitutive.params import Params
+from pipeline import calibrate as cal
 from pipeline import critical_state_dem as csd
+from pipeline import protocols as pr
+from pipeline.calibrate import critical
 from pipeline.campaign import load_campaign
+from pipeline.curveset import base_params, calibration_params
+from pipeline.errors import UserError
 from pipeline.tables import ROOT, read_records
 
 MICRO = load_campaign().micro
@@ -40,3 +48,80 @@ def test_one_point_per_mode_gives_its_own_values():
     assert (c.e_cc, c.e_ce, c.M_cs0) == (pytest.approx(0.70 + shift), pytest.approx(0.72 + shift), 0.60)
     assert c.used == {"compression": ["C"], "extension": ["E"]}          # F is past I_QS
     assert math.isfinite(c.gamma) and c.gamma > 3.0
+
+
+# ---------------------------------------------------------------------------------------------
+# Wired into the calibration: the spec's [critical] (pipeline.calibrate.critical)
+
+def _spec_data() -> dict:
+    with open(cal.DEFAULT_SPEC, "rb") as fh:
+        return tomllib.load(fh)
+
+
+def test_the_repo_specs_take_gamma_from_the_steady_states_and_fit_it_nowhere():
+    for path in (cal.DEFAULT_SPEC, pr.EXTENDED_SPEC):
+        spec = cal.load_spec(path)
+        assert spec.critical.source == "steady" and spec.critical.fixed == ("gamma",)
+        assert set(spec.calibration_tests) <= set(spec.critical.tests) <= set(spec.reference_tests)
+        assert all("gamma" not in st.params for st in spec.stages + (spec.joint,))
+    assert "gamma" not in calibration_params(cal.load_spec())   # nor do the sensitivity and posterior sample it
+
+
+def test_critical_spec_errors_are_one_line():
+    data = _spec_data()
+    data["stages"][2]["params"].append("gamma")
+    with pytest.raises(UserError, match="gamma is set by the critical states"):
+        cal.spec_from_dict(data)
+    for table, match in (({"source": "dem"}, "allowed: steady, ends"),
+                         ({"source": "ends", "tests": ["H_0-10_1"]}, "only with source"),
+                         ({"source": "steady"}, "a list of distinct test names"),
+                         ({"source": "steady", "tests": ["H_0-10_1", "H_0-10_1"]}, "distinct"),
+                         ({"source": "steady", "tests": ["H_0-10_1"], "I_max": 0.1}, "unknown key")):
+        data = _spec_data()
+        data["critical"] = table
+        with pytest.raises(UserError, match=match):
+            cal.spec_from_dict(data)
+    data = _spec_data()
+    del data["critical"]
+    with pytest.raises(UserError, match="missing key"):
+        cal.spec_from_dict(data)
+    for name, match in (("H_0-10_1_CV", "not a drained heating test"), ("H_9", "not a campaign test")):
+        data = _spec_data()
+        data["critical"]["tests"].append(name)
+        with pytest.raises(UserError, match=match):
+            cal.check_tests(cal.spec_from_dict(data), load_campaign())
+
+
+def test_a_calibration_test_that_is_not_steady_gives_no_critical_state():
+    """The ViscElMat H_0-10_1 and H_0-10_5 are not steady by the criterion at J_e 1: source "steady"
+    refuses them (one line naming both), where source "ends" reads their end windows anyway."""
+    spec = cal.load_spec()
+    ref = cal.load_reference(ROOT / "data" / "dem" / "paper-viscel", spec.reference_tests)
+    with pytest.raises(UserError, match=r"H_0-10_1: not steady.*H_0-10_5: not steady"):
+        critical.derive(ref, spec, load_campaign(), MICRO)
+    data = _spec_data()
+    data["critical"] = {"source": "ends"}
+    ends = critical.derive(ref, cal.spec_from_dict(data), load_campaign(), MICRO)
+    assert ends.gamma is None and list(ends.points["steady"]) == [0.0, 0.0]
+    assert ends.e_cc == pytest.approx(cal.critical_void_ratio(*ref.steady["H_0-10_1"][:2], MICRO))
+
+
+@pytest.fixture(scope="module")
+def synthetic():
+    """Table 3's model as the DEM: H_0-10_1 and H_0-10_5 to J_e 1 (the model reaches critical state)."""
+    return cal.synthetic_reference(Params(micro=MICRO), ("H_0-10_1", "H_0-10_5"), refine=1.0)
+
+
+def test_the_steady_states_of_the_model_give_back_its_gamma_and_critical_void_ratios(synthetic):
+    """Run on the model's own tables, the derivation returns Table 3's gamma (M_cs(0) = 0.557,
+    Eq. 36) and e_cc, e_ce within what the collisional stress and the steady window leave (here
+    gamma 3.18516, e_cc 0.69012, e_ce 0.70510). Under "ends" gamma would be left to a stage."""
+    spec = cal.load_spec()
+    c = critical.derive(synthetic, spec, load_campaign(), MICRO)
+    assert list(c.points["steady"]) == [1.0, 1.0] and list(c.points["used"]) == [True, True]
+    assert c.M_cs0 == pytest.approx(cs.M_cs(0.0, 3.185), rel=1e-3)
+    assert c.gamma == pytest.approx(3.185, rel=1e-3)
+    true = Params().collisional
+    assert (c.e_cc, c.e_ce) == (pytest.approx(true.e_cc, abs=3e-4), pytest.approx(true.e_ce, abs=3e-4))
+    base = base_params(synthetic, spec, load_campaign(), dict(spec.start, gamma=5.0))
+    assert base.quasi_static.gamma == c.gamma and base.collisional.e_cc == c.e_cc   # the start's gamma is replaced

@@ -8,7 +8,7 @@ import json
 
 import numpy as np
 import pytest
-from test_calibrate import CAMPAIGN, repo_spec, toy_model, toy_reference
+from test_calibrate import CAMPAIGN, toy_model, toy_reference, toy_spec
 
 from constitutive.params import Params
 from pipeline import calibrate as cal
@@ -28,7 +28,7 @@ SIGMA = 0.01  # the likelihood's noise scale per point, of each curve's range
 
 
 def two_parameter_spec(Je_hi=0.02):
-    data = repo_spec(n_points=16)
+    data = toy_spec(n_points=16)
     curves = [
         {"test": "H_0-10_1", "column": "J_s", "Je": [0.0, Je_hi]},
         {"test": "H_0-10_1", "column": "chi_xx", "Je": [0.0, Je_hi]},
@@ -39,7 +39,7 @@ def two_parameter_spec(Je_hi=0.02):
 
 
 def posterior_of(ref, spec, pool, simulate=cal.model_table):
-    base = base_params(ref, CAMPAIGN.micro, dataclasses.asdict(TRUTH.quasi_static))
+    base = base_params(ref, spec, CAMPAIGN, dataclasses.asdict(TRUTH.quasi_static))
     cs = CurveSet(spec.joint.curves, NAMES, base, ref, spec, pool, simulate)
     return ps.Posterior(cs, Box.from_spec(spec, NAMES), np.full(2, SIGMA))
 
@@ -176,7 +176,7 @@ def test_predictive_bands_hold_the_curve_of_the_samples_centre():
     x = truth_x() * (1 + 0.01 * rng.standard_normal((40, 2)))
     spec = two_parameter_spec()
     ref = toy_reference(TRUTH)
-    base = base_params(ref, CAMPAIGN.micro, dataclasses.asdict(TRUTH.quasi_static))
+    base = base_params(ref, spec, CAMPAIGN, dataclasses.asdict(TRUTH.quasi_static))
     kw = dict(columns=("J_s", "chi_xx"), seed=0, n_points=20, simulate=toy_model)
     bands = po.predictive_bands(x, NAMES, base, ref, spec, (COMPRESSION,), n_draws=30, **kw)
     centre = po.predictive_bands(truth_x()[None, :], NAMES, base, ref, spec, (COMPRESSION,), n_draws=1, **kw)
@@ -204,7 +204,7 @@ def folder(tmp_path_factory, synthetic):
     data.mkdir()
     for t, table in synthetic.tables.items():
         write_table(data / f"{t}.csv", table, {"test": t, "source": "model (Table 3)"})
-    spec = repo_spec(n_points=12)
+    spec = toy_spec(n_points=12)
     curves = [
         {"test": "H_0-10_1", "column": "J_s", "Je": [0.0, 0.01]},
         {"test": "H_0-10_5", "column": "chi_xx", "Je": [0.0, 0.01]},

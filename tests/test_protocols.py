@@ -32,7 +32,7 @@ from pipeline.campaign import load_campaign
 from pipeline.cli import main as cli_main
 from pipeline.errors import UserError
 from pipeline.tables import ROOT
-from tests.test_calibrate import repo_spec, toy_model, toy_reference
+from tests.test_calibrate import toy_model, toy_reference, toy_spec
 
 CAMPAIGN = load_campaign()
 SPEC_A = load_spec()
@@ -173,7 +173,7 @@ def test_the_figures_report_section_with_and_without_the_protocols_file(tmp_path
 
 
 def test_stages_of_a_prior_calibration_are_reused_when_they_are_the_same_fits():
-    spec = spec_from_dict(repo_spec(max_nfev=2, n_points=8))
+    spec = spec_from_dict(toy_spec(max_nfev=2, n_points=8))
     spec = dataclasses.replace(spec, stages=spec.stages[:1], joint=None)
     ref = toy_reference()
     first = calibrate(ref, spec, Params().micro, simulate=toy_model, progress=False)

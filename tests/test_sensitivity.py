@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from test_calibrate import CAMPAIGN, repo_spec, toy_model, toy_reference
+from test_calibrate import CAMPAIGN, toy_model, toy_reference, toy_spec
 
 from constitutive.params import Params
 from pipeline import calibrate as cal
@@ -25,14 +25,14 @@ REPORT_META = dict(command="t", code_version="v", created_utc="now", inputs_dige
 
 
 def toy_morris(r=4, seed=1, simulate=toy_model, spec=None, **budget):
-    spec = spec or cal.spec_from_dict(repo_spec(n_points=12))
+    spec = spec or cal.spec_from_dict(toy_spec(n_points=12))
     names = calibration_params(spec)
     ref = toy_reference()
     with cal.Pool(1, spec.run_cpu_limit) as pool:
         cs = CurveSet(
             calibration_curves(spec),
             names,
-            base_params(ref, CAMPAIGN.micro, spec.start),
+            base_params(ref, spec, CAMPAIGN, spec.start),
             ref,
             spec,
             pool,
@@ -133,7 +133,7 @@ def test_a_wall_time_budget_keeps_whole_trajectories_a_prefix_of_the_design():
 
 
 def test_box_log_axes_round_trip_and_sub_box():
-    spec = cal.spec_from_dict(repo_spec())
+    spec = cal.spec_from_dict(toy_spec())
     box = Box.from_spec(spec, cal.QS_NAMES)
     assert {n for n in cal.QS_NAMES if box.scale_label(n) == "log"} == {
         "E",
@@ -162,7 +162,7 @@ def test_morris_on_the_real_model_ranks_E_above_theta_ce_on_the_elastic_start(sy
     """H_0-10_1's J_s on J_e [0, 0.004] (the elasticity stage's curve) on the real model: the
     elastic rise is 2 G J_e, so E moves it; theta_ce enters only through the Lode interpolation
     of Eq. 30/33, which at alpha = 0 is theta_cc exactly: its effect is round-off."""
-    data = repo_spec(n_points=16)
+    data = toy_spec(n_points=16)
     data["stages"] = [
         {
             "name": "elastic start",
@@ -176,7 +176,7 @@ def test_morris_on_the_real_model_ranks_E_above_theta_ce_on_the_elastic_start(sy
     assert names == ("E", "gamma", "theta_ce")
     with cal.Pool(1, spec.run_cpu_limit) as pool:
         cs = CurveSet(
-            calibration_curves(spec), names, base_params(synthetic, CAMPAIGN.micro, spec.start), synthetic, spec, pool
+            calibration_curves(spec), names, base_params(synthetic, spec, CAMPAIGN, spec.start), synthetic, spec, pool
         )
         res = sa.morris(cs, Box.from_spec(spec, names), r=4, seed=1, progress=False)
     assert res.failed_runs == 0
@@ -190,10 +190,10 @@ def test_the_command_rejects_bad_input_in_one_line_and_writes_nothing(tmp_path, 
 
     out = tmp_path / "out"
     viscel = str(ROOT / "data" / "dem" / "paper-viscel")
-    unknown = repo_spec()
+    unknown = toy_spec()
     unknown["settings"]["speed"] = 1
     (tmp_path / "unknown.toml").write_text(tomli_w.dumps(unknown))
-    physical = repo_spec()
+    physical = toy_spec()
     physical["bounds"]["nu"] = [0.0, 0.6]  # nu < 0.5
     (tmp_path / "physical.toml").write_text(tomli_w.dumps(physical))
     (tmp_path / "empty").mkdir()

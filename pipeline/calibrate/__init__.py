@@ -1,10 +1,11 @@
-"""The staged calibration of Section 4 on the DEM (`phasebench calibrate`): e_cc and e_ce from the
-DEM critical states, the 13 quasi-static parameters fitted stage by stage as the paper does
+"""The staged calibration of Section 4 on the DEM (`phasebench calibrate`): e_cc, e_ce and gamma from
+the DEM critical states, the other quasi-static parameters fitted stage by stage as the paper does
 (data/calibration/stages.toml), an optional joint refinement, their uncertainty and
 identifiability, and a check that the calibrated set runs every campaign test. Why it is built
 so: pipeline/NOTES.md, "Calibration".
 
-Modules: spec (the stages file), reference (DEM tables, steady points, e_c), problem (model runs
+Modules: spec (the stages file), reference (DEM tables, steady points, e_c), critical (e_cc, e_ce
+and gamma from the steady states, per the spec's [critical]), problem (model runs
 as jobs on a pool, residuals), fit (one stage and its statistics), run (the whole calibration),
 check (the set on every campaign test), report (Markdown), cli (the command and its digest).
 """

@@ -22,8 +22,8 @@ from pipeline.tables import ROOT, atomic_write, provenance, rel
 #: the header line of a calibrated set that records `inputs_digest`
 INPUTS_LINE = "# inputs sha256 "
 #: the pipeline modules a calibration runs (the package and what it imports; a test keeps the list whole)
-PIPELINE_CODE = ("admissible", "calibrate", "campaign", "compare", "dem_engine", "errors", "model_run", "postprocess",
-                 "tables", "uq_report", "workers")
+PIPELINE_CODE = ("admissible", "calibrate", "campaign", "compare", "critical_state_dem", "dem_engine", "errors",
+                 "model_run", "postprocess", "tables", "uq_report", "workers")
 #: the checkout holding this code (ROOT, the data's, may be another in tests)
 CODE_ROOT = Path(__file__).resolve().parents[2]
 
@@ -90,7 +90,7 @@ def calibrate_preset(campaign, spec_path, dem_dir, out, jobs: int, command: str,
     spec = load_spec(spec_path)
     check_tests(spec, campaign, rel(spec_path))
     digest = inputs_digest(campaign.path, spec_path, dem_dir)
-    reference = load_reference(dem_dir, spec.tests + spec.calibration_tests)
+    reference = load_reference(dem_dir, spec.reference_tests)
     starts = dem_starts(campaign, dem_dir)
     result = calibrate(reference, spec, campaign.micro, campaign.path, jobs=jobs,
                        check=lambda p: check_campaign(p, campaign.path, jobs, spec.run_cpu_limit, e0=starts),
@@ -139,7 +139,7 @@ def main(args) -> int:
     if getattr(args, "if_stale", False) and recorded_digest(out) == digest:
         print(f"calibration up to date: {out} (inputs sha256 {digest})", file=sys.stderr)
         return 0
-    waits = [t for t in dict.fromkeys(spec.tests + spec.calibration_tests) if not (dem_dir / f"{t}.csv").exists()]
+    waits = [t for t in spec.reference_tests if not (dem_dir / f"{t}.csv").exists()]
     if getattr(args, "if_stale", False) and waits:
         print(f"calibration of preset {args.preset} waits for its DEM tables: {', '.join(waits)} not in "
               f"data/dem/{args.preset} yet (the campaign: make dem); nothing written", file=sys.stderr)

@@ -12,10 +12,11 @@ from pipeline.calibrate.fit import REOPT
 from pipeline.calibrate.run import Result
 from pipeline.calibrate.spec import QS_NAMES
 from pipeline.compare import CURVES
+from pipeline.critical_state_dem import I_QS
 
 
 def _g(v: float) -> str:
-    return "inf" if not math.isfinite(v) else f"{v:.4g}"
+    return "-" if math.isnan(v) else "inf" if not math.isfinite(v) else f"{v:.4g}"
 
 
 def _pct(v: float) -> str:
@@ -41,6 +42,33 @@ def _check_table(checks: dict, cpu_limit: float, failed_note: str) -> list[str]:
         [f"| {n} | {err or 'ok'} | {wall:.1f} |" for n, (err, wall) in checks.items()]
 
 
+def _critical_section(crit, a: float) -> list[str]:
+    """The critical-state inputs (critical.CriticalInputs) and the points they come from."""
+    L = [f"At critical state Psi = 0 (Eqs. 22, 34): e_c = e + 2 I1/(3 a E_p), a = 0.75 mu_p + 1.23 = {a:.4g} "
+         "(Eq. 23). Steady e, I1, eta and I: the post-processing's steady point (pipeline.postprocess.detect_steady: "
+         "means over the last J_e window, steady if trend and scatter are within its tolerances). "
+         "The DEM gives only the total I1, not its quasi-static part: "
+         "the pressure term is below 1e-4 at 150 kPa, so this choice moves e_c by less than 1e-4.", ""]
+    if crit.source == "steady":
+        L += [f"Source \"steady\" (Section 4; pipeline/critical_state_dem.py): the drained tests of [critical] tests "
+              f"that are steady by the criterion at I <= {I_QS:g}; e_cc and M_cs(0) at alpha 0, e_ce at 60 deg, each "
+              "the intercept at I = 0 of a straight line through the points in I (one point: its value); gamma "
+              f"from M_cs(0) by inverting Eq. 36. **M_cs(0) = {crit.M_cs0:.4f}, gamma = {crit.gamma:.4f}** "
+              f"(Table 3: gamma {QuasiStatic().gamma:g}, M_cs(0) {critical_state.M_cs(0.0, QuasiStatic().gamma):.4f}); "
+              "gamma is fixed, no stage fits it.", ""]
+    else:
+        L += ["Source \"ends\": e_cc and e_ce from the last window of the compression and extension tests, steady "
+              "or not; gamma is fitted by a stage.", ""]
+    L += [f"e_cc = {crit.e_cc:.4f} (ERRATA estimate {Collisional().e_cc:g}), "
+          f"e_ce = {crit.e_ce:.4f} (ERRATA estimate {Collisional().e_ce:g}).", "",
+          "| test | alpha [deg] | steady by the criterion | I | e | I1 [kPa] | eta | e_c | used |",
+          "|---|---|---|---|---|---|---|---|---|"]
+    L += [f"| {r.test} | {r.lode_deg:g} | {'yes' if r.steady else 'NO (end window)'} | {_g(r.I)} | {r.e:.4f} "
+          f"| {r.I1 / 1e3:.1f} | {_g(r.eta)} | {r.e_c:.4f} | {'yes' if r.used else 'no'} |"
+          for r in crit.points.itertuples()]
+    return L
+
+
 def report(result: Result, header: dict) -> str:
     """The calibration report (Markdown): provenance, e_c derivation, every stage, the joint
     refinement, the calibrated set beside Table 3, identifiability and the fit per curve."""
@@ -63,17 +91,7 @@ def report(result: Result, header: dict) -> str:
           f"Table 1 (campaign.toml [micro], the DEM's particles): rho_p = {m.rho_p:g} kg/m^3, d = {m.d:g} m, "
           f"E_p = {m.E_p / 1e6:g} MPa, mu_p = {m.mu_p:g}, eps_n = {m.eps_n:g}; e_m = {col.e_m:g} (ERRATA A3), "
           f"e_rcp = {col.e_rcp:g}, e_f = {col.e_f:g} (Appendix B).", "",
-          "## Critical void ratios from the DEM steady states", "",
-          f"At critical state Psi = 0 (Eqs. 22, 34): e_c = e + 2 I1/(3 a E_p), a = 0.75 mu_p + 1.23 = {a:.4g} "
-          "(Eq. 23). Steady e and I1: the post-processing's steady point (pipeline.postprocess.detect_steady: "
-          "means over the last J_e window, steady if trend and scatter are within its tolerances). "
-          "The DEM gives only the total I1, not its quasi-static part: "
-          "the pressure term is below 1e-4 at 150 kPa, so this choice moves e_c by less than 1e-4.", "",
-          "| parameter | test | steady e | I1 [kPa] | steady by the criterion | e_c | ERRATA estimate |",
-          "|---|---|---|---|---|---|---|"]
-    for key, (ec, e_ss, I1, steady, test) in result.critical.items():
-        L.append(f"| {key} | {test} | {e_ss:.4f} | {I1 / 1e3:.1f} | {'yes' if steady else 'NO (end window used)'} "
-                 f"| {ec:.4f} | {getattr(Collisional(), key):g} |")
+          "## Critical state from the DEM steady states", ""] + _critical_section(result.critical, a)
     L += ["", "## Stages", "",
           "Each stage: scipy.optimize.least_squares (trf, bounded), variables scaled by their start values, "
           "forward-difference Jacobian (step "
@@ -108,11 +126,13 @@ def report(result: Result, header: dict) -> str:
                                   f"{_joint_verdict(result)}: the values below are the staged ones.")), "",
           "| parameter | calibrated | Table 3 | calibrated / Table 3 | rel. std. error "
           f"| profile rise at +-{_pct(spec.identify_tol)} | identifiable |", "|---|---|---|---|---|---|---|"]
+    fixed = spec.critical.fixed
     for n in QS_NAMES:
         ok, w, s = ident.get(n, (False, 0.0, math.inf))
-        L.append(f"| {n} | {_g(cal[n])} | {_g(table3[n])} | {cal[n] / table3[n]:.3f} | {_pct(s)} | {w:.4f} "
-                 f"| {'yes' if ok else 'no'} |")
-    flat = [n for n in QS_NAMES if not ident.get(n, (False,))[0]]
+        L.append(f"| {n} | {_g(cal[n])} | {_g(table3[n])} | {cal[n] / table3[n]:.3f} | "
+                 + ("set by the critical states (not fitted) | - | - |" if n in fixed else
+                    f"{_pct(s)} | {w:.4f} | {'yes' if ok else 'no'} |"))
+    flat = [n for n in QS_NAMES if n not in fixed and not ident.get(n, (False,))[0]]
     L += ["", "## Parameters the data do not identify", ""]
     if flat:
         L += [f"- {n}: flat profile: moved by {_pct(spec.identify_tol)}, the others re-optimised, the fit "

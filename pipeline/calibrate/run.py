@@ -1,5 +1,5 @@
 """The whole calibration: every stage in order, the joint refinement (kept or not), the
-critical void ratios from the reference's steady states and the final fit of both tests."""
+critical-state inputs from the reference's steady states (critical.derive) and the final fit of both tests."""
 from __future__ import annotations
 
 import dataclasses
@@ -10,10 +10,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from constitutive.params import Collisional, Micro, Params, QuasiStatic
+from constitutive.params import Micro, Params, QuasiStatic
+from pipeline.calibrate.critical import CriticalInputs
+from pipeline.calibrate.critical import derive as derive_critical
 from pipeline.calibrate.fit import StageResult, fit_stage
 from pipeline.calibrate.problem import Pool, Problem, Simulate
-from pipeline.calibrate.reference import Reference, critical_void_ratio, model_table
+from pipeline.calibrate.reference import Reference, model_table
 from pipeline.calibrate.spec import Spec, Stage
 from pipeline.campaign import Heating, load_campaign, started_at
 from pipeline.compare import CURVES, nrmse
@@ -24,7 +26,7 @@ from pipeline.model_run import MODEL_FAILURES, with_retry
 @dataclass(frozen=True)
 class Result:
     """A finished calibration: the parameters, every stage, the joint refinement (kept or
-    not), the critical-state derivation, the final fit per curve and the provenance."""
+    not), the critical-state inputs (critical.derive), the final fit per curve and the provenance."""
 
     params: Params
     staged: dict
@@ -33,7 +35,7 @@ class Result:
     joint_kept: bool
     joint_checks: dict | None  # check_campaign of the refined set (None: not checked)
     checks: dict | None        # check_campaign of the calibrated set (None: no check given)
-    critical: dict
+    critical: CriticalInputs
     fit: dict
     seconds: float
     runs: int
@@ -69,19 +71,14 @@ def calibrate(reference: Reference, spec: Spec, micro: Micro, campaign_path=None
     """
     t0 = time.perf_counter()
     campaign = load_campaign(campaign_path)
-    for t in spec.tests + spec.calibration_tests:
+    for t in spec.reference_tests:
         if t not in reference.tables:
             raise UserError(f"{reference.source}: no reference table for calibration test {t}")
         if not isinstance(campaign.test(t), Heating):
             raise UserError(f"calibration test {t} must be a heating test")
-    critical = {}
-    for key, test in zip(("e_cc", "e_ce"), spec.calibration_tests):
-        e_ss, I1_ss, steady = reference.steady[test]
-        critical[key] = (critical_void_ratio(e_ss, I1_ss, micro), e_ss, I1_ss, steady, test)
-    base = Params(micro=micro,
-                  collisional=Collisional(e_cc=critical["e_cc"][0], e_ce=critical["e_ce"][0]),  # e_m: ERRATA A3
-                  quasi_static=QuasiStatic(**spec.start))
-    x = dict(spec.start)
+    critical = derive_critical(reference, spec, campaign, micro)
+    base = critical.params(micro, spec.start)
+    x = dataclasses.asdict(base.quasi_static)
     all_stages = spec.stages + ((spec.joint,) if spec.joint else ())
     with Pool(jobs, spec.run_cpu_limit) as pool:
         def run(k: int, stage: Stage) -> StageResult:
@@ -133,11 +130,11 @@ def same_stages(prior: Result, spec: Spec, reference: Reference) -> bool:
     the same model: the caller's to ensure): the same stages, start values, bounds and numerics,
     and the same reference tables (values) of the stages' tests and of the calibration tests
     (their steady states give e_cc and e_ce)."""
-    numerics = ("compression", "extension", "stages", "start", "bounds", "n_points", "refine", "run_cpu_limit",
-                "diff_step", "profile_rmse", "identify_tol")
+    numerics = ("compression", "extension", "critical", "stages", "start", "bounds", "n_points", "refine",
+                "run_cpu_limit",                "diff_step", "profile_rmse", "identify_tol")
     if any(getattr(prior.spec, k) != getattr(spec, k) for k in numerics):
         return False
-    tests = {c.test for st in spec.stages for c in st.curves} | set(spec.calibration_tests)
+    tests = {c.test for st in spec.stages for c in st.curves} | set(spec.calibration_tests) | set(spec.critical.tests)
     return all(t in prior.reference.tables and t in reference.tables
                and _same_table(prior.reference.tables[t], reference.tables[t]) for t in tests)
 

@@ -46,6 +46,27 @@ class Stage:
     max_nfev: int
 
 
+#: [critical] source values: "steady" (Section 4 as issue 20 item 2 reads it) or "ends"
+CRITICAL_SOURCES = ("steady", "ends")
+
+
+@dataclass(frozen=True)
+class Critical:
+    """Where e_cc, e_ce (and gamma) come from. source "steady": the steady states (by the
+    post-processing's criterion) of the drained `tests` at I <= critical_state_dem.I_QS
+    (pipeline.critical_state_dem: e_c of Eq. 22 at Psi = 0, M_cs(0) = eta, gamma from Eq. 36), so
+    gamma is fixed and no stage fits it. source "ends": e_cc and e_ce from the last window of the
+    compression and extension tests, steady or not, and gamma fitted by a stage (tests empty)."""
+
+    source: str
+    tests: tuple[str, ...]
+
+    @property
+    def fixed(self) -> tuple[str, ...]:
+        """The quasi-static parameters the critical states set, so that no stage may fit them."""
+        return ("gamma",) if self.source == "steady" else ()
+
+
 @dataclass(frozen=True)
 class Spec:
     """The whole calibration: the compression and extension tests (their steady states give
@@ -57,6 +78,7 @@ class Spec:
 
     compression: str
     extension: str
+    critical: Critical
     stages: tuple[Stage, ...]
     joint: Stage | None
     start: dict
@@ -69,6 +91,10 @@ class Spec:
     identify_tol: float
 
     def __post_init__(self):
+        for st in self.stages + ((self.joint,) if self.joint else ()):
+            for name in set(st.params) & set(self.critical.fixed):
+                raise UserError(f"{st.name}: {name} is set by the critical states ([critical] source = "
+                                f"\"{self.critical.source}\"), so no stage may fit it; remove it from its params")
         for name in QS_NAMES:
             lo, hi = self.bounds[name]
             x0 = self.start[name]
@@ -94,6 +120,11 @@ class Spec:
         """Every test a curve of the spec uses, in first-use order."""
         stages = self.stages + ((self.joint,) if self.joint else ())
         return tuple(dict.fromkeys(c.test for s in stages for c in s.curves))
+
+    @property
+    def reference_tests(self) -> tuple[str, ...]:
+        """Every test the calibration reads: the calibration tests, the curves' and the critical states'."""
+        return tuple(dict.fromkeys(self.calibration_tests + self.tests + self.critical.tests))
 
 
 def _keys(where: str, table, required: set, optional: set = frozenset()) -> dict:
@@ -142,10 +173,26 @@ def _params_list(where: str, names) -> tuple[str, ...]:
     return tuple(names)
 
 
+def _critical(where: str, table) -> Critical:
+    _keys(where, table, {"source"}, {"tests"})
+    source = table["source"]
+    if source not in CRITICAL_SOURCES:
+        raise UserError(f"{where}.source = {source!r}; allowed: {', '.join(CRITICAL_SOURCES)}")
+    if source == "ends":
+        if "tests" in table:
+            raise UserError(f"{where}.tests: only with source = \"steady\" (\"ends\" reads the calibration tests)")
+        return Critical(source, ())
+    tests = table.get("tests")
+    if not (isinstance(tests, list) and tests) or len(set(tests)) != len(tests):
+        raise UserError(f"{where}.tests = {tests!r}: a list of distinct test names (source = \"steady\")")
+    return Critical(source, tuple(_name(f"{where}.tests", t) for t in tests))
+
+
 def spec_from_dict(data: dict, where: str = "calibration spec") -> Spec:
     """Spec from the TOML layout of data/calibration/stages.toml; UserError names the key."""
-    _keys(where, data, {"tests", "settings", "start", "bounds", "stages", "joint"})
+    _keys(where, data, {"tests", "critical", "settings", "start", "bounds", "stages", "joint"})
     tests = _keys(f"{where} [tests]", data["tests"], {"compression", "extension"})
+    critical = _critical(f"{where} critical", data["critical"])
     s = _keys(f"{where} [settings]", data["settings"],
               {"n_points", "refine", "run_cpu_limit", "diff_step", "max_nfev", "profile_rmse", "identify_tol"})
     max_nfev = int(_number(f"{where} settings.max_nfev", s["max_nfev"], 1, 10_000))
@@ -170,12 +217,13 @@ def spec_from_dict(data: dict, where: str = "calibration spec") -> Spec:
     if not isinstance(j["enabled"], bool):
         raise UserError(f"{where} joint.enabled must be true or false")
     if j["enabled"]:
-        joint = Stage("joint refinement", "all parameters on every curve; kept only if it lowers the joint RMSE",
-                      _params_list(f"{where} joint.params", j.get("params", list(QS_NAMES))),
+        fitted = [n for n in QS_NAMES if n not in critical.fixed]
+        joint = Stage("joint refinement", "all fitted parameters on every curve; kept only if it lowers the joint RMSE",
+                      _params_list(f"{where} joint.params", j.get("params", fitted)),
                       tuple(_curve(f"{where} joint.curves[{k}]", c) for k, c in enumerate(j["curves"], 1)),
                       int(_number(f"{where} joint.max_nfev", j.get("max_nfev", max_nfev), 1, 10_000)))
     return Spec(_name(f"{where} tests.compression", tests["compression"]),
-                _name(f"{where} tests.extension", tests["extension"]), tuple(stages), joint, start, bounds,
+                _name(f"{where} tests.extension", tests["extension"]), critical, tuple(stages), joint, start, bounds,
                 n_points=int(_number(f"{where} settings.n_points", s["n_points"], 4, 10_000)),
                 refine=_number(f"{where} settings.refine", s["refine"], 0.05, 20.0),
                 run_cpu_limit=_number(f"{where} settings.run_cpu_limit", s["run_cpu_limit"], 0.1, 3600.0),
@@ -194,6 +242,12 @@ def check_tests(spec: Spec, campaign, where: str = "calibration spec") -> None:
             if c.test not in campaign.tests:
                 raise UserError(f"{where}: stage {st.name!r} names test {c.test!r}, not a campaign test "
                                 f"({campaign.path.name})")
+    for name in spec.critical.tests:
+        if name not in campaign.tests:
+            raise UserError(f"{where}: critical.tests names {name!r}, not a campaign test ({campaign.path.name})")
+        if getattr(campaign.test(name), "control", None) != "drained":
+            raise UserError(f"{where}: critical.tests names {name!r}, not a drained heating test: a critical state "
+                            "is a steady state at constant pressure")
 
 
 def load_spec(path: str | os.PathLike = DEFAULT_SPEC) -> Spec:
