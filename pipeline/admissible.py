@@ -88,8 +88,11 @@ def verdict(params: Params, ends: list[EndState]) -> str | None:
     margin = stability_margin(params)
     if not bad:
         return None
-    return (f"the critical state does not attract (S = sqrt(3) sec^2(theta_cc) theta_psi + xi_psi = {margin:.3g}"
-            f"{' <= 0' if margin <= 0 else ''}): " + "; ".join(bad))
+    S = f"S = sqrt(3) sec^2(theta_cc) theta_psi + xi_psi = {margin:.3g}"
+    if margin <= 0:
+        return f"the critical state does not attract ({S} <= 0): " + "; ".join(bad)
+    return (f"the critical state is not reached by J_e {JE_END:g} ({S} > 0: it attracts near critical state, "
+            "but the run has not got there): " + "; ".join(bad))
 
 
 def section(params: Params, ends: list[EndState]) -> str:

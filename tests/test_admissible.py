@@ -44,6 +44,18 @@ def test_a_repelling_xi_psi_fails_the_run_check_too():
     assert not end.ok and abs(end.eta_ratio - 1.0) > adm.ETA_TOL
 
 
+def test_an_attracting_set_that_is_too_slow_is_said_to_be_not_reached():
+    """Table 3 with xi_psi = 0.05 and theta_psi = 0 (S = 0.05 > 0): the critical state attracts, too
+    slowly to be reached by J_e 5 (eta_qs/M_cs 1.09 there); the verdict says so, not "does not attract"."""
+    q = dataclasses.replace(Params().quasi_static, xi_psi=0.05, theta_psi=0.0)
+    p = dataclasses.replace(Params(), quasi_static=q)
+    assert adm.stability_margin(p) == pytest.approx(0.05)
+    ends = adm.check(p, CAMPAIGN, TESTS[:1])
+    assert not ends[0].ok and ends[0].eta_ratio > 1.05
+    why = adm.verdict(p, ends)
+    assert why.startswith("the critical state is not reached by J_e 5 (S = ") and "> 0" in why and "H_0-10_1" in why
+
+
 @pytest.mark.parametrize("xi_psi, written", [(3.4, True), (-3.4, False)])
 def test_calibrate_never_writes_an_inadmissible_set(tmp_path, monkeypatch, capsys, xi_psi, written):
     """calibrate (its fit stubbed to return Table 3, or Table 3 with a repelling xi_psi) writes the
