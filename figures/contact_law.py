@@ -1,9 +1,14 @@
 """The contact law's effect on the DEM's steady states (issue 19): steady q/p and e against the
 inertial number for the ViscElMat campaign (data/dem/paper-viscel/, not periodic-invariant) and
-for the campaign on FrictViscoMat (data/dem/<preset>/), and the two-sphere check's numbers.
+for the campaign on FrictViscoMat (data/dem/<preset>/), each law's critical state beside the
+paper's, and the two-sphere check's numbers.
 
 Points come from each folder's steady table (pipeline.postprocess.preset_tables; drained
-compression tests only, filled where steady by the criterion, hollow where not). The two-sphere
+compression tests only, filled where steady by the criterion, hollow where not). The critical
+state of each law is pipeline.critical_state_dem.from_steady of its whole steady table (M_cs(0)
+and e_cc: intercepts at I = 0 of the steady points at I <= 0.01), drawn as a dashed line; the
+paper's, dotted: M_cs(0) = 0.557 from Table 3's gamma = 3.185 (Eq. 36) and e_cc = 0.69, the
+estimate of ERRATA A1 (its steady e at 150 kPa, e_cc less the pressure term of Eq. 22). The two-sphere
 numbers are read from data/dem/lawcheck/ (`phasebench dem lawcheck`, dem/yade_scripts/lawcheck.py;
 tests/test_dem_law.py checks that they are current).
 """
@@ -13,8 +18,12 @@ import json
 
 import matplotlib.pyplot as plt
 
+from constitutive import critical_state as cs
+from constitutive.params import Collisional, QuasiStatic
 from figures import style
 from figures.drawn import Drawn, num
+from pipeline import critical_state_dem as csd
+from pipeline.campaign import load_campaign
 from pipeline.dem_run import LAWCHECK_DIR
 from pipeline.tables import ROOT, read_records
 
@@ -25,19 +34,46 @@ LAWS = (("ViscElMat", "#888888", "s"), ("FrictViscoMat", "#1f77b4", "o"))
 
 def steady_points(dem_dir):
     """Drained compression rows of a steady table (a DataFrame: test, I, eta, e, steady), or None."""
-    path = dem_dir / STEADY_FILE
-    if not path.exists():
+    rec = steady_table(dem_dir)
+    if rec is None:
         return None
-    rec = read_records(path)[0]
     return rec[(rec["control"] == "drained") & (rec["lode_deg"] == 0.0)].reset_index(drop=True)
+
+
+def steady_table(dem_dir):
+    """The whole steady table of a DEM folder, or None."""
+    path = dem_dir / STEADY_FILE
+    return read_records(path)[0] if path.exists() else None
+
+
+def paper_critical() -> tuple[float, float, float]:
+    """(M_cs(0) [-], gamma [-], e_cc [-]) of the paper: Table 3's gamma by Eq. 36, ERRATA A1's e_cc."""
+    gamma = QuasiStatic().gamma
+    return cs.M_cs(0.0, gamma), gamma, Collisional().e_cc
+
+
+def steady_e(e_c: float, I1: float = 150e3) -> float:
+    """The steady void ratio at I1 [Pa] of a critical void ratio e_c: Eq. 22 at Psi = 0."""
+    micro = load_campaign().micro
+    return e_c - 2.0 * I1 / (3.0 * cs.a(micro.mu_p) * micro.E_p)
 
 
 def draw(dem_dir) -> Drawn:
     """Steady q/p and e against I for both laws (one panel each)."""
-    data = {"ViscElMat": steady_points(VISCEL_DIR), "FrictViscoMat": steady_points(dem_dir)}
+    dirs = {"ViscElMat": VISCEL_DIR, "FrictViscoMat": dem_dir}
+    data = {law: steady_points(d) for law, d in dirs.items()}
+    tables = {law: steady_table(d) for law, d in dirs.items()}
+    micro = load_campaign().micro
+    crit = {law: None if rec is None else csd.from_steady(rec, micro) for law, rec in tables.items()}
     fig, axes = plt.subplots(1, 2, figsize=(9.0, 3.6), constrained_layout=True)
+    M_paper, gamma_paper, ecc_paper = paper_critical()
+    axes[0].axhline(M_paper, color="k", ls=":", lw=1.0, label=f"paper: M_cs(0) {M_paper:.3f} (gamma {gamma_paper:g})")
+    axes[1].axhline(steady_e(ecc_paper), color="k", ls=":", lw=1.0, label=f"paper: e_cc {ecc_paper:g} (ERRATA A1)")
     for law, colour, marker in LAWS:
-        pts = data[law]
+        pts, c = data[law], crit[law]
+        if c is not None and c.M_cs0 is not None:
+            axes[0].axhline(c.M_cs0, color=colour, ls="--", lw=1.0, label=f"{law}: M_cs(0) {c.M_cs0:.3f}")
+            axes[1].axhline(steady_e(c.e_cc), color=colour, ls="--", lw=1.0, label=f"{law}: e_cc {c.e_cc:.4f}")
         if pts is None:
             continue
         for ax, q in zip(axes, ("eta", "e")):
@@ -50,14 +86,16 @@ def draw(dem_dir) -> Drawn:
         ax.set_xscale("log")
         ax.set_xlabel("inertial number I")
         ax.set_ylabel(f"steady {label}")
-    axes[0].legend(fontsize=7)
+    for ax, where in zip(axes, ("center left", "upper left")):   # clear of the points of both campaigns
+        ax.legend(fontsize=6, loc=where)
     missing = [law for law, pts in data.items() if pts is None]
     for ax in axes:
         if missing and all(data[law] is None for law in data):
             style.no_data(ax, ", ".join(missing))
     facts = {law: None if pts is None else {
         "n": int(len(pts["I"])), "n_steady": int(pts["steady"].sum()),
-        **{f"{q}_{t}": _at(pts, t, q) for t in BASE for q in ("eta", "e")}} for law, pts in data.items()}
+        **{f"{q}_{t}": _at(pts, t, q) for t in BASE for q in ("eta", "e")},
+        **critical_facts(crit[law])} for law, pts in data.items()}
 
     def at_base(q, fmt):
         return " against ".join(
@@ -69,6 +107,7 @@ def draw(dem_dir) -> Drawn:
                "not steady "
                "by the criterion. At 150 kPa and 10/s, loose (H_0-10_1) and dense (H_0-10_3): q/p "
                + at_base("eta", ".3f") + ", e " + at_base("e", ".4f") + ". "
+               + critical_sentence(facts) + " "
                + two_sphere_sentence()
                + (f" No steady table yet for: {', '.join(missing)} (campaign running)." if missing else ""))
     return Drawn("fig00_contact_law", "The contact law (issue 19)", fig, caption, facts)
@@ -81,6 +120,31 @@ BASE = ("H_0-10_1", "H_0-10_3")
 def _at(pts, test, q):
     hit = pts.loc[pts["test"] == test, q]
     return float(hit.iloc[0]) if len(hit) else None
+
+
+def critical_facts(c) -> dict:
+    """M_cs(0), gamma, e_cc, e_ce and the compression tests used, of a from_steady result (or None)."""
+    if c is None:
+        return {"M_cs0": None, "gamma": None, "e_cc": None, "e_ce": None, "used": []}
+    return {"M_cs0": c.M_cs0, "gamma": c.gamma, "e_cc": c.e_cc, "e_ce": c.e_ce, "used": c.used.get("compression", [])}
+
+
+def critical_sentence(facts: dict) -> str:
+    """Each law's critical state against the paper's, in words (the DEM is not tuned toward them)."""
+    M_paper, gamma_paper, ecc_paper = paper_critical()
+    parts = []
+    for law, _, _ in LAWS:
+        f = facts[law]
+        if not (f and f["M_cs0"] is not None):
+            parts.append(f"{law}: no steady compression point at I <= {csd.I_QS:g} yet")
+            continue
+        parts.append(f"{law}: M_cs(0) {f['M_cs0']:.3f} (gamma {f['gamma']:.3f}), {f['M_cs0'] / M_paper - 1:+.0%} "
+                     f"on the paper's, e_cc {f['e_cc']:.4f} ({f['e_cc'] - ecc_paper:+.4f}), from "
+                     f"{len(f['used'])} point(s) ({', '.join(f['used'])})")
+    return (f"Critical state, dashed (steady points at I <= {csd.I_QS:g}, intercepts at I = 0; "
+            "pipeline/critical_state_dem.py): " + "; ".join(parts) + f". The paper's, dotted: M_cs(0) {M_paper:.3f} "
+            f"(Table 3's gamma {gamma_paper:g}, Eq. 36) and e_cc {ecc_paper:g} (ERRATA A1's estimate, which must lie "
+            "in (0.672, 0.727)); the contact law is not tuned toward them.")
 
 
 def two_sphere_sentence() -> str:

@@ -270,3 +270,30 @@ def test_a_fig19_stop_note_names_the_criterion_on_whole_lines():
     assert any(ln.startswith("m : D_el : n + H = -4.69e+04 < 0") for ln in lines)
     assert lines[-1].endswith("t = 0.0878551 s (Eqs. 13-14)")
     assert all(len(ln) <= NOTE_WIDTH for ln in lines) and "r/r_c" not in " ".join(lines)
+
+
+def test_fig00_draws_each_laws_critical_state_beside_the_papers(tmp_path):
+    """Issue 19, item 5: fig00 draws the critical state of each campaign (from_steady of its steady
+    table: the intercepts at I = 0) as a dashed line and the paper's as a dotted one (M_cs(0) 0.557
+    from gamma 3.185, Eq. 36; e_cc 0.69 of ERRATA A1), and its caption gives the differences."""
+    import pandas as pd
+    from matplotlib.lines import Line2D
+
+    from constitutive import critical_state as cs
+    from figures import contact_law
+    from pipeline.tables import write_records
+
+    rows = pd.DataFrame({"test": ["A", "B", "X"], "control": ["drained"] * 3, "lode_deg": [0.0, 0.0, 60.0],
+                         "steady": [1.0, 1.0, 1.0], "I": [0.002, 0.006, 0.002], "e": [0.680, 0.684, 0.70],
+                         "eta": [0.72, 0.74, 0.6], "I1": [150e3] * 3})
+    write_records(tmp_path / "steady.csv", rows, {})
+    drawn = contact_law.draw(tmp_path)
+    M0 = 0.72 - 0.002 * (0.74 - 0.72) / 0.004                 # the line through A and B at I = 0
+    lines = {ln.get_label(): ln for ax in drawn.fig.axes for ln in ax.get_lines() if isinstance(ln, Line2D)}
+    paper = lines[f"paper: M_cs(0) {cs.M_cs(0.0, 3.185):.3f} (gamma 3.185)"]
+    assert paper.get_linestyle() == ":" and paper.get_ydata()[0] == pytest.approx(cs.M_cs(0.0, 3.185))
+    ours = lines[f"FrictViscoMat: M_cs(0) {M0:.3f}"]
+    assert ours.get_linestyle() == "--" and ours.get_ydata()[0] == pytest.approx(M0)
+    assert drawn.facts["FrictViscoMat"]["used"] == ["A", "B"]
+    assert f"FrictViscoMat: M_cs(0) {M0:.3f}" in drawn.caption and "+28% on the paper's" in drawn.caption
+    assert "ViscElMat: M_cs(0) 0.434 (gamma 3.114), -22% on the paper's" in drawn.caption   # paper-viscel's table
