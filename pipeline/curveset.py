@@ -41,6 +41,12 @@ LOG_SCALE = ("E", "c_pc", "c_ppsi", "B_p")
 MAX_EXAMPLES = 20
 
 
+def failure_cause(error: str) -> str:
+    """The first words of a failed run's error, numbers masked: "steps collapsed to dt = # s at
+    t = # s" groups alike."""
+    return re.sub(r"[-+]?\d+(\.\d*)?(e[-+]?\d+)?", "#", error.split(" (")[0])[:80]
+
+
 def calibration_curves(spec: cal.Spec) -> tuple[cal.Curve, ...]:
     """Every curve of the spec's stages and joint refinement, each once, in first-use order."""
     stages = spec.stages + ((spec.joint,) if spec.joint else ())
@@ -189,8 +195,7 @@ class CurveSet:
                 self.runs += 1
                 if isinstance(r, str):
                     self.failed_runs += 1
-                    # the error without its numbers: "steps collapsed to dt = # s at t = # s" groups alike
-                    cause = re.sub(r"[-+]?\d+(\.\d*)?(e[-+]?\d+)?", "#", r.split(" (")[0])[:80]
+                    cause = failure_cause(r)
                     self.failure_causes[cause] = self.failure_causes.get(cause, 0) + 1
                     if len(self.failed_examples) < MAX_EXAMPLES:
                         self.failed_examples.append((t, dict(zip(self.names, map(float, x))), r[:200]))

@@ -146,9 +146,15 @@ def write(path, post: Posterior, ch: Chain, meta: dict, burn: int | None = None)
 
 def read(path) -> tuple[dict, dict]:
     """(arrays, header) of a posterior file."""
+    return read_npz(path, "posterior file")
+
+
+def read_npz(path, what: str) -> tuple[dict, dict]:
+    """(arrays, header) of an npz file whose array `header` is its JSON header; UserError
+    naming `what` if there is no such file."""
     path = Path(path)
     if not path.exists():
-        raise UserError(f"{path}: no such posterior file")
+        raise UserError(f"{path}: no such {what}")
     with np.load(path, allow_pickle=False) as z:
         arrays = {k: z[k] for k in z.files}
     return arrays, json.loads(str(arrays["header"]))

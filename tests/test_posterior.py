@@ -122,7 +122,13 @@ def test_the_file_records_sampler_seed_and_digest_and_is_written_atomically(tmp_
     assert np.array_equal(arrays["accepted"], chain.accepted) and head["acceptance_mean"] == pytest.approx(
         np.mean(chain.accepted) / 6
     )
-    before = {p.name: p.read_bytes() for p in tmp_path.iterdir()}
+    leaves_the_old_file_whole(tmp_path, monkeypatch, lambda: pf.write(path, post, chain, dict(meta, seed=8)))
+
+
+def leaves_the_old_file_whole(folder, monkeypatch, write):
+    """write() failing half-way through the npz (disk full) changes nothing in `folder` and leaves
+    no temporary file there."""
+    before = {p.name: p.read_bytes() for p in folder.iterdir()}
 
     def broken(fh, **arrays):
         fh.write(b"half a file")
@@ -130,8 +136,8 @@ def test_the_file_records_sampler_seed_and_digest_and_is_written_atomically(tmp_
 
     monkeypatch.setattr(np, "savez_compressed", broken)
     with pytest.raises(OSError, match="disk full"):
-        pf.write(path, post, chain, dict(meta, seed=8))
-    assert {p.name: p.read_bytes() for p in tmp_path.iterdir()} == before  # the old file whole, no temporary left
+        write()
+    assert {p.name: p.read_bytes() for p in folder.iterdir()} == before
 
 
 def test_the_wall_time_budget_stops_cleanly_and_writes_what_it_has(tmp_path):
