@@ -8,7 +8,6 @@ the report (nothing is cached on disk). Model runs are labelled by parameter set
 """
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -21,6 +20,7 @@ from pipeline.campaign import Campaign, Cooling, Heating, measured_start
 from pipeline.errors import UserError
 from pipeline.model_run import cpu_limit, with_retry
 from pipeline.tables import ROOT, read_records, read_table
+from pipeline.validation_tests import scaled
 
 DEM_ROOT = ROOT / "data" / "dem"
 CAL_ROOT = ROOT / "data" / "calibration"
@@ -170,21 +170,6 @@ class Inputs:
         """If the DEM tables say they are not DEM (a test fixture), what they say."""
         notes = sorted({m["fixture"] for m in self.dem_meta.values() if m.get("fixture")})
         return "; ".join(notes) or None
-
-
-def scaled(campaign: Campaign, factor: float) -> Campaign:
-    """The campaign with every heating test's Je_end times `factor` (a preset's Je_end_scale,
-    as its DEM runs use it) and each cooling test starting from the scaled heating test."""
-    if factor == 1.0:
-        return campaign
-    tests = {}
-    for name, t in campaign.tests.items():
-        if isinstance(t, Heating):
-            tests[name] = dataclasses.replace(t, Je_end=t.Je_end * factor)
-    for name, t in campaign.tests.items():
-        if isinstance(t, Cooling):
-            tests[name] = dataclasses.replace(t, source=tests[t.source.name])
-    return dataclasses.replace(campaign, tests={n: tests[n] for n in campaign.tests})
 
 
 def load_inputs(campaign: Campaign, preset: str, dem_dir=None, calibration=None,
