@@ -5,19 +5,22 @@ and the commands around pipeline.sensitivity and pipeline.posterior (which draw 
 - corner_plot: the posterior samples (the `corner` package), log10 for the log-scaled parameters,
   the start (staged) set marked.
 - bands_figure: J_s and e against J_e of the calibration tests, the DEM, the staged set and the
-  5-95% posterior band of the model curve (pipeline.posterior.predictive_bands); the same call
-  serves any validation figure: plot Bands.q[0]..q[2] of (test, column) against Bands.grid.
+  5-95% posterior band of the model curve (pipeline.posterior.predictive_bands). The held-out
+  tests' bands (pipeline.validation_bands) are drawn on the validation figures by `phasebench
+  figures` (figures.panels.band).
 
 Outputs go to the output folder (default data/calibration) as <stem>_sensitivity.{csv,npz,json,md,png}
 (<stem>_sensitivity-box<f>.* for a sub-box, --box f)
-and <stem>_posterior.{npz,json,md}, <stem>_posterior_corner.png, <stem>_posterior_bands.png; the
-Markdown sections are also put into <stem>_report.md (the calibration report), when it exists,
-between markers (pipeline/uq_report.py).
+and <stem>_posterior.{npz,json,md}, <stem>_posterior_corner.png, <stem>_posterior_bands.png (the
+calibration tests) and <stem>_posterior_bands.{npz,json} (the held-out tests); the Markdown sections
+are also put into <stem>_report.md (the calibration report), when it exists, between markers
+(pipeline/uq_report.py).
 """
 
 from __future__ import annotations
 
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -165,11 +168,12 @@ def _posterior(args) -> int:
     from pipeline.calibrate.spec import calibration_tests as spec_tests
     from pipeline.campaign import started_at
 
-    post, chain, head, path, inp, base, draws, jobs = posterior.run(args)
+    post, chain, head, path, inp, base, draws, jobs, plan = posterior.run(args)
     arrays, head = posterior_file.read(path)
     samples = arrays["samples"]
     stem = path.with_name(path.stem)  # <stem>_posterior
     figures = {}
+    sections = []
     if len(samples) >= 2:
         x0 = np.array([head["start"][n] for n in head["parameters"]])
         corner_png = Path(f"{stem}_corner.png")
@@ -199,8 +203,9 @@ def _posterior(args) -> int:
         bands_png = Path(f"{stem}_bands.png")
         bands_figure(bands, inp.reference, staged, bands_png, tests)
         figures[f"posterior-predictive bands (5-95%, {bands.draws} draws, {bands.failed} failed)"] = bands_png.name
+        sections.append(_validation_bands(plan, samples, head, path, inp, base, draws, jobs))
     md = Path(f"{stem}.md")
-    atomic_write(md, posterior_file.markdown(head, figures))
+    atomic_write(md, "\n".join([posterior_file.markdown(head, figures)] + sections))
     attached = uq_report.attach(inp.out / f"{inp.stem}_report.md", "posterior", md.read_text())
     print(
         f"posterior: {head['n_steps']} steps x {head['n_walkers']} walkers ({head['stopped_by']}), acceptance "
@@ -210,6 +215,28 @@ def _posterior(args) -> int:
         file=sys.stderr,
     )
     return 0
+
+
+def _validation_bands(plan, samples, head, path, inp, base, draws, jobs) -> str:
+    """The bands of the held-out tests (pipeline.validation_bands) over the calibration bands'
+    draws, written to <stem>_posterior_bands.npz; returns the posterior report's section on them."""
+    from pipeline import posterior, validation_bands, validation_bands_file
+    from pipeline.tables import provenance, rel
+
+    t0 = time.monotonic()
+    rows = posterior.draw_rows(len(samples), draws, head["seed"])
+    bands = validation_bands.compute(plan, samples, head["parameters"], base, rows, jobs, progress=True)
+    out = validation_bands_file.bands_path(inp.out, inp.stem)
+    meta = dict(provenance(), command=head["command"], seed=head["seed"], posterior=path.name,
+                spec=rel(inp.spec_path), calibration=inp.start_source, file=out.name,
+                wall_time_s=round(time.monotonic() - t0, 1),
+                digest_parts=validation_bands_file.digest_parts(inp.digest, inp.start_path, path, plan.tests))
+    vhead = validation_bands_file.write(out, bands, plan, meta)
+    print(f"validation bands: {len(rows)} draws in {meta['wall_time_s']:.0f} s -> {out}\n"
+          + "\n".join(f"  {t}: {bands.ok[t]} ok, {bands.failed[t]} failed"
+                      + (f" ({'; '.join(f'{c}: {k}' for c, k in bands.causes[t].items())})" if bands.failed[t] else "")
+                      + f", {bands.cpu_seconds[t]:.2f} s CPU per draw" for t in plan.tests), file=sys.stderr)
+    return validation_bands_file.markdown(vhead)
 
 
 def main(args) -> int:

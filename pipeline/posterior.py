@@ -49,19 +49,22 @@ file from its last state and random state (same inputs digest, names and walkers
 
 Modules: pipeline.posterior_sampler (the posterior, the start ball, the sampler),
 pipeline.posterior_file (summaries, the file, the report section), this one (the
-posterior-predictive bands and the command).
+posterior-predictive bands of the calibration tests and the command), pipeline.validation_bands
+and validation_bands_file (the bands of the held-out tests on the validation figures, their file).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+import sys
 import time
 from dataclasses import dataclass
 
 import numpy as np
 
 from pipeline import calibrate as cal
+from pipeline import validation_bands
 from pipeline.curveset import Box, CurveSet
 from pipeline.errors import UserError
 from pipeline.posterior_file import QUANTILES, code_sha, file_sha, read, resume_chain, write
@@ -71,7 +74,7 @@ DEFAULT_MINUTES = 30.0
 
 
 # ---------------------------------------------------------------------------------------------
-# Posterior-predictive bands (for the validation figures)
+# Posterior-predictive bands of the calibration tests (the validation figures': pipeline.validation_bands)
 
 
 @dataclass(frozen=True)
@@ -83,6 +86,12 @@ class Bands:
     q: dict
     draws: int
     failed: int
+
+
+def draw_rows(n_samples: int, n_draws: int, seed: int) -> np.ndarray:
+    """The posterior sample rows the bands are of: min(n_draws, n_samples) drawn without
+    replacement by default_rng(seed) (the calibration tests' bands and the validation figures')."""
+    return np.random.default_rng(seed).choice(n_samples, size=min(n_draws, n_samples), replace=False)
 
 
 def predictive_bands(
@@ -108,8 +117,7 @@ def predictive_bands(
     without the noise term. Figures: plot q[0]..q[2] against grid for each (test, column)."""
     from pipeline.curveset import CurveSet
 
-    rng = np.random.default_rng(seed)
-    pick = rng.choice(len(samples), size=min(n_draws, len(samples)), replace=False)
+    pick = draw_rows(len(samples), n_draws, seed)
     curves = [cal.Curve(t, c, *Je) for t in tests for c in columns]
     bands_spec = dataclasses.replace(spec, n_points=n_points)
     with cal.Pool(jobs, spec.run_cpu_limit) as pool:
@@ -151,8 +159,8 @@ def noise_scales(cs: CurveSet, x0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 def run(args, progress: bool = True):
-    """Validate, sample, write the posterior file; returns (post, chain, header, paths, inputs, base).
-    Bad input raises UserError before anything is written."""
+    """Validate, sample, write the posterior file; returns (post, chain, header, path, inputs, base,
+    draws, jobs, the validation bands' plan). Bad input raises UserError before anything is written."""
     from pipeline.curveset import base_params, calibration_params, load_inputs, positive, rel
     from pipeline.tables import provenance
 
@@ -201,9 +209,18 @@ def run(args, progress: bool = True):
         sigma, rms, scatter = noise_scales(cs, x0)
         t_set = time.monotonic() - t0  # one set: its tests' runs side by side
         post = Posterior(cs, box, sigma)
+        plan = validation_bands.plan_of(inp.campaign, args.preset, inp.data, inp.spec)
+        t0 = time.monotonic()
+        at_start = validation_bands.compute(plan, x0[None, :], names, base, [0], jobs, progress=False)
+        t_val = time.monotonic() - t0  # one draw of the validation bands, its runs jobs at a time
+        for t, causes in at_start.causes.items():
+            if causes:
+                print(f"posterior: the start set's run of held-out test {t} fails ({', '.join(causes)})",
+                      file=sys.stderr)
         # the budget covers the whole command: keep time for the bands' runs (draws sets, their tests
-        # jobs at a time), the staged set's two runs and the figures (the 13 x 13 corner plot: ~10 s)
-        reserve = 1.5 * draws * t_set * max(1.0, len(cs.problem.tests) / jobs) + 60.0
+        # jobs at a time; the validation bands' draws), the staged set's two runs and the figures (the
+        # 13 x 13 corner plot: ~10 s)
+        reserve = 1.5 * draws * (t_set * max(1.0, len(cs.problem.tests) / jobs) + t_val) + 60.0
         budget = minutes * 60.0 - reserve - (time.monotonic() - t_start)
         if budget <= 0:
             raise UserError(
@@ -255,4 +272,4 @@ def run(args, progress: bool = True):
         head = write(path, post, chain, meta)
     finally:
         pool.close()
-    return post, chain, head, path, inp, base, draws, jobs
+    return post, chain, head, path, inp, base, draws, jobs, plan
