@@ -8,7 +8,7 @@ from matplotlib.lines import Line2D
 from figures import style
 from figures.derived import elastic_kinetic, energetic_transition_Je, invariants
 from figures.drawn import Drawn, kpa, num
-from figures.panels import JE_LABEL, curves, describe_missing, legend
+from figures.panels import JE_LABEL, band, band_handles, curves, describe_missing, legend
 
 RATE = ("H_0-10_1", "H_0-100_2")
 LOW_PRESSURE = "H_0-10_10"
@@ -16,12 +16,14 @@ CV = ("H_0-10_1_CV", "H_0-100_2_CV")
 
 
 def _component_panel(ax, inp, name) -> None:
-    """J_s of the model's total, quasi-static and collisional stress against J_e, and the
-    DEM's total J_s (thin solid) for reference."""
+    """J_s of the model's total, quasi-static and collisional stress against J_e (the total's
+    posterior band shaded where the report has it), and the DEM's total J_s (thin solid) for
+    reference."""
     m = inp.model(name, "cal")
     je = np.asarray(m["J_e"], float)
     for part, prefix in (("total", "sig"), ("qs", "sigqs"), ("col", "sigcol")):
         ax.plot(je, invariants(m, prefix)[1], color=style.colour(name), **style.COMPONENTS[part])
+    band(ax, inp, name, "J_s")
     d = inp.dem(name)
     if d is not None:
         ax.plot(d["J_e"], d["J_s"], color="0.55", lw=1.0, zorder=1)
@@ -69,7 +71,7 @@ def fig11(inp) -> Drawn:
     style.kpa_axis(ax.yaxis)
     curves(axes[3], inp, RATE, "r_c", sources=("cal",), logy=True)
     style.panel_letters(axes)
-    style.figure_legend(fig, style.test_handles(RATE), _component_handles())
+    style.figure_legend(fig, style.test_handles(RATE), _component_handles(), band_handles(fig))
     facts = {}
     for name in RATE:
         m = inp.model(name, "cal")
@@ -165,7 +167,7 @@ def fig13(inp) -> Drawn:
     style.panel_letters(axes)
     labels = {LOW_PRESSURE: f"{LOW_PRESSURE} (15 kPa, 10/s)", RATE[0]: f"{RATE[0]} (150 kPa, 10/s)",
               RATE[1]: f"{RATE[1]} (150 kPa, 100/s)"}
-    style.figure_legend(fig, style.test_handles(names, labels), _component_handles())
+    style.figure_legend(fig, style.test_handles(names, labels), _component_handles(), band_handles(fig))
     near = min(RATE, key=lambda n: abs(shares[n] - shares[LOW_PRESSURE]))
     caption = ("Calibrated model at 15 kPa and 10/s (H_0-10_10): (A) J_s of the total, quasi-static and "
                "collisional stress with the DEM's total J_s (grey); (B) the quasi-static share of the mean stress "

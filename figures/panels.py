@@ -1,10 +1,12 @@
 """Panels shared by the figures: one quantity against J_e for several tests, DEM solid,
-calibrated model dashed, paper-parameter model dotted, one colour per test."""
+calibrated model dashed, paper-parameter model dotted, one colour per test; the calibrated
+model's posterior-predictive 5-95% band shaded where the report has it (`band`)."""
 from __future__ import annotations
 
 from typing import Callable
 
 import numpy as np
+from matplotlib.patches import Patch
 
 from figures import style
 from figures.derived import since_start
@@ -18,6 +20,9 @@ QUANTITIES: dict[str, tuple[str, Callable[[dict], np.ndarray], bool]] = {
     "r_c": (r"$r_c$ [kPa]", lambda t: t["r_c"], True),
     "eta": (r"$\eta = q/p$ [-]", lambda t: t["eta"], False),
 }
+
+#: the gid of a band's PolyCollection: this and the test's name
+BAND_GID = "posterior band: "
 
 JE_LABEL = r"$J_e$ [-]"
 DJE_LABEL = r"$J_e - J_{e,0}$ since the start of cooling [-]"
@@ -52,6 +57,8 @@ def curves(ax, inp, names, quantity: str, *, sources=("dem", "cal", "paper"), re
                 keep &= x > 0
             x, y = x[keep], y[keep]
             ax.plot(x, y, color=style.colour(name), **style.line(src))
+            if src == "cal":
+                band(ax, inp, name, quantity, xmax=xmax)
             drawn += 1
             pos = y[np.isfinite(y) & (y > 0)]
             if pos.size:
@@ -70,10 +77,46 @@ def curves(ax, inp, names, quantity: str, *, sources=("dem", "cal", "paper"), re
     return missing
 
 
+def band(ax, inp, name: str, quantity: str, xmax: float | None = None) -> None:
+    """Shade the calibrated model's posterior-predictive 5-95% band of `quantity` of test `name`
+    (inp.bands: pipeline.validation_bands, on the figures' axis of the test: J_e, or J_e since the
+    start of cooling), up to xmax, when the report has it and some draw ran."""
+    b = inp.bands.bands
+    if b is None or (name, quantity) not in b.q or not b.ok[name]:
+        return
+    x, q = b.grid[name], b.q[(name, quantity)]
+    keep = np.ones(x.shape, bool) if xmax is None else x <= xmax
+    shade = ax.fill_between(x[keep], q[0][keep], q[2][keep], color=style.colour(name),
+                            label=style.band_label(b.ok[name]), **style.BAND)
+    shade.set_gid(BAND_GID + name)
+
+
+def bands_drawn(fig) -> dict[str, str]:
+    """{test: label} of the bands shaded on the figure's panels, in drawing order."""
+    return {c.get_gid()[len(BAND_GID):]: c.get_label() for ax in fig.axes for c in ax.collections
+            if (c.get_gid() or "").startswith(BAND_GID)}
+
+
+def band_handles(fig) -> list:
+    """Legend entries of the bands on the figure: one per test (named when there are several)."""
+    drawn = bands_drawn(fig)
+    return [Patch(color=style.colour(n), alpha=style.BAND["alpha"], label=lab if len(drawn) == 1 else f"{n}: {lab}")
+            for n, lab in drawn.items()]
+
+
+def band_caption(fig, bands) -> str:
+    """' Shaded: ...' for the caption of a figure with bands (`bands`: their ValidationBands), or ''."""
+    drawn = bands_drawn(fig)
+    return (" Shaded: the calibrated model's posterior-predictive 5-95% band (the posterior's parameter "
+            "uncertainty, not the DEM's scatter) of "
+            + ", ".join(f"{n} ({bands.ok[n]} draws, {bands.failed[n]} failed)" for n in drawn) + ".") if drawn else ""
+
+
 def legend(fig, names, labels=None, sources=("dem", "cal", "paper"), extra=()) -> None:
     """The figure's legend: a row of the tests' colours, a row of the sources' line styles
-    (and `extra` handles after them)."""
-    style.figure_legend(fig, style.test_handles(names, labels), style.source_handles(sources) + list(extra))
+    (and `extra` handles after them), a row of the bands shaded, if any."""
+    style.figure_legend(fig, style.test_handles(names, labels), style.source_handles(sources) + list(extra),
+                        band_handles(fig))
 
 
 def describe_missing(missing) -> str:

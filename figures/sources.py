@@ -20,6 +20,7 @@ from pipeline.campaign import Campaign, Cooling, Heating, measured_start
 from pipeline.errors import UserError
 from pipeline.model_run import cpu_limit, with_retry
 from pipeline.tables import ROOT, read_records, read_table
+from pipeline.validation_bands_file import BandsStatus, status
 from pipeline.validation_tests import scaled
 
 DEM_ROOT = ROOT / "data" / "dem"
@@ -105,6 +106,7 @@ class Inputs:
     phase: dict | None
     missing: list[str]
     e0_measured: dict  # specimen -> (campaign e0, DEM e0): the model starts at the DEM's (measured_start)
+    bands: BandsStatus  # the posterior-predictive bands of the held-out tests, if they belong to these inputs
     runner: Runner = field(default_factory=lambda: DriverRunner())
     quick: bool = False  # smaller model sweeps (Figs. 1 and 19), for tests
     _runs: dict = field(default_factory=dict, repr=False)
@@ -159,11 +161,14 @@ class Inputs:
                 self.failed[(test, which)] = f"{type(exc).__name__}: {exc}"
 
     def data_version(self) -> str:
-        """Digest of the DEM tables, their metadata, the steady table and the calibration."""
+        """Digest of the DEM tables, their metadata, the steady table, the calibration and the
+    posterior bands file when its bands are drawn."""
         files = [p for n in self.dem_tables for p in (self.dem_dir / f"{n}.csv", self.dem_dir / f"{n}.json")
                  if p.exists()]
         files += [self.dem_dir / f for f in (STEADY_FILE, PHASE_FILE) if (self.dem_dir / f).exists()]
         files.append(self.calibration)
+        if self.bands.bands is not None:
+            files.append(self.bands.path)
         return file_digest(files)
 
     def fixture_note(self) -> str | None:
@@ -198,4 +203,5 @@ def load_inputs(campaign: Campaign, preset: str, dem_dir=None, calibration=None,
     params = {"cal": load_params(calibration), "paper": Params()}
     return Inputs(campaign=campaign, preset=preset, dem_dir=dem_dir, calibration=calibration, params=params,
                   dem_tables=tables, dem_meta=metas, steady=steady, phase=phase, missing=missing,
-                  e0_measured=e0_measured, runner=runner or DriverRunner(), quick=quick)
+                  e0_measured=e0_measured, bands=status(calibration, campaign, preset, dem_dir),
+                  runner=runner or DriverRunner(), quick=quick)

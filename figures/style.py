@@ -1,7 +1,8 @@
 """One look for every figure: a colour per test, a line style per source, kPa on stress axes.
 
 Sources: DEM solid, calibrated model dashed, model with the paper's parameters (Table 3,
-constitutive.params defaults) dotted, as in the paper (DEM solid, model dashed). Figures are
+constitutive.params defaults) dotted, as in the paper (DEM solid, model dashed); where the report
+has them, the calibrated model's posterior-predictive band shaded in the test's colour. Figures are
 drawn with the Agg backend and saved without a software stamp, so the same data give the
 same PNG bytes.
 """
@@ -25,6 +26,15 @@ SOURCES = {
     "cal": dict(ls="--", lw=1.8, label="model, calibrated", zorder=3),
     "paper": dict(ls=":", lw=1.8, label="model, paper's parameters", zorder=3),
 }
+
+#: the calibrated model's posterior-predictive 5-95% band (pipeline.validation_bands): the test's
+#: colour, shaded under the lines
+BAND = dict(alpha=0.25, lw=0.0, zorder=1)
+
+
+def band_label(draws: int) -> str:
+    return f"model, posterior 5-95% ({draws} draws)"
+
 
 #: one colour per test of campaign.toml (colour-blind-friendlier tab10 order, then extras)
 TEST_COLOURS = {

@@ -10,6 +10,7 @@ import math
 from pathlib import Path
 
 from figures.metrics import E_OK, JS_OK, NRMSE_OK
+from figures.panels import band_caption
 from pipeline import protocols
 from pipeline.calibrate.spec import calibration_tests
 from pipeline.tables import rel
@@ -245,7 +246,7 @@ def report(inp, drawn, metrics, *, code: str, git: str, n_runs: int) -> str:
               "defaults) dotted; one colour per test; stresses in kPa, J_s and J_e the norms of the deviators "
               "(ERRATA B10). 'Follows' below means a normalised RMSE (RMS difference over the DEM curve's range, "
               f"pipeline.compare) of at most {NRMSE_OK:.0%}; steady values agree when J_s is within {JS_OK:.0%} "
-              f"and e within {E_OK:g}.", ""]
+              f"and e within {E_OK:g}.", "", inp.bands.note, ""]
     if inp.e0_measured:
         lines += ["Initial state: the model starts at the DEM specimen's void ratio (the first row of its heating "
                   "tests), not at the paper's e0 of `campaign.toml`: "
@@ -263,7 +264,8 @@ def report(inp, drawn, metrics, *, code: str, git: str, n_runs: int) -> str:
         lines += [f"## {title}", "", texts[title]]
         for s in stems:
             d = by[s]
-            lines += [f"### {d.title}", "", f"![{d.title}]({s}.png)", "", d.caption, ""]
+            lines += [f"### {d.title}", "", f"![{d.title}]({s}.png)", "",
+                      d.caption + band_caption(d.fig, inp.bands.bands), ""]
     lines += [protocols_section(inp.calibration, inp.preset, inp.dem_dir)]
     lines += ["## Fit per test", "",
               "nRMSE: normalised RMSE, model against DEM, at common J_e (cooling: J_e since cooling began). Steady "
@@ -277,7 +279,8 @@ def report(inp, drawn, metrics, *, code: str, git: str, n_runs: int) -> str:
               "```", "make all                         # set-up, calibration if stale, figures (preset paper)",
               f"phasebench figures --preset {inp.preset}   # this report alone", "```", "",
               f"- Data version: `{inp.data_version()}` (SHA-256 of the DEM tables, their metadata, the steady and "
-              f"phase tables and the calibration `{_rel(inp.calibration)}`), DEM tables: {len(inp.dem_tables)} "
+              f"phase tables, the calibration `{_rel(inp.calibration)}` and the posterior bands file when its "
+              f"bands are drawn), DEM tables: {len(inp.dem_tables)} "
               f"of {len(inp.campaign.tests)} campaign tests.",
               f"- Code version: `{code}` (SHA-256 of constitutive/, pipeline/, figures/ and the campaign file).",
               f"- Model runs: {n_runs} (campaign tests with both parameter sets, the Fig. 1 curve, the Fig. 17 "

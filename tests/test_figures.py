@@ -104,6 +104,8 @@ def test_every_figure_and_table_is_produced(fixture, two_runs):
             assert len(cells) == 8 and all(cells[:3]), row
             assert any(c.endswith("%") for c in cells[:3]), row
     assert "n/a" not in md.split("## Section 4")[1].split("### Fig. 5")[0]  # calibration numbers all present
+    assert ("No posterior-predictive bands: there is no `calibration_posterior_bands.npz` beside `calibration.toml`"
+            in md and "phasebench posterior --preset tiny --data" in md)  # no bands file: says so and how
     protocols = md.split("## Protocols", 1)[1].split("\n## ", 1)[0]  # no protocols file: says so and how
     assert "no `calibration_protocols.json`" in protocols and "phasebench protocols --preset tiny --data" in protocols
 
@@ -204,13 +206,14 @@ def test_a_failing_campaign_run_is_one_clear_error():
     an optional run's failure is recorded and the report goes on."""
     from figures.sources import Inputs
     from pipeline.errors import UserError
+    from pipeline.validation_bands_file import BandsStatus
 
     def runner(test, params):
         raise RuntimeError(f"steps collapsed at t = 0.009 s ({test.name})")
 
     campaign = load_campaign()
     inp = Inputs(campaign, "paper", ROOT, ROOT, {"cal": Params(), "paper": Params()}, {}, {}, None, None, [], {},
-                 runner=runner)
+                 BandsStatus(None, ROOT / "none", "no bands"), runner=runner)
     with pytest.raises(UserError, match=r"^the model run of C_100-0_8 with the 'paper' parameters failed "
                                         r"\(RuntimeError: steps collapsed at t = 0.009 s \(C_100-0_8\)\)"):
         inp.run_all([("C_100-0_8", "paper")])

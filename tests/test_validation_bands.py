@@ -2,7 +2,8 @@
 tests on the validation figures. With the real model on the figures' fixture (tiny preset,
 model tables standing in for the DEM): the plan is the figures' runs, the bands of draws around
 Table 3 are the quantiles of the draws, failed draws are counted with their cause, the file
-round-trips and is written atomically, and `phasebench posterior` writes it."""
+round-trips and is written atomically, `phasebench posterior` writes it, and `phasebench
+figures` draws it only while it belongs to its calibration (else it says why)."""
 
 import dataclasses
 import json
@@ -11,11 +12,15 @@ import shutil
 import numpy as np
 import pytest
 import tomli_w
+from matplotlib.collections import PolyCollection
 from test_calibrate import repo_spec
 from test_figures import fixture  # noqa: F401  (the stand-in DEM of the figures' tests)
 from test_posterior import leaves_the_old_file_whole
 
 from constitutive.params import load_params
+from figures import components, cooling, heating, panels
+from figures.sources import load_inputs
+from figures.style import plt
 from pipeline import calibrate as cal
 from pipeline import posterior, validation_bands_file
 from pipeline import validation_bands as vb
@@ -180,3 +185,67 @@ def test_the_posterior_command_writes_the_bands_of_its_draws(fixture, posterior_
             assert np.all(q[0] <= q[1]) and np.all(q[1] <= q[2]), (t, c)
     md = (out / f"{stem}_posterior.md").read_text()
     assert "### Posterior-predictive bands of the validation tests" in md and "| C_100-0_8 |" in md
+
+
+def shaded(fig) -> dict:
+    """{test: [(label, y-extent)]} of the posterior bands (PolyCollections) on the figure's panels."""
+    out = {}
+    for ax in fig.axes:
+        for c in ax.collections:
+            if isinstance(c, PolyCollection) and (c.get_gid() or "").startswith(panels.BAND_GID):
+                y = np.concatenate([p.vertices[:, 1] for p in c.get_paths()])
+                out.setdefault(c.get_gid()[len(panels.BAND_GID):], []).append((c.get_label(), (y.min(), y.max())))
+    return out
+
+
+def test_the_figures_draw_the_bands_that_belong_to_their_calibration(fixture, posterior_run):  # noqa: F811
+    campaign = load_campaign(fixture["campaign"])
+    inp = load_inputs(campaign, "tiny", dem_dir=fixture["dem"], calibration=posterior_run["calibration"])
+    bands = inp.bands.bands
+    assert bands is not None and inp.bands.note.startswith("Shaded: the calibrated model's posterior-predictive")
+    label = f"model, posterior 5-95% ({bands.ok['H_0-10_3']} draws)"
+    fig = heating.fig08(inp).fig  # J_s, e, chi_xx of the loose H_0-10_1 (calibration) and the dense H_0-10_3
+    drawn = shaded(fig)
+    assert list(drawn) == ["H_0-10_3"] and len(drawn["H_0-10_3"]) == 3
+    for (lab, (lo, hi)), c in zip(drawn["H_0-10_3"], ("J_s", "e", "chi_xx")):
+        q = bands.q[("H_0-10_3", c)]
+        assert lab == label and lo == pytest.approx(q[0].min()) and hi == pytest.approx(q[2].max())
+    assert label in [t.get_text() for t in fig.legends[0].get_texts()]
+    assert panels.band_caption(fig, bands) == (
+        " Shaded: the calibrated model's posterior-predictive 5-95% band (the posterior's parameter uncertainty, "
+        f"not the DEM's scatter) of H_0-10_3 ({bands.ok['H_0-10_3']} draws, {bands.failed['H_0-10_3']} failed).")
+    assert shaded(heating.fig05(inp).fig) == {}  # the calibration tests: no band
+    cv = shaded(components.fig14(inp).fig)  # J_s twice (B magnified), r_c
+    assert {t: len(v) for t, v in cv.items()} == {"H_0-10_1_CV": 3, "H_0-100_2_CV": 3}
+    arrests = shaded(cooling.fig18(inp).fig)  # against J_e since the start of cooling
+    assert {t: len(v) for t, v in arrests.items()} == {"C_10-0_6": 2, "C_10-0_9": 2}
+    plt.close("all")
+
+
+def test_stale_or_missing_bands_are_not_drawn_and_the_report_says_why(fixture, posterior_run, tmp_path):  # noqa: F811
+    campaign = load_campaign(fixture["campaign"])
+    # the calibrated set edited after the bands were made
+    cal_dir = tmp_path / "cal"
+    shutil.copytree(posterior_run["out"], cal_dir)
+    edited = cal_dir / posterior_run["calibration"].name
+    edited.write_text(edited.read_text() + "# edited\n")
+    inp = load_inputs(campaign, "tiny", dem_dir=fixture["dem"], calibration=edited)
+    note = inp.bands.note
+    assert inp.bands.bands is None and "is stale" in note and "the calibrated set (recorded" in note
+    assert f"now {file_sha(edited)}" in note and "Rerun `phasebench posterior --preset tiny --data" in note
+    assert "the posterior file" not in note  # only what differs is named
+    assert shaded(heating.fig08(inp).fig) == {}
+    # a DEM table's metadata changed: the calibration's inputs digest is not the bands' any more
+    dem = tmp_path / fixture["dem"].name
+    shutil.copytree(fixture["dem"], dem)
+    meta = dem / "H_0-10_4.json"
+    meta.write_text(json.dumps(dict(json.loads(meta.read_text()), note="edited")))
+    inp = load_inputs(campaign, "tiny", dem_dir=dem, calibration=posterior_run["calibration"])
+    assert inp.bands.bands is None and "the DEM tables, spec, campaign, model and calibration code" in inp.bands.note
+    assert shaded(heating.fig07(inp).fig) == {}
+    # no bands file beside the calibrated set
+    inp = load_inputs(campaign, "tiny", dem_dir=fixture["dem"], calibration=fixture["calibration"])
+    assert inp.bands.bands is None and inp.bands.note.startswith(
+        "No posterior-predictive bands: there is no `calibration_posterior_bands.npz` beside `calibration.toml`")
+    assert shaded(heating.fig08(inp).fig) == {}
+    plt.close("all")
