@@ -8,7 +8,6 @@ the report (nothing is cached on disk). Model runs are labelled by parameter set
 """
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -21,6 +20,8 @@ from pipeline.campaign import Campaign, Cooling, Heating, measured_start
 from pipeline.errors import UserError
 from pipeline.model_run import cpu_limit, with_retry
 from pipeline.tables import ROOT, read_records, read_table
+from pipeline.validation_bands_file import BandsStatus, status
+from pipeline.validation_tests import scaled
 
 DEM_ROOT = ROOT / "data" / "dem"
 CAL_ROOT = ROOT / "data" / "calibration"
@@ -105,6 +106,7 @@ class Inputs:
     phase: dict | None
     missing: list[str]
     e0_measured: dict  # specimen -> (campaign e0, DEM e0): the model starts at the DEM's (measured_start)
+    bands: BandsStatus  # the posterior-predictive bands of the held-out tests, if they belong to these inputs
     runner: Runner = field(default_factory=lambda: DriverRunner())
     quick: bool = False  # smaller model sweeps (Figs. 1 and 19), for tests
     _runs: dict = field(default_factory=dict, repr=False)
@@ -159,32 +161,20 @@ class Inputs:
                 self.failed[(test, which)] = f"{type(exc).__name__}: {exc}"
 
     def data_version(self) -> str:
-        """Digest of the DEM tables, their metadata, the steady table and the calibration."""
+        """Digest of the DEM tables, their metadata, the steady table, the calibration and the
+    posterior bands file when its bands are drawn."""
         files = [p for n in self.dem_tables for p in (self.dem_dir / f"{n}.csv", self.dem_dir / f"{n}.json")
                  if p.exists()]
         files += [self.dem_dir / f for f in (STEADY_FILE, PHASE_FILE) if (self.dem_dir / f).exists()]
         files.append(self.calibration)
+        if self.bands.bands is not None:
+            files.append(self.bands.path)
         return file_digest(files)
 
     def fixture_note(self) -> str | None:
         """If the DEM tables say they are not DEM (a test fixture), what they say."""
         notes = sorted({m["fixture"] for m in self.dem_meta.values() if m.get("fixture")})
         return "; ".join(notes) or None
-
-
-def scaled(campaign: Campaign, factor: float) -> Campaign:
-    """The campaign with every heating test's Je_end times `factor` (a preset's Je_end_scale,
-    as its DEM runs use it) and each cooling test starting from the scaled heating test."""
-    if factor == 1.0:
-        return campaign
-    tests = {}
-    for name, t in campaign.tests.items():
-        if isinstance(t, Heating):
-            tests[name] = dataclasses.replace(t, Je_end=t.Je_end * factor)
-    for name, t in campaign.tests.items():
-        if isinstance(t, Cooling):
-            tests[name] = dataclasses.replace(t, source=tests[t.source.name])
-    return dataclasses.replace(campaign, tests={n: tests[n] for n in campaign.tests})
 
 
 def load_inputs(campaign: Campaign, preset: str, dem_dir=None, calibration=None,
@@ -213,4 +203,5 @@ def load_inputs(campaign: Campaign, preset: str, dem_dir=None, calibration=None,
     params = {"cal": load_params(calibration), "paper": Params()}
     return Inputs(campaign=campaign, preset=preset, dem_dir=dem_dir, calibration=calibration, params=params,
                   dem_tables=tables, dem_meta=metas, steady=steady, phase=phase, missing=missing,
-                  e0_measured=e0_measured, runner=runner or DriverRunner(), quick=quick)
+                  e0_measured=e0_measured, bands=status(calibration, campaign, preset, dem_dir),
+                  runner=runner or DriverRunner(), quick=quick)
