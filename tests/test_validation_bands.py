@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 import tomli_w
 from matplotlib.collections import PolyCollection
-from test_calibrate import repo_spec
+from test_calibrate import toy_spec
 from test_figures import fixture  # noqa: F401  (the stand-in DEM of the figures' tests)
 from test_posterior import leaves_the_old_file_whole
 
@@ -148,7 +148,7 @@ def posterior_run(fixture, tmp_path_factory):  # noqa: F811
     """`phasebench posterior` on the fixture (2 parameters, 4 walkers x 3 steps, 3 draws), the
     calibrated set as data/calibration/<stem>.toml beside its outputs, as the figures look for them."""
     root = tmp_path_factory.mktemp("bands")
-    spec = repo_spec(n_points=12)
+    spec = toy_spec(n_points=12)
     curves = [{"test": "H_0-10_1", "column": "J_s", "Je": [0.0, 0.01]},
               {"test": "H_0-10_5", "column": "chi_xx", "Je": [0.0, 0.01]}]
     spec["stages"] = [{"name": "s", "params": list(NAMES), "curves": curves}]
