@@ -169,12 +169,10 @@ def test_servo_holds_I1_and_lode(work, name):
     assert lode_ok.mean() >= 0.95, f"Lode within 2 deg in {lode_ok.mean():.1%} of rows"
     scale = campaign(work).preset(PRESET).Je_end_scale
     assert cols["J_e"][-1] >= test.Je_end * scale * (1 - 1e-9)
-    if test.Je_max is None:             # H_0-10_5: stops at Je_end
-        assert meta["stop_reason"] == "Je_end"
-    else:                               # H_0-10_1: on past Je_end until steady, at most Je_max
-        assert meta["stop_reason"] in ("steady", "Je_max")
-        assert cols["J_e"][-1] <= test.Je_max * scale * (1 + 1e-3)
-        assert (meta["stop_reason"] == "steady") == bool(meta["steady"])
+    assert test.Je_max is not None      # both calibration tests go on past Je_end until steady, at most Je_max
+    assert meta["stop_reason"] in ("steady", "Je_max")
+    assert cols["J_e"][-1] <= test.Je_max * scale * (1 + 1e-3)
+    assert (meta["stop_reason"] == "steady") == bool(meta["steady"])
 
 
 def test_je_dot_follows_eq37_and_strains_follow_it(work):
@@ -199,10 +197,11 @@ def test_je_dot_follows_eq37_and_strains_follow_it(work):
 def test_constant_volume_keeps_the_volume(work):
     """Volume and J_e-dot only: the loose specimen liquefies at constant volume (I1 falls to
     about 1% of its start on tiny), so its Lode angle is noise, not a servo target."""
-    cols, _ = table(work, "H_0-10_1_CV")
+    cols, meta = table(work, "H_0-10_1_CV")
     assert np.abs(cols["eps_v"]).max() < 1e-6
     assert np.abs(np.diff(cols["e"])).max() < 1e-5
-    assert cols["J_e"][-1] >= 0.3 * 0.99
+    assert campaign(work).test("H_0-10_1_CV").Je_max is None and meta["stop_reason"] == "Je_end"   # no Je_max
+    assert 0.3 * (1 - 1e-9) <= cols["J_e"][-1] <= 0.3 * (1 + 1e-2)
     sel = cols["t"] > campaign(work).test("H_0-10_1_CV").t1
     assert np.allclose(cols["Je_dot"][sel], 10.0, rtol=1e-9)
 
