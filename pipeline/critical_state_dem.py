@@ -7,7 +7,8 @@ criterion, at I <= I_QS (the quasi-static end of Fig. 1):
   - each point's jamming void ratio from Eq. 22 at Psi = 0: e_c = e + 2 I1 / (3 a E_p), a(mu_p) of
     Eq. 23 (I1 of the total stress: the kinetic part is below 1e-3 of it at these I);
   - compression (alpha 0): e_cc and M_cs(0) as the intercepts at I = 0 of straight lines through the
-    points in I (one point: its value); gamma from M_cs(0) by inverting Eq. 36;
+    points in I when they span a factor I_SPAN in I (else their mean: one point, or the loose and
+    dense tests at the same rate); gamma from M_cs(0) by inverting Eq. 36;
   - extension (alpha 60 deg): e_ce likewise, when a steady extension point exists.
 A quantity without a steady point is None, with the reason.
 """
@@ -24,6 +25,7 @@ from constitutive.params import Micro
 from pipeline.postprocess import detect_steady, window_inertial
 
 I_QS = 0.01          # [-] largest inertial number taken as quasi-static
+I_SPAN = 2.0        # [-] a line in I is fitted only through points spanning this factor in I
 GAMMA_MAX = 1.0e3    # Eq. 36 needs gamma > 3; M_cs(0) rises from 0 at gamma = 3 toward 3 as gamma grows
 
 
@@ -62,8 +64,11 @@ def steady_records(tables: dict, campaign, micro: Micro) -> pd.DataFrame:
 
 
 def _intercept(inertial: np.ndarray, y: np.ndarray) -> float:
-    """y at I = 0 of the straight line through (I, y); y itself for one point."""
-    return float(y[0]) if len(inertial) == 1 else float(np.polyval(np.polyfit(inertial, y, 1), 0.0))
+    """y at I = 0 of the straight line through (I, y) when the points span a factor I_SPAN in I;
+    else (one point, or points at about the same I: a slope from them would be noise) their mean."""
+    if inertial.max() < I_SPAN * inertial.min():
+        return float(np.mean(y))
+    return float(np.polyval(np.polyfit(inertial, y, 1), 0.0))
 
 
 def from_steady(records: pd.DataFrame, micro: Micro) -> CriticalState:

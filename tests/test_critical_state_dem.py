@@ -125,3 +125,15 @@ def test_the_steady_states_of_the_model_give_back_its_gamma_and_critical_void_ra
     assert (c.e_cc, c.e_ce) == (pytest.approx(true.e_cc, abs=3e-4), pytest.approx(true.e_ce, abs=3e-4))
     base = base_params(synthetic, spec, load_campaign(), dict(spec.start, gamma=5.0))
     assert base.quasi_static.gamma == c.gamma and base.collisional.e_cc == c.e_cc   # the start's gamma is replaced
+
+
+def test_points_at_the_same_inertial_number_give_their_mean_not_a_line():
+    """The loose and the dense test at 10/s have the same I to 1e-5: a line through them would
+    extrapolate noise to I = 0, so the value is their mean (a line only across a factor I_SPAN in I)."""
+    rec = pd.DataFrame({"test": ["L", "D", "X"], "control": ["drained"] * 3, "lode_deg": [0.0, 0.0, 60.0],
+                        "steady": [1.0, 1.0, 1.0], "I": [0.0022803, 0.0022804, 0.002],
+                        "e": [0.6797, 0.6806, 0.69], "eta": [0.710, 0.722, 0.58], "I1": [150e3] * 3})
+    c = csd.from_steady(rec, MICRO)
+    assert c.M_cs0 == pytest.approx(0.716) and c.used["compression"] == ["L", "D"]
+    shift = 2.0 * 150e3 / (3.0 * cs.a(MICRO.mu_p) * MICRO.E_p)
+    assert c.e_cc == pytest.approx(0.68015 + shift)

@@ -12,7 +12,7 @@ from pipeline.calibrate.fit import REOPT
 from pipeline.calibrate.run import Result
 from pipeline.calibrate.spec import QS_NAMES
 from pipeline.compare import CURVES
-from pipeline.critical_state_dem import I_QS
+from pipeline.critical_state_dem import I_QS, I_SPAN
 
 
 def _g(v: float) -> str:
@@ -52,8 +52,9 @@ def _critical_section(crit, a: float) -> list[str]:
     if crit.source == "steady":
         L += [f"Source \"steady\" (Section 4; pipeline/critical_state_dem.py): the drained tests of [critical] tests "
               f"that are steady by the criterion at I <= {I_QS:g}; e_cc and M_cs(0) at alpha 0, e_ce at 60 deg, each "
-              "the intercept at I = 0 of a straight line through the points in I (one point: its value); gamma "
-              f"from M_cs(0) by inverting Eq. 36. **M_cs(0) = {crit.M_cs0:.4f}, gamma = {crit.gamma:.4f}** "
+              "the intercept at I = 0 of a straight line through the points in I (points within a factor "
+              f"{I_SPAN:g} in I: their mean); gamma from M_cs(0) by inverting Eq. 36. "
+              f"**M_cs(0) = {crit.M_cs0:.4f}, gamma = {crit.gamma:.4f}** "
               f"(Table 3: gamma {QuasiStatic().gamma:g}, M_cs(0) {critical_state.M_cs(0.0, QuasiStatic().gamma):.4f}); "
               "gamma is fixed, no stage fits it.", ""]
     else:
