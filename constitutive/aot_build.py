@@ -38,11 +38,13 @@ def _numba_types():
     from constitutive import jit
     from constitutive import model as mdl
     from constitutive.params import Params
+    from constitutive.step_loop import RunConsts
 
     mc = mdl.model_consts(Params())
     t = {"f": nt.float64, "i": nt.int64, "b": nt.boolean, "A1": nt.float64[::1], "A2": nt.float64[:, ::1],
-         "I1": nt.int64[::1],
-         "MC": numba.typeof(mc), "QS": numba.typeof(mc.qs), "KC": numba.typeof(mc.kin)}
+         "A3": nt.float64[:, :, ::1], "A4": nt.float64[:, :, :, ::1], "I1": nt.int64[::1],
+         "MC": numba.typeof(mc), "QS": numba.typeof(mc.qs), "KC": numba.typeof(mc.kin),
+         "RC": numba.typeof(RunConsts(*[0.0] * len(RunConsts._fields)))}
     for name, sub in jit.TUPLES.items():
         t[name] = nt.Tuple(tuple(t[s] for s in sub))
     return t
@@ -59,6 +61,7 @@ def build(out_dir: Path = HERE) -> Path:
     from constitutive import (
         jit,
         model,  # noqa: F401 (defines every kernel, registered in jit.JITTED)
+        step_loop,  # noqa: F401
         step_solver,  # noqa: F401
     )
 

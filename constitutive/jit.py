@@ -25,15 +25,18 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 #: the modules whose functions are compiled (directly or through jit_kernels)
 KERNEL_SOURCES = ("critical_state.py", "kinetic.py", "collisional.py", "kernels.py", "plastic_law.py",
-                  "backward_euler.py", "integrator.py", "model.py", "step_solver.py")
+                  "backward_euler.py", "integrator.py", "model.py", "step_solver.py", "step_loop.py")
 AOT_NAME = "_aot_kernels"
 
 #: the kernels the driver calls from Python, compiled into the AOT module ("module.function",
-#: exported as module__function), with their argument types: f float64, i int64, b bool, A1/A2
-#: C-contiguous writable float64 arrays of 1/2 dimensions, I1 of int64; MC/QS/KC the constants of
-#: model.model_consts / plastic_law.qs_consts / kinetic.kinetic_consts; tuples as ST, U and SS
+#: exported as module__function), with their argument types: f float64, i int64, b bool, A1-A4
+#: C-contiguous writable float64 arrays of 1-4 dimensions, I1 of int64; MC/QS/KC/RC the constants
+#: of model.model_consts / plastic_law.qs_consts / kinetic.kinetic_consts / step_loop.RunConsts;
+#: tuples as in TUPLES
 ENTRIES = {
-    "step_solver.newton": ("MC", "ST", "U", "A2", "f", "f", "A1", "A2", "b", "f"),
+    "step_loop.run_steps": ("MC", "RC", "PG", "A2", "A3", "RS", "A1", "JC", "GV"),
+    "step_loop.program_rate": ("A1", "A1", "f"),
+    "step_loop.program_increment": ("A1", "A1", "f", "f"),
     "step_solver.evaluate": ("MC", "ST", "U", "A2", "f", "f", "SS", "A1"),
     "step_solver.x_of_z": ("U", "A1"),
     "step_solver.fd_steps": ("i", "A1", "f"),
@@ -42,10 +45,13 @@ ENTRIES = {
     "kinetic.g2_kc": ("f", "f", "KC"),
 }
 #: composite argument types: the state tuple of step_solver.evaluate, its unknowns' description,
-#: a substep record of integrator.update_qs
-TUPLES = {"ST": ("A2", "A2", "f", "A2", "f", "f", "A2"), "U": ("i", "b", "f", "A1"), "SS": ("I1", "A1")}
+#: a substep record of integrator.update_qs; of step_loop.run_steps the program's knots, the
+#: run's record (step_loop.Store), the step Jacobians and the fallback's answer
+TUPLES = {"ST": ("A2", "A2", "f", "A2", "f", "f", "A2"), "U": ("i", "b", "f", "A1"), "SS": ("I1", "A1"),
+          "PG": ("A1", "A1"), "RS": ("A2", "A3", "A4", "A2"), "JC": ("A3", "A1"), "GV": ("i", "A1", "SS")}
 #: constant tuples: class name, fields' types (floats unless named)
-CONSTS = {"MC": ("ModelConsts", ("QS", "KC", "f")), "QS": ("QSConsts", None), "KC": ("KineticConsts", None)}
+CONSTS = {"MC": ("ModelConsts", ("QS", "KC", "f")), "QS": ("QSConsts", None), "KC": ("KineticConsts", None),
+          "RC": ("RunConsts", None)}
 
 
 def _numba_version_file() -> bytes:
@@ -163,7 +169,7 @@ def has_type(spec: str, x) -> bool:
     """Whether x has the AOT argument type `spec` (the module docstring of ENTRIES)."""
     if spec == "f":
         return type(x) is float or type(x) is np.float64
-    if spec == "A1" or spec == "A2" or spec == "I1":
+    if spec in ("A1", "A2", "A3", "A4", "I1"):
         dtype = np.int64 if spec == "I1" else np.float64
         return (type(x) is np.ndarray and x.dtype == dtype and x.ndim == int(spec[1])
                 and x.flags.c_contiguous and x.flags.writeable and x.flags.aligned)

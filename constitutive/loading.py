@@ -16,6 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from constitutive import step_loop
 from constitutive import step_solver as ss
 
 DEG = math.pi / 180.0
@@ -48,32 +49,19 @@ class RateProgram:
         """Eq. 38: J_e-dot = Je_dot_0 (1 - t/t1) up to t1 = Je_dot_0 / decel, then 0."""
         return cls(((0.0, Je_dot_0), (Je_dot_0 / decel, 0.0)))
 
+    @property
+    def arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        """The knots as the compiled kernels take them: (t_i [s], rate_i [1/s])."""
+        kt, kr = zip(*self.knots)
+        return np.array(kt, dtype=float), np.array(kr, dtype=float)
+
     def rate(self, t: float) -> float:
-        """J_e-dot at t: np.interp's arithmetic on the knots, in plain floats (the run loop asks
-        for it several times a step)."""
-        ks = self.knots
-        if not t < ks[-1][0]:
-            return float(ks[-1][1]) if t == t else float(np.interp(t, *zip(*ks)))
-        if not t > ks[0][0]:
-            return float(ks[0][1])
-        j = 0
-        while not t < ks[j + 1][0]:
-            j += 1
-        (t0, r0), (t1, r1) = ks[j], ks[j + 1]
-        if t0 == t:
-            return float(r0)
-        slope = (r1 - r0) / (t1 - t0)
-        v = slope * (t - t0) + r0
-        return float(v) if v == v else float(np.interp(t, *zip(*ks)))
+        """J_e-dot at t, with np.interp's arithmetic (`step_loop.program_rate`)."""
+        return float(step_loop.program_rate(*self.arrays, float(t)))
 
     def increment(self, t0: float, t1: float) -> float:
         """Exact integral of J_e-dot over [t0, t1] (the rate is linear between knots)."""
-        pts = [t0] + [t for t, _ in self.knots if t0 < t < t1] + [t1]
-        return sum(0.5 * (self.rate(a) + self.rate(b)) * (b - a) for a, b in zip(pts, pts[1:]))
-
-    def next_knot(self, t: float) -> float:
-        """The first knot after t (inf when none)."""
-        return next((k for k, _ in self.knots if k > t * (1.0 + 1e-12) + 1e-300), math.inf)
+        return float(step_loop.program_increment(*self.arrays, float(t0), float(t1)))
 
 
 # --- constraints ------------------------------------------------------------------------------

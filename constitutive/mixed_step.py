@@ -1,12 +1,12 @@
 """One step of a principal element test under mixed control (the constraints of
-`constitutive.loading`): the reduced unknowns of the step and their solution.
+`constitutive.loading`): the reduced unknowns of the step, and its solution when Newton fails.
 
 A step is solved by Newton's method on the constraints' residuals with a forward-difference
 Jacobian, reused between steps and updated by Broyden's rule, compiled together with the
-model's step kernel (`step_solver`); if Newton fails, a bracketed secant (one unknown) or
-scipy's hybrid method is tried (the driver then cuts the step when that fails too). The
-quasi-static substeps of the first evaluation of a step are reused by its other evaluations,
-so the residual is smooth.
+model's step kernel and the run loop (`step_solver`, `step_loop`); if Newton fails, a bracketed
+secant (one unknown) or scipy's hybrid method is tried here (`Fallback`; the run loop then cuts
+the step when that fails too). The quasi-static substeps of the first evaluation of a step are
+reused by its other evaluations, so the residual is smooth.
 """
 from __future__ import annotations
 
@@ -17,10 +17,8 @@ import numpy as np
 
 from constitutive import model as mdl
 from constitutive import step_solver as ss
-from constitutive.jit import direct
-from constitutive.loading import DeviatoricRate, EqualStrain, Isochoric, LodeAngle
-from constitutive.params import Params
-from constitutive.tensors import SQRT2_3, SQRT3
+from constitutive.loading import Control, DeviatoricRate, EqualStrain, Isochoric, LodeAngle
+from constitutive.tensors import SQRT2_3
 
 #: the strain directions that keep a state symmetric about the axisymmetric Lode angles,
 #: with the pair of principal components they keep equal: 0 (compression, y = z) and 60 deg
@@ -34,7 +32,7 @@ def axisymmetric(cons, st: mdl.State):
     symmetric about it (the pair's principal components of sigma_qs, sigma_col, chi and
     eps_pl equal within round-off, 1e-12 relative), else None. The Lode constraint then holds
     by symmetry along AXI's direction: fixing it (rather than solving for the strain Lode
-    angle b) and the state's symmetry (`symmetrised`) keeps the response symmetric where
+    angle b) and the state's symmetry (`step_loop.symmetrised`) keeps the response symmetric where
     it is unstable (the quasi-static update amplifies a y-z asymmetry of 1e-13 in the strain
     increment to ~1 Pa in one step, which a finite-difference step in b cannot resolve)."""
     alpha = lode_target(cons)
@@ -54,17 +52,6 @@ def axisymmetric(cons, st: mdl.State):
 def lode_target(cons) -> float | None:
     """The Lode angle [rad] a phase's constraints prescribe (its LodeAngle), None if none."""
     return next((c.alpha for c in cons if isinstance(c, LodeAngle)), None)
-
-
-def symmetrised(m, axi: int | None) -> np.ndarray:
-    """A copy of the 3x3 m with the pair of AXI[axi] set to its mean (m itself copied when
-    axi is None): the round-off asymmetry of the last step (e.g. of the pivoting in
-    the quasi-static backward-Euler solve) removed."""
-    m = np.array(m)
-    if axi is not None:
-        i, j = AXI[axi][1]
-        m[i, i] = m[j, j] = 0.5 * (m[i, i] + m[j, j])
-    return m
 
 
 class Unknowns:
@@ -96,107 +83,67 @@ class Unknowns:
         self.n = n
         self.rows = np.array([c.row() for c in kept], dtype=float).reshape(n, 4)
 
-    def spec(self, dJ: float) -> tuple:
-        """The unknowns' description for `step_solver` (its docstring)."""
-        return (self.mode, self.fix_v, dJ, self.d)
-
-    def z(self, x) -> np.ndarray:
-        """The z whose x is closest to x (inverse of `x_of_z` on its range)."""
-        if self.mode == ss.FREE:
-            return np.array(x, dtype=float)
-        x = np.asarray(x)
-        v = [] if self.fix_v else [float(x.sum())]
-        if self.mode in (ss.ISO, ss.AXI):
-            return np.array(v)
-        d = x - x.sum() / 3.0
-        return np.array(v + [math.atan2(SQRT3 * (d[1] - d[2]), 2.0 * d[0] - d[1] - d[2])])
 
 
-class Solver:
-    """Newton with backtracking on the constraints of a step (`step_solver.newton`, compiled),
-    in the reduced unknowns of `Unknowns`, with the Jacobian reused between steps (Broyden
-    updates; a fresh one when dt changed by more than a factor 1.5); iterates outside the
-    model's domain (e.g. e <= e_rcp) count as failed trials and are backtracked. Falls back to
-    a bracketed secant (one unknown) or scipy's hybrid method."""
+def phase_table(control: Control, st: mdl.State):
+    """The unknowns of both phases of `control` from the state st, for `step_loop.run_steps`:
+    (phases (2, 7), rows (2, 3, 4)), row 0 moving (dJ > 0), 1 at rest; the axisymmetric index of a
+    phase is that of `axisymmetric` at st (-1: none): the steps keep the state symmetric
+    (`step_loop.symmetrised`), so a phase that starts axisymmetric stays so."""
+    phases, rows = np.zeros((2, 7)), np.zeros((2, 3, 4))
+    for p, (cons, moving) in enumerate(((control.moving, True), (control.rest, False))):
+        axi = axisymmetric(cons, st)
+        u = Unknowns(cons, moving, axi)
+        phases[p] = (u.mode, u.fix_v, u.n, -1 if axi is None else axi, *u.d)
+        rows[p, :u.n] = u.rows
+    return phases, rows
 
-    def __init__(self, params: Params, stol: float):
-        self.k = mdl.model_consts(params, stol=stol)
-        self.unknowns = {}  # (constraints, moving, axi) -> Unknowns
-        self.J = {}  # (mode, fix_v) -> (Jacobian, dt)
-        self.n_jac = 0
-        self.n_fallback = 0
-        self.n_eval = 0
-        self.tol = 1e-9
-        self.newton = direct(ss.newton)  # its arguments below have the exported types on every call
-        self.x_of_z = direct(ss.x_of_z)
 
-    def solve(self, st: mdl.State, x0, dt: float, cons, dJ: float, strain_scale: float):
-        """(x, kernel output, iterations, residual, fallback) or None if unsolved."""
-        key = (cons, dJ > 0.0, axisymmetric(cons, st))
-        u = self.unknowns.get(key)
-        if u is None:
-            u = self.unknowns[key] = Unknowns(*key)
-        us = u.spec(dJ)
-        axi = key[2]  # writable copies: one compiled signature for all calls
-        sv = (symmetrised(st.sig_qs, axi), symmetrised(st.chi, axi), st.r_c, symmetrised(st.eps_pl, axi), st.e,
-              st.T, symmetrised(st.sig, axi))
-        jkey = (u.mode, u.fix_v)
-        J, J_dt = self.J.get(jkey, (None, None))
-        fresh = J is None or abs(math.log(dt / J_dt)) > math.log(1.5)
-        if J is None:
-            J = np.zeros((u.n, u.n))
-        status, z, out, its, res, J, substeps, n_eval, n_jac = self.newton(
-            self.k, sv, us, u.rows, dt, strain_scale, u.z(x0), J, fresh, self.tol)
-        self.n_eval += n_eval
-        self.n_jac += n_jac
-        if status == ss.CONVERGED:
-            self.J[jkey] = (J, dt)
-            return self.x_of_z(us, z), out, its, res, False
-        if status != ss.NOT_CONVERGED:
-            return None
-        self.J.pop(jkey, None)
+class Fallback:
+    """A step Newton did not solve (`step_loop.run_steps`' FALLBACK): a bracketed secant (one
+    unknown) or scipy's hybrid method on the residuals of the step kernel at the unknowns z,
+    replaying the substeps of the step's first evaluation; `evaluations` counts them."""
 
+    def __init__(self, k, tol: float):
+        self.k, self.tol, self.evaluations = k, tol, 0
+
+    def solve(self, sv, us, cons, dt: float, strain_scale: float, substeps, z0):
+        """The unknowns z that solve the step within 10 tol, or None."""
         def F(z):
-            """(kernel output, residuals) at z, or (None, None) outside the model's domain."""
-            self.n_eval += 1
-            ok, r, out = ss.evaluate(self.k, sv, us, u.rows, dt, strain_scale, substeps, z)
-            return (out, r) if ok else (None, None)
+            """The residuals at z, or None outside the model's domain."""
+            self.evaluations += 1
+            ok, r, _ = ss.evaluate(self.k, sv, us, cons, dt, strain_scale, substeps, z)
+            return r if ok else None
 
-        z0 = z if np.all(np.isfinite(z)) else u.z(x0)
-        return self._fallback(F, u, us, z0, dJ)
-
-    def _fallback(self, F, u: Unknowns, us: tuple, z0, dJ: float):
-        self.n_fallback += 1
-        if u.n == 1:
-            z = self._bracketed(F, z0[0], u, dJ)
+        n = z0.size
+        if n == 1:
+            z = self._bracketed(F, z0[0], us[0], us[2])
         else:
             from scipy.optimize import root  # rare: only when Newton failed
 
             def G(z):
-                r = F(z)[1]
-                return np.full(u.n, 1e6) if r is None else r
+                r = F(z)
+                return np.full(n, 1e6) if r is None else r
 
             z = root(G, z0, method="hybr", options={"xtol": 1e-13}).x
         if z is None:
             return None
         z = np.atleast_1d(np.asarray(z, dtype=float))
-        out, r = F(z)
-        if r is not None and np.max(np.abs(r)) <= 10.0 * self.tol:
-            return ss.x_of_z(us, z), out, 0, float(np.max(np.abs(r))), True
-        return None
+        r = F(z)
+        return z if r is not None and np.max(np.abs(r)) <= 10.0 * self.tol else None
 
-    def _bracketed(self, F, z0: float, u: Unknowns, dJ: float):
+    def _bracketed(self, F, z0: float, mode: int, dJ: float):
         """One unknown: bracket a sign change of the residual around z0 (steps growing by 2
         from the FD scale) and close it by the Illinois method; robust to the kink of the
         collisional law at e = e_c. None when no bracket is found."""
         def r(z):
-            res = F(np.array([z]))[1]
+            res = F(np.array([z]))
             return None if res is None else float(res[0])
 
         r0 = r(z0)
         if r0 is None:
             return None
-        step = ss.fd_steps(u.mode, np.array([z0]), max(dJ, 1e-9))[0] * 10.0
+        step = ss.fd_steps(mode, np.array([z0]), max(dJ, 1e-9))[0] * 10.0
         a, ra, b, rb = z0, r0, None, None
         for _ in range(60):
             for zt in (z0 + step, z0 - step):

@@ -51,8 +51,8 @@ class Result:
 
 
 class Point(NamedTuple):
-    """A State's values without its checks, eps and D as principal values (3,): the run
-    loop's per-step record (the final one becomes a State)."""
+    """A State's values without its checks, eps and D as principal values (3,): a row of a
+    run's record (`row_point`; the final one becomes a State)."""
 
     t: float
     eps: np.ndarray
@@ -71,9 +71,17 @@ class Point(NamedTuple):
         return self.sig_qs + self.sig_col  # Eq. 1
 
 
+def row_point(st, i: int) -> Point:
+    """Row i of a run's record (`step_loop.Store`) as a Point (copies)."""
+    t, r_c, e, T, f_r = (float(v) for v in st.scal[i])
+    sig_qs, sig_col, chi, eps_pl = st.tens[i].copy()
+    return Point(t, st.vecs[i, 0].copy(), sig_qs, sig_col, chi, r_c, eps_pl, e, T, f_r, st.vecs[i, 1].copy())
+
+
 def step_record(tb: dict, recs, control: Control, alpha_t: float) -> Steps:
-    """The per-step control record from a run's table and its `recs`."""
-    dt, dJ, dJ_x, its, res, fb = (np.array(c, dtype=float).reshape(-1) for c in (zip(*recs) if recs else [()] * 6))
+    """The per-step control record from a run's table and its per-step figures recs (steps, 6:
+    `step_loop.Store`)."""
+    dt, dJ, dJ_x, its, res, fb = recs.T.copy()
     I1_t = control.moving[0].I1 if isinstance(control.moving[0], MeanStress) else None
     sx, sy, sz = (tb[c][1:] for c in ("sig_x", "sig_y", "sig_z"))
     I1 = sx + sy + sz
@@ -85,14 +93,13 @@ def step_record(tb: dict, recs, control: Control, alpha_t: float) -> Steps:
                  fallback=fb)
 
 
-def table(params: Params, states, t0: float = 0.0) -> dict:
-    """The DESIGN-schema columns (model ones included) of the run loop's `Point`s."""
-    sqs_t = np.array([s.sig_qs for s in states])
-    sqs, scol, chi = (np.array([getattr(s, n) for s in states])[:, [0, 1, 2], [0, 1, 2]]
-                      for n in ("sig_qs", "sig_col", "chi"))
-    eps, D = np.array([s.eps for s in states]), np.array([s.D for s in states])
+def table(params: Params, st, t0: float = 0.0) -> dict:
+    """The DESIGN-schema columns (model ones included) of a run's record (`step_loop.Store`)."""
+    sqs_t = st.tens[:, 0]
+    sqs, scol, chi = (st.tens[:, m][:, [0, 1, 2], [0, 1, 2]] for m in (0, 1, 2))
+    eps, D = st.vecs[:, 0], st.vecs[:, 1]
     sig = sqs + scol  # Eq. 1
-    t = np.array([s.t for s in states]) - t0
+    t = st.scal[:, 0] - t0
     I1 = sig.sum(axis=1)
     dev = sig - I1[:, None] / 3.0
     J_s = np.linalg.norm(dev, axis=1)
@@ -100,10 +107,9 @@ def table(params: Params, states, t0: float = 0.0) -> dict:
     Je_dot = np.linalg.norm(D - D.mean(axis=1)[:, None], axis=1)
     alpha = np.degrees(np.arctan2(SQRT3 * (sig[:, 1] - sig[:, 2]), 2 * sig[:, 0] - sig[:, 1] - sig[:, 2]))
     rho = params.micro.rho_p
-    e = np.array([s.e for s in states])
-    T = np.array([s.T for s in states])
+    e, T, f_r = st.scal[:, 2].copy(), st.scal[:, 3].copy(), st.scal[:, 4]
     E_f_k = 1.5 * rho * T / (1.0 + e)  # Eq. 7
-    E_f_el = E_f_k * np.array([s.f_r for s in states])  # Eq. 8
+    E_f_el = E_f_k * f_r  # Eq. 8
     E_qs_el = law.elastic_energy(sqs_t, params)
     cols = {
         "t": t, "eps_x": eps[:, 0], "eps_y": eps[:, 1], "eps_z": eps[:, 2],
@@ -114,6 +120,6 @@ def table(params: Params, states, t0: float = 0.0) -> dict:
         "E_el": E_qs_el + E_f_el, "E_kf": E_f_k,
         "sigqs_x": sqs[:, 0], "sigqs_y": sqs[:, 1], "sigqs_z": sqs[:, 2],
         "sigcol_x": scol[:, 0], "sigcol_y": scol[:, 1], "sigcol_z": scol[:, 2],
-        "r_c": np.array([s.r_c for s in states]), "E_qs_el": E_qs_el, "E_f_el": E_f_el, "E_f_k": E_f_k,
+        "r_c": st.scal[:, 1].copy(), "E_qs_el": E_qs_el, "E_f_el": E_f_el, "E_f_k": E_f_k,
     }
     return cols

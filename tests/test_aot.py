@@ -120,26 +120,26 @@ def test_arguments_of_other_types_take_the_jit_path():
 
 
 def test_the_driver_passes_the_exported_types_to_the_entries_it_calls_directly(monkeypatch):
-    """mixed_step.Solver calls step_solver.newton and x_of_z through `jit.direct` (the AOT copy,
-    without Lazy's per-call checks): every call of a drained and a constant-volume run, moving and
-    at rest, axisymmetric or not, passes the exported argument types (`jit.ENTRIES`)."""
+    """The driver calls step_loop.run_steps through `jit.direct` (the AOT copy, without Lazy's
+    per-call checks): every call of a drained and a constant-volume run, moving and at rest,
+    axisymmetric or not, passes the exported argument types (`jit.ENTRIES`)."""
     from constitutive import driver as dr
-    from constitutive import jit, step_solver
+    from constitutive import jit, step_loop
+    from constitutive import step_solver as ss
     from constitutive.params import Params
 
-    seen = {"step_solver.newton": 0, "step_solver.x_of_z": 0}
+    name, seen = "step_loop.run_steps", []
 
-    def checked(name, kernel):
+    def checked(kernel):
         def call(*args):
             assert all(map(jit.has_type, jit.ENTRIES[name], args)), (name, [type(a) for a in args])
-            seen[name] += 1
+            seen.append(args[3][:, 0].tolist())  # the phases' unknowns
             return kernel(*args)
         return call
 
-    for name in seen:
-        monkeypatch.setattr(step_solver, name.split(".")[1], checked(name, getattr(step_solver, name.split(".")[1])))
+    monkeypatch.setattr(step_loop, "run_steps", checked(step_loop.run_steps))
     p = Params()
     dr.run_heating(p, 0.727, 150e3, 30.0, "drained", 10.0, 1e6, 0.02)
     h = dr.run_heating(p, 0.727, 150e3, 0.0, "constant_volume", 100.0, 1e6, 0.02)
     dr.run_cooling(p, h, 1e6, 1e-3)
-    assert seen["step_solver.newton"] > 100 and seen["step_solver.x_of_z"] > 100
+    assert len(seen) >= 3 and set(map(tuple, seen)) == {(ss.DEV, ss.ISO), (ss.AXI, ss.ISO)}
