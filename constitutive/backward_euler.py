@@ -25,7 +25,7 @@ from constitutive.kernels import (
     trace,
     unpack_to,
 )
-from constitutive.plastic_law import FLOW_SLOTS, SQRT3_2, elastic_qs, elastic_to, flow_qs, flow_to, yield_to
+from constitutive.plastic_law import FLOW_SLOTS, SQRT3_2, elastic_qs, elastic_to, flow_to, yield_to
 
 #: residual reduction per Newton iteration of `be_step` below which its Jacobian is reused
 CHORD_RATIO = 0.1
@@ -75,12 +75,18 @@ def unknowns(sig_over_rc, chi, lnrc, dl, n):
     return y
 
 
+#: 3x3 slots of the scratch of `be_residual`: flow_to's, then its own
+BE_SLOTS = FLOW_SLOTS + 6
+
+
 @njit(cache=True)
-def be_residual(k, y, sig_tr, chi_n, lnrc_n, e1, scale, dscale, w):
+def be_residual(k, y, sig_tr, chi_n, lnrc_n, e1, scale, dscale, w, ws):
     """Backward-Euler residual over one plastic increment, unknowns y (module docstring):
     sigma = sigma_tr - dLambda D:n, chi and ln r_c advanced by dLambda times their rates, all at
     the end state, and f = 0 there. +inf outside the domain, and for dLambda < 0 (Kuhn-Tucker:
-    NUMERICS.md, "Backward Euler"). scale [Pa], dscale: the stress and strain scales of y."""
+    NUMERICS.md, "Backward Euler"). scale [Pa], dscale: the stress and strain scales of y; ws a
+    scratch (BE_SLOTS, 3, 3), allocated once per `be_step` (a new one per residual, 1.5 kB, is
+    beyond malloc's per-thread cache)."""
     ny = y.size
     nt = (ny - 2) // 2
     R = np.empty(ny)
@@ -89,7 +95,6 @@ def be_residual(k, y, sig_tr, chi_n, lnrc_n, e1, scale, dscale, w):
         R[:] = np.inf
         return R
     rc = math.exp(lnrc)
-    ws = np.empty((FLOW_SLOTS + 6, 3, 3))  # scratch: flow_to's slots, then this residual's
     b = FLOW_SLOTS
     sig = lin_to(ws[b + 1], rc, unpack_y(ws[b], y, 0, nt), 0.0, sig_tr)
     chi = unpack_y(ws[b + 2], y, nt, nt)
@@ -108,7 +113,7 @@ def be_residual(k, y, sig_tr, chi_n, lnrc_n, e1, scale, dscale, w):
 
 
 @njit(cache=True)
-def be_jacobian(k, y, R, sig_tr, chi_n, lnrc_n, e1, scale, dscale, w):
+def be_jacobian(k, y, R, sig_tr, chi_n, lnrc_n, e1, scale, dscale, w, ws):
     """Forward-difference Jacobian of `be_residual` at y (R its value there); a column whose
     forward point is outside the domain is taken backwards."""
     ny = y.size
@@ -117,10 +122,10 @@ def be_jacobian(k, y, R, sig_tr, chi_n, lnrc_n, e1, scale, dscale, w):
     for j in range(ny):
         h = 1e-7 * max(1.0, abs(y[j]))
         yp[j] = y[j] + h
-        Rp = be_residual(k, yp, sig_tr, chi_n, lnrc_n, e1, scale, dscale, w)
+        Rp = be_residual(k, yp, sig_tr, chi_n, lnrc_n, e1, scale, dscale, w, ws)
         if not math.isfinite(Rp[0]):
             yp[j] -= 2.0 * h
-            Rp = be_residual(k, yp, sig_tr, chi_n, lnrc_n, e1, scale, dscale, w)
+            Rp = be_residual(k, yp, sig_tr, chi_n, lnrc_n, e1, scale, dscale, w, ws)
             h = -h
         for i in range(ny):
             Jm[i, j] = (Rp[i] - R[i]) / h
@@ -129,7 +134,7 @@ def be_jacobian(k, y, R, sig_tr, chi_n, lnrc_n, e1, scale, dscale, w):
 
 
 @njit(cache=True)
-def be_newton(k, y, R, Jm, have_J, sig_tr, chi_n, lnrc_n, e1, scale, dscale, w):
+def be_newton(k, y, R, Jm, have_J, sig_tr, chi_n, lnrc_n, e1, scale, dscale, w, ws):
     """Newton on `be_residual` from y (R its residual there) with a forward-difference Jacobian,
     reused while it contracts by CHORD_RATIO (Jm, when have_J, to start the chord steps with),
     and backtracking. Returns (y, R, the last Jacobian, converged)."""
@@ -141,7 +146,7 @@ def be_newton(k, y, R, Jm, have_J, sig_tr, chi_n, lnrc_n, e1, scale, dscale, w):
             break
         # a fresh Jacobian unless the one at hand still contracted by CHORD_RATIO (chord steps)
         if not have_J or (it > 0 and nr > CHORD_RATIO * nr_prev):
-            Jm, have_J, fresh = be_jacobian(k, y, R, sig_tr, chi_n, lnrc_n, e1, scale, dscale, w), True, True
+            Jm, have_J, fresh = be_jacobian(k, y, R, sig_tr, chi_n, lnrc_n, e1, scale, dscale, w, ws), True, True
             factored = False
         nr_prev = nr
         if not factored:  # a chord step reuses the elimination of its Jacobian
@@ -155,7 +160,7 @@ def be_newton(k, y, R, Jm, have_J, sig_tr, chi_n, lnrc_n, e1, scale, dscale, w):
             yn = np.empty(y.size)
             for i in range(y.size):
                 yn[i] = y[i] + lam * dy[i]
-            Rn = be_residual(k, yn, sig_tr, chi_n, lnrc_n, e1, scale, dscale, w)
+            Rn = be_residual(k, yn, sig_tr, chi_n, lnrc_n, e1, scale, dscale, w, ws)
             accepted = math.isfinite(Rn[0]) and math.sqrt(np.sum(Rn * Rn)) < (1.0 - 1e-4 * lam) * nr
             if accepted:
                 break
@@ -170,11 +175,11 @@ def be_newton(k, y, R, Jm, have_J, sig_tr, chi_n, lnrc_n, e1, scale, dscale, w):
 
 
 @njit(cache=True)
-def start_at(k, sig_over_rc, chi, lnrc, sig_tr, e1, scale, dscale, w, ny):
+def start_at(k, sig_over_rc, chi, lnrc, sig_tr, e1, scale, dscale, w, ny, ws):
     """The ny unknowns y of `be_residual` at sigma/r_c = sig_over_rc, chi, ln r_c and the
     rigid-plastic dLambda (dLambda |n_dev| ~ |deps|), and the residual there."""
     y = unknowns(sig_over_rc, chi, lnrc, 1.0 / SQRT3_2, ny)
-    return y, be_residual(k, y, sig_tr, chi, lnrc, e1, scale, dscale, w)
+    return y, be_residual(k, y, sig_tr, chi, lnrc, e1, scale, dscale, w, ws)
 
 
 @njit(cache=True)
@@ -193,23 +198,25 @@ def be_step(k, sig, chi, lnrc, epl, e1, deps, guess, J0, w):
     ny = be_size(sig, chi, deps)
     nt = (ny - 2) // 2
     has_guess, has_J = guess.size == ny, J0.shape[0] == ny
+    ws = np.empty((BE_SLOTS, 3, 3))
     R = np.empty(ny)
     if has_guess:
         y = guess.copy()
-        R = be_residual(k, y, sig_tr, chi, lnrc, e1, scale, dscale, w)
+        R = be_residual(k, y, sig_tr, chi, lnrc, e1, scale, dscale, w, ws)
     if not (has_guess and math.isfinite(R[0])):
-        y, R = start_at(k, lin(1.0 / math.exp(lnrc), sig, 0.0, sig), chi, lnrc, sig_tr, e1, scale, dscale, w, ny)
+        y, R = start_at(k, lin(1.0 / math.exp(lnrc), sig, 0.0, sig), chi, lnrc, sig_tr, e1, scale, dscale, w, ny,
+                        ws)
     ok = False
     Jm = J0 if has_J else np.empty((ny, ny))
     if math.isfinite(R[0]):
-        y, R, Jm, ok = be_newton(k, y, R, Jm, has_J, sig_tr, chi, lnrc, e1, scale, dscale, w)
+        y, R, Jm, ok = be_newton(k, y, R, Jm, has_J, sig_tr, chi, lnrc, e1, scale, dscale, w, ws)
     if not ok and trace(deps) > 0.0:
-        y, R = start_at(k, chi, chi, lnrc, sig_tr, e1, scale, dscale, w, ny)
-        y, R, Jm, ok = be_newton(k, y, R, Jm, False, sig_tr, chi, lnrc, e1, scale, dscale, w)
+        y, R = start_at(k, chi, chi, lnrc, sig_tr, e1, scale, dscale, w, ny, ws)
+        y, R, Jm, ok = be_newton(k, y, R, Jm, False, sig_tr, chi, lnrc, e1, scale, dscale, w, ws)
     if not ok:
         return sig, chi, lnrc, epl, False, y, Jm
     lnrc1 = y[ny - 2]
     sig1 = lin(math.exp(lnrc1), unpack_y(np.empty((3, 3)), y, 0, nt), 0.0, sig)
     chi1 = normalised(unpack_y(np.empty((3, 3)), y, nt, nt))
-    f, m, n, h_chi, h_lnrc, H = flow_qs(k, sig1, chi1, math.exp(lnrc1), e1, w)
+    n = flow_to(k, sig1, chi1, math.exp(lnrc1), e1, w, ws)[2]
     return sig1, chi1, lnrc1, lin(1.0, epl, y[ny - 1] * dscale, n), True, y, Jm

@@ -164,11 +164,11 @@ def elastic_fraction(k, sig, chi, rc, deps):
 
 
 @njit(cache=True)
-def plastic_rates(k, sig, chi, lnrc, e, deps, w):
+def plastic_rates(k, sig, chi, lnrc, e, deps, w, ws):
     """Forward-Euler increments over a strain increment deps on the yield surface:
-    dLambda = m:D:deps / (m:D:n + H) (consistency, Eqs. 13-14), >= 0 (w: see `flow_qs`);
-    returns (dsig, dchi, dlnrc, deps_pl, dLambda)."""
-    f, m, n, h_chi, h_lnrc, H = flow_to(k, sig, chi, math.exp(lnrc), e, w, np.empty((FLOW_SLOTS, 3, 3)))
+    dLambda = m:D:deps / (m:D:n + H) (consistency, Eqs. 13-14), >= 0 (w: see `flow_qs`; ws:
+    `flow_to`'s scratch); returns (dsig, dchi, dlnrc, deps_pl, dLambda)."""
+    f, m, n, h_chi, h_lnrc, H = flow_to(k, sig, chi, math.exp(lnrc), e, w, ws)
     Dm = elastic_qs(k, m)
     num = ddot(Dm, deps)
     den = ddot(Dm, n) + H
@@ -177,13 +177,14 @@ def plastic_rates(k, sig, chi, lnrc, e, deps, w):
 
 
 @njit(cache=True)
-def return_to_surface(k, sig, chi, lnrc, epl, e, w):
+def return_to_surface(k, sig, chi, lnrc, epl, e, w, ws):
     """Consistent correction of the drift off f = 0 (Sloan et al. 2001): move along D:n
-    and the hardening rates by dLambda = f/(m:D:n + H); normal correction if that fails."""
+    and the hardening rates by dLambda = f/(m:D:n + H); normal correction if that fails
+    (ws: `flow_to`'s scratch)."""
     for _ in range(20):
         if abs(yield_qs(k, sig, chi, math.exp(lnrc))) <= k.ftol:  # on f = 0 and on the closed surface
             return sig, chi, lnrc, epl, True
-        f, m, n, h_chi, h_lnrc, H = flow_qs(k, sig, chi, math.exp(lnrc), e, w)
+        f, m, n, h_chi, h_lnrc, H = flow_to(k, sig, chi, math.exp(lnrc), e, w, ws)
         if not math.isfinite(f):
             break
         Dn = elastic_qs(k, n)
@@ -370,6 +371,7 @@ def update_qs(k, sig, chi, rc, epl, e, deps, substeps, s_floor, w):
     force_implicit = adaptive and norm(dsig_el) > COLLAPSED_RATIO * norm(sig)
     stiff_bound, stiff_switch, many = False, adaptive, False  # STIFF_RHO; stiff_switch: not yet failed
     chain = (np.zeros(14), np.zeros(14), 0.0, np.zeros((14, 14)))  # the last backward-Euler piece (`implicit_piece`)
+    ws = np.empty((FLOW_SLOTS, 3, 3))  # the explicit substeps' scratch (one: 1 kB is beyond malloc's per-thread cache)
     while tau < 1.0 - 1e-14:
         if (at_apex(k, sig, chi, lnrc, e_at(one_e, tr, a_el, tau), deps, s_ref, s_floor, w) if adaptive else
                 nacc < kinds.size and kinds[nacc] == SubstepKind.APEX):
@@ -418,7 +420,7 @@ def update_qs(k, sig, chi, rc, epl, e, deps, substeps, s_floor, w):
         de = lin(dT, deps, 0.0, deps)
         e0 = one_e * math.exp(-T0 * tr) - 1.0
         e1 = one_e * math.exp(-(T0 + dT) * tr) - 1.0
-        ds1, dc1, dl1, dp1, _ = plastic_rates(k, sig, chi, lnrc, e0, de, w)
+        ds1, dc1, dl1, dp1, _ = plastic_rates(k, sig, chi, lnrc, e0, de, w, ws)
         s_pred, c_pred = lin(1.0, sig, 1.0, ds1), normalised(lin(1.0, chi, 1.0, dc1))
         nsub += 1
         if not math.isfinite(yield_qs(k, s_pred, c_pred, math.exp(lnrc + dl1))):
@@ -429,7 +431,7 @@ def update_qs(k, sig, chi, rc, epl, e, deps, substeps, s_floor, w):
             else:
                 force_implicit = True
             continue
-        ds2, dc2, dl2, dp2, _ = plastic_rates(k, s_pred, c_pred, lnrc + dl1, e1, de, w)
+        ds2, dc2, dl2, dp2, _ = plastic_rates(k, s_pred, c_pred, lnrc + dl1, e1, de, w, ws)
         s_new = lin(1.0, sig, 0.5, lin(1.0, ds1, 1.0, ds2))
         err = max(0.5 * norm(lin(1.0, ds2, -1.0, ds1)) / max(norm(s_new), s_floor), 0.5 * abs(dl2 - dl1),
                   0.5 * norm(lin(1.0, dc2, -1.0, dc1)))
@@ -450,7 +452,7 @@ def update_qs(k, sig, chi, rc, epl, e, deps, substeps, s_floor, w):
         nacc += 1
         dtau_max = max(dtau_max, dtau)
         chain = (chain[0], chain[1], 0.0, chain[3])
-        sig, chi, lnrc, epl, good = return_to_surface(k, sig, chi, lnrc, epl, e1, w)
+        sig, chi, lnrc, epl, good = return_to_surface(k, sig, chi, lnrc, epl, e1, w, ws)
         ok = ok and good
         dtau *= min(0.9 * math.sqrt(k.stol / max(err, 1e-300)), 1.0 if rejected else 2.0)
         rejected = False
