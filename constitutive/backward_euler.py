@@ -12,6 +12,7 @@ import math
 
 import numpy as np
 
+from constitutive.be_tangent import jacobian
 from constitutive.jit import njit
 from constitutive.kernels import (
     lin,
@@ -114,9 +115,12 @@ def be_residual(k, y, sig_tr, chi_n, lnrc_n, e1, scale, dscale, w, ws):
 
 @njit(cache=True)
 def be_jacobian(k, y, R, sig_tr, chi_n, lnrc_n, e1, scale, dscale, w, ws):
-    """Forward-difference Jacobian of `be_residual` at y (R its value there); a column whose
-    forward point is outside the domain is taken backwards."""
+    """Jacobian of `be_residual` at y (R its value there): analytic for a principal increment
+    (`be_tangent.jacobian`), else by forward differences, a column whose forward point is
+    outside the domain taken backwards."""
     ny = y.size
+    if ny == 8:
+        return jacobian(k, y, sig_tr, chi_n, e1, scale, dscale, w)
     Jm = np.empty((ny, ny))
     yp = y.copy()
     for j in range(ny):

@@ -25,7 +25,7 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 #: the modules whose functions are compiled (directly or through jit_kernels)
 KERNEL_SOURCES = ("critical_state.py", "kinetic.py", "collisional.py", "kernels.py", "plastic_law.py",
-                  "backward_euler.py", "integrator.py", "model.py", "step_solver.py", "step_loop.py")
+                  "be_tangent.py", "backward_euler.py", "integrator.py", "model.py", "step_solver.py", "step_loop.py")
 AOT_NAME = "_aot_kernels"
 
 #: the kernels the driver calls from Python, compiled into the AOT module ("module.function",

@@ -347,3 +347,26 @@ def test_the_rate_program_reads_as_np_interp_does():
                *rng.uniform(0.0, 1.5 * max(ts[-1], 1e-6), 2000)]
         for t in pts:
             assert prog.rate(float(t)) == float(np.interp(float(t), ts, rs)), (prog, t)
+
+
+TABLE4 = ("H_0-10_1", "H_0-100_2", "H_0-10_3", "H_0-10_4", "H_0-10_5", "H_0-10_10", "H_0-10_1_CV", "H_0-100_2_CV")
+
+
+@pytest.mark.parametrize("name", TABLE4)
+def test_table4_runs_agree_with_halved_steps_within_the_step_error(name):
+    """The eight Table 4 tests (Table 3 parameters) by the compiled run loop and the analytic
+    backward-Euler Jacobian (NUMERICS.md, "Speed") against the same runs with halved steps
+    (refine 0.5): J_s within 2e-2 of its largest value and e within 3e-5 relative at every J_e
+    of the halved run. The driver's steps are first order (e.g. backward Euler in T), so these
+    differences are its step error at refine 1; measured at most 1.1e-2 (H_0-100_2_CV, whose
+    J_s falls by orders as the skeleton liquefies at constant volume; 1.5e-3 for the drained
+    tests) and 1.1e-5 (H_0-10_10). The old path (forward-difference Jacobian, the Python run
+    loop) differs from these runs by at most 0.74 of that error (H_0-10_10), most by ~1e-9."""
+    from pipeline.campaign import load_campaign
+    from pipeline.model_run import run_test
+
+    test = load_campaign().test(name)
+    a, b = (run_test(test, P, refine=r).table for r in (1.0, 0.5))
+    J_s = np.interp(b["J_e"], a["J_e"], a["J_s"])
+    assert np.max(np.abs(J_s - b["J_s"])) < 2e-2 * np.max(b["J_s"])
+    assert np.max(np.abs(np.interp(b["J_e"], a["J_e"], a["e"]) / b["e"] - 1.0)) < 3e-5

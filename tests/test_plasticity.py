@@ -375,6 +375,39 @@ def test_backward_euler_pieces_are_error_controlled_and_replay_exactly():
     assert 10 < n_be[0] < n_be[1]
 
 
+@pytest.mark.parametrize("seed", range(6))
+def test_the_principal_backward_euler_jacobian_is_the_residuals_derivative(seed):
+    """`be_tangent.jacobian`, the analytic Jacobian of the principal backward-Euler residual,
+    equals its central differences (step 1e-6, error ~1e-12 relative) within 1e-5 of each
+    column's largest entry, at principal states off the surface (f != 0, dLambda > 0) between
+    compression and extension, with isotropic and anisotropic chi, the Lode angle 0 and 60 deg
+    (cos 3 alpha clipped) among them: 7 columns by the flow rule's tangent (Eqs. 15-33),
+    dLambda's by its linear share."""
+    from constitutive import backward_euler as be
+    from constitutive import be_tangent
+
+    rng = np.random.default_rng(seed)
+    k = law.qs_consts(P, stol=1e-4)
+    for alpha in (0.0, math.pi / 3, rng.uniform(0, math.pi / 3)):
+        sig = _stress(rng.uniform(1e3, 2e5), rng.uniform(0.0, 0.5), alpha)
+        chi = np.diag(np.ones(3) + (seed % 2) * rng.uniform(-0.2, 0.2, 3))
+        chi /= np.linalg.norm(chi)
+        rc = law.r_c_through(sig, chi, P) * rng.uniform(1.0, 1.3)
+        deps = np.diag(rng.normal(0.0, 1e-4, 3))
+        dsig = law.elastic_qs(k, deps)
+        args = (sig + dsig, chi, math.log(rc), rng.uniform(0.6, 0.75), np.linalg.norm(sig) + np.linalg.norm(dsig),
+                np.linalg.norm(deps), rng.uniform(0.3, 1.0))
+        y = be.unknowns(sig / rc, chi, math.log(rc), rng.uniform(0.1, 2.0), 8)
+        ws = np.empty((be.BE_SLOTS, 3, 3))
+        fd = np.empty((8, 8))
+        for j in range(8):
+            h = 1e-6 * max(1.0, abs(y[j]))
+            e = np.eye(8)[j] * h
+            fd[:, j] = (be.be_residual(k, y + e, *args, ws) - be.be_residual(k, y - e, *args, ws)) / (2.0 * h)
+        J = be_tangent.jacobian(k, y, args[0], chi, *args[3:])
+        assert np.all(np.abs(J - fd) <= 1e-5 * np.abs(fd).max(axis=0)), (alpha, np.abs(J - fd).max(axis=0))
+
+
 def test_lin_solve_is_gaussian_elimination_equal_to_lapack():
     """`lin_solve` (hand-written, so that no kernel needs LAPACK) agrees with numpy's LAPACK
     solve to round-off on a pivoting-heavy 14x14 system (the backward-Euler step's size), and
