@@ -93,6 +93,12 @@ def step_record(tb: dict, recs, control: Control, alpha_t: float) -> Steps:
                  fallback=fb)
 
 
+def dev_norm(x) -> np.ndarray:
+    """|dev x| of principal values x (n, 3), from their differences: exactly 0 for equal ones
+    (an isotropic strain increment at rest has J_e-dot 0, not the round-off of a mean)."""
+    return np.sqrt(((x[:, 0] - x[:, 1]) ** 2 + (x[:, 1] - x[:, 2]) ** 2 + (x[:, 2] - x[:, 0]) ** 2) / 3.0)
+
+
 def table(params: Params, st, t0: float = 0.0) -> dict:
     """The DESIGN-schema columns (model ones included) of a run's record (`step_loop.Store`)."""
     sqs_t = st.tens[:, 0]
@@ -101,10 +107,7 @@ def table(params: Params, st, t0: float = 0.0) -> dict:
     sig = sqs + scol  # Eq. 1
     t = st.scal[:, 0] - t0
     I1 = sig.sum(axis=1)
-    dev = sig - I1[:, None] / 3.0
-    J_s = np.linalg.norm(dev, axis=1)
-    J_e = np.linalg.norm(eps - eps.mean(axis=1)[:, None], axis=1)
-    Je_dot = np.linalg.norm(D - D.mean(axis=1)[:, None], axis=1)
+    J_s, J_e, Je_dot = dev_norm(sig), dev_norm(eps), dev_norm(D)
     alpha = np.degrees(np.arctan2(SQRT3 * (sig[:, 1] - sig[:, 2]), 2 * sig[:, 0] - sig[:, 1] - sig[:, 2]))
     rho = params.micro.rho_p
     e, T, f_r = st.scal[:, 2].copy(), st.scal[:, 3].copy(), st.scal[:, 4]

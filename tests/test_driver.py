@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from constitutive import driver as dr
-from constitutive import mixed_step, uniqueness
+from constitutive import mixed_step, step_loop, step_solver, uniqueness
 from constitutive import model as mdl
 from constitutive.loading import StrainRate, StressComponent
 from constitutive.params import Params, load_params
@@ -270,8 +270,10 @@ def test_axisymmetric_steps_keep_the_symmetry_and_agree_with_the_general_solve(l
     strain direction (`mixed_step.axisymmetric`): the pair of principal components stays equal to
     round-off in the total, quasi-static and collisional stress and in chi, and the run agrees
     with the general two-unknown solve (v, b; forced here) within the solver's tolerance
-    (1e-9 on the residuals). Up to J_e = 0.05: further on, the general solve drifts off the
-    symmetric path (its asymmetric mode is unstable: 3e-5 in J_s by J_e = 0.2, with fallbacks)."""
+    (1e-9 on the residuals). Up to J_e = 0.05: further on, the general solve may drift off the
+    symmetric path (its asymmetric mode is unstable: with the forward-difference backward-Euler
+    Jacobian's round-off it did, by 3e-5 in J_s by J_e = 0.2, with fallbacks; with the analytic
+    one the pair stays exactly equal at 0 deg, so the general solve is told by its unknowns)."""
     i, j = _PAIRS[lode_deg]
     axi = dr.run_heating(P, 0.727, 150e3, lode_deg, "drained", 10.0, 1e6, 0.05)
     tb = axi.table
@@ -279,9 +281,11 @@ def test_axisymmetric_steps_keep_the_symmetry_and_agree_with_the_general_solve(l
         assert np.max(np.abs(tb[col + i] - tb[col + j]) / tb["I1"]) < 1e-13, col
     assert np.max(np.abs(tb[f"chi_{i}{i}"] - tb[f"chi_{j}{j}"])) < 1e-13
     monkeypatch.setattr(mixed_step, "axisymmetric", lambda cons, st: None)
+    modes, run_steps = [], step_loop.run_steps
+    monkeypatch.setattr(step_loop, "run_steps", lambda *args: modes.append(args[3][0, 0]) or run_steps(*args))
     gen = dr.run_heating(P, 0.727, 150e3, lode_deg, "drained", 10.0, 1e6, 0.05)
     assert gen.stats["fallbacks"] == 0
-    assert np.max(np.abs(gen.table["sig_" + i] - gen.table["sig_" + j]) / gen.table["I1"]) > 1e-13  # really general
+    assert modes == [step_solver.DEV]  # really general: the unknowns (v, b) of every moving step
     assert gen.table["J_s"][-1] == pytest.approx(tb["J_s"][-1], rel=1e-8)
     assert gen.table["e"][-1] == pytest.approx(tb["e"][-1], abs=1e-10)
 
