@@ -139,7 +139,7 @@ def be_jacobian(k, y, R, sig_tr, chi_n, lnrc_n, e1, scale, dscale, w, ws):
 
 @njit(cache=True)
 def be_newton(k, y, R, Jm, have_J, sig_tr, chi_n, lnrc_n, e1, scale, dscale, w, ws):
-    """Newton on `be_residual` from y (R its residual there) with a forward-difference Jacobian,
+    """Newton on `be_residual` from y (R its residual there) with its Jacobian (`be_jacobian`),
     reused while it contracts by CHORD_RATIO (Jm, when have_J, to start the chord steps with),
     and backtracking. Returns (y, R, the last Jacobian, converged)."""
     fresh, nr_prev, factored, solved = False, 0.0, False, False

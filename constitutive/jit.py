@@ -219,9 +219,9 @@ class Lazy:
 
 def direct(kernel):
     """The compiled copy of an exported kernel without `Lazy`'s per-call argument checks, for a
-    caller whose every call passes the exported types (`ENTRIES`; the driver's step solve, whose
-    check cost ~25 us a step): the AOT function while the kernel is a Lazy with one, else the
-    kernel itself (numba's dispatcher, or a Lazy that compiles on its first call)."""
+    caller whose every call passes the exported types (`ENTRIES`; the driver's run loop): the
+    AOT function while the kernel is a Lazy with one, else the kernel itself (numba's
+    dispatcher, or a Lazy that compiles on its first call)."""
     if type(kernel) is Lazy and kernel.dispatcher is None and kernel.aot is not None:
         return kernel.aot
     return kernel
