@@ -20,7 +20,7 @@ import numpy as np
 
 from constitutive.backward_euler import be_size, be_step, unknowns
 from constitutive.jit import njit
-from constitutive.kernels import ddot, lin, norm, normalised, trace
+from constitutive.kernels import ddot, lin, lin_to, norm, normalised, normalised_to, trace
 from constitutive.params import Params
 from constitutive.plastic_law import (
     FLOW_SLOTS,
@@ -28,6 +28,7 @@ from constitutive.plastic_law import (
     as_floats,
     chi_weight_arg,
     elastic_qs,
+    elastic_to,
     flow_qs,
     flow_to,
     gradients_qs,
@@ -35,6 +36,7 @@ from constitutive.plastic_law import (
     qs_consts,
     state_fns_qs,
     yield_qs,
+    yield_to,
 )
 
 
@@ -74,6 +76,12 @@ APEX_SAMPLES = 32
 #: ln of the smallest cap size [Pa] the apex lets r_c shrink to (1e-200 Pa: far below any stress
 #: the model resolves, far above the floats' range, so that sigma = (r/r_c) r_c stays a normal float)
 LNRC_MIN = math.log(1e-200)
+#: slots of an update's scratch (`update_qs`) after flow_to's and return_to_surface's: the two
+#: rates of a modified-Euler substep (`plastic_rates`), the strain piece, the predictor (sigma,
+#: chi), the corrector's sigma, a temporary, the accepted state (sigma, chi, eps_pl)
+RATES_1, RATES_2 = FLOW_SLOTS + 1, FLOW_SLOTS + 5
+DE, PRED, NEW, TMP, STATE = FLOW_SLOTS + 9, FLOW_SLOTS + 10, FLOW_SLOTS + 12, FLOW_SLOTS + 13, FLOW_SLOTS + 14
+SUBSTEP_SLOTS = FLOW_SLOTS + 17
 
 
 # --- the substep record ------------------------------------------------------------------------
@@ -164,25 +172,27 @@ def elastic_fraction(k, sig, chi, rc, deps):
 
 
 @njit(cache=True)
-def plastic_rates(k, sig, chi, lnrc, e, deps, w, ws):
+def plastic_rates(k, sig, chi, lnrc, e, deps, w, ws, out):
     """Forward-Euler increments over a strain increment deps on the yield surface:
     dLambda = m:D:deps / (m:D:n + H) (consistency, Eqs. 13-14), >= 0 (w: see `flow_qs`; ws:
-    `flow_to`'s scratch); returns (dsig, dchi, dlnrc, deps_pl, dLambda)."""
+    `flow_to`'s scratch); returns (dsig, dchi, dlnrc, deps_pl, dLambda), the tensors in slots
+    0-2 of out (4, 3, 3)."""
     f, m, n, h_chi, h_lnrc, H = flow_to(k, sig, chi, math.exp(lnrc), e, w, ws)
-    Dm = elastic_qs(k, m)
+    Dm = elastic_to(k, out[3], m)
     num = ddot(Dm, deps)
     den = ddot(Dm, n) + H
     dl = num / den if num > 0.0 and den > 0.0 else 0.0
-    return elastic_qs(k, lin(1.0, deps, -dl, n)), lin(dl, h_chi, 0.0, h_chi), dl * h_lnrc, lin(dl, n, 0.0, n), dl
+    return (elastic_to(k, out[0], lin_to(out[0], 1.0, deps, -dl, n)), lin_to(out[1], dl, h_chi, 0.0, h_chi),
+            dl * h_lnrc, lin_to(out[2], dl, n, 0.0, n), dl)
 
 
 @njit(cache=True)
 def return_to_surface(k, sig, chi, lnrc, epl, e, w, ws):
     """Consistent correction of the drift off f = 0 (Sloan et al. 2001): move along D:n
     and the hardening rates by dLambda = f/(m:D:n + H); normal correction if that fails
-    (ws: `flow_to`'s scratch)."""
+    (ws: `flow_to`'s scratch and one slot more)."""
     for _ in range(20):
-        if abs(yield_qs(k, sig, chi, math.exp(lnrc))) <= k.ftol:  # on f = 0 and on the closed surface
+        if abs(yield_to(k, sig, chi, math.exp(lnrc), ws[FLOW_SLOTS])) <= k.ftol:  # on f = 0 and the closed surface
             return sig, chi, lnrc, epl, True
         f, m, n, h_chi, h_lnrc, H = flow_to(k, sig, chi, math.exp(lnrc), e, w, ws)
         if not math.isfinite(f):
@@ -371,7 +381,8 @@ def update_qs(k, sig, chi, rc, epl, e, deps, substeps, s_floor, w):
     force_implicit = adaptive and norm(dsig_el) > COLLAPSED_RATIO * norm(sig)
     stiff_bound, stiff_switch, many = False, adaptive, False  # STIFF_RHO; stiff_switch: not yet failed
     chain = (np.zeros(14), np.zeros(14), 0.0, np.zeros((14, 14)))  # the last backward-Euler piece (`implicit_piece`)
-    ws = np.empty((FLOW_SLOTS, 3, 3))  # the explicit substeps' scratch (one: 1 kB is beyond malloc's per-thread cache)
+    W = np.empty((SUBSTEP_SLOTS, 3, 3))  # the explicit substeps' scratch, one: a new 3x3 array costs more than its
+    ws = W[:FLOW_SLOTS + 1]  # arithmetic, and 1 kB is beyond malloc's per-thread cache
     while tau < 1.0 - 1e-14:
         if (at_apex(k, sig, chi, lnrc, e_at(one_e, tr, a_el, tau), deps, s_ref, s_floor, w) if adaptive else
                 nacc < kinds.size and kinds[nacc] == SubstepKind.APEX):
@@ -417,13 +428,14 @@ def update_qs(k, sig, chi, rc, epl, e, deps, substeps, s_floor, w):
         dtau = min(dtau, 1.0 - tau) if adaptive else ends[nacc] - tau
         T0 = a_el + tau * (1.0 - a_el)
         dT = dtau * (1.0 - a_el)
-        de = lin(dT, deps, 0.0, deps)
+        de = lin_to(W[DE], dT, deps, 0.0, deps)
         e0 = one_e * math.exp(-T0 * tr) - 1.0
         e1 = one_e * math.exp(-(T0 + dT) * tr) - 1.0
-        ds1, dc1, dl1, dp1, _ = plastic_rates(k, sig, chi, lnrc, e0, de, w, ws)
-        s_pred, c_pred = lin(1.0, sig, 1.0, ds1), normalised(lin(1.0, chi, 1.0, dc1))
+        ds1, dc1, dl1, dp1, _ = plastic_rates(k, sig, chi, lnrc, e0, de, w, ws, W[RATES_1:RATES_1 + 4])
+        s_pred = lin_to(W[PRED], 1.0, sig, 1.0, ds1)
+        c_pred = normalised_to(W[PRED + 1], lin_to(W[PRED + 1], 1.0, chi, 1.0, dc1))
         nsub += 1
-        if not math.isfinite(yield_qs(k, s_pred, c_pred, math.exp(lnrc + dl1))):
+        if not math.isfinite(yield_to(k, s_pred, c_pred, math.exp(lnrc + dl1), W[TMP])):
             # the Euler predictor left the closed surface's domain (no rates there)
             if adaptive and dtau > 1e-6:
                 dtau *= 0.1
@@ -431,21 +443,22 @@ def update_qs(k, sig, chi, rc, epl, e, deps, substeps, s_floor, w):
             else:
                 force_implicit = True
             continue
-        ds2, dc2, dl2, dp2, _ = plastic_rates(k, s_pred, c_pred, lnrc + dl1, e1, de, w, ws)
-        s_new = lin(1.0, sig, 0.5, lin(1.0, ds1, 1.0, ds2))
-        err = max(0.5 * norm(lin(1.0, ds2, -1.0, ds1)) / max(norm(s_new), s_floor), 0.5 * abs(dl2 - dl1),
-                  0.5 * norm(lin(1.0, dc2, -1.0, dc1)))
+        ds2, dc2, dl2, dp2, _ = plastic_rates(k, s_pred, c_pred, lnrc + dl1, e1, de, w, ws, W[RATES_2:RATES_2 + 4])
+        s_new = lin_to(W[NEW], 1.0, sig, 0.5, lin_to(W[TMP], 1.0, ds1, 1.0, ds2))
+        err = max(0.5 * norm(lin_to(W[TMP], 1.0, ds2, -1.0, ds1)) / max(norm(s_new), s_floor), 0.5 * abs(dl2 - dl1),
+                  0.5 * norm(lin_to(W[TMP], 1.0, dc2, -1.0, dc1)))
         if adaptive and err > k.stol and dtau > MIN_PIECE:
             dtau *= max(0.9 * math.sqrt(k.stol / err), 0.1)
             rejected = True
             continue
-        if stiff_switch and norm(lin(1.0, ds2, -1.0, ds1)) > STIFF_RHO * norm(ds1):
+        if stiff_switch and norm(lin_to(W[TMP], 1.0, ds2, -1.0, ds1)) > STIFF_RHO * norm(ds1):
             stiff_bound = True  # backward Euler from here, this substep included
             continue
-        sig = s_new
-        chi = normalised(lin(1.0, chi, 0.5, lin(1.0, dc1, 1.0, dc2)))
+        W[STATE] = s_new  # the accepted state in its own slots (sig, chi, eps_pl may be the caller's before)
+        sig = W[STATE]
+        chi = normalised_to(W[STATE + 1], lin_to(W[STATE + 1], 1.0, chi, 0.5, lin_to(W[TMP], 1.0, dc1, 1.0, dc2)))
         lnrc += 0.5 * (dl1 + dl2)
-        epl = lin(1.0, epl, 0.5, lin(1.0, dp1, 1.0, dp2))
+        epl = lin_to(W[STATE + 2], 1.0, epl, 0.5, lin_to(W[TMP], 1.0, dp1, 1.0, dp2))
         tau += dtau
         if adaptive:
             kinds, ends = record(kinds, ends, nacc, SubstepKind.MODIFIED_EULER, tau)

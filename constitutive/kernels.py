@@ -163,6 +163,20 @@ def unpack(v, off):
 
 
 @njit(cache=True)
+def pivot(M, p):
+    """The row q >= p of the largest |M[q, p]|, the first of equal ones or the first NaN
+    (np.argmax's choice, without its temporary arrays)."""
+    q, best = p, abs(M[p, p])
+    for i in range(p, M.shape[0]):
+        v = abs(M[i, p])
+        if v != v:
+            return i
+        if v > best:
+            q, best = i, v
+    return q
+
+
+@njit(cache=True)
 def lu_factor(A):
     """Gaussian elimination with partial pivoting of A, kept for `lu_solve`: (False, ...) when A
     is singular, else (True, M (upper triangle: U), F (the multipliers of each elimination
@@ -172,7 +186,7 @@ def lu_factor(A):
     F = np.zeros((n, n))
     piv = np.empty(n, np.int64)
     for p in range(n):
-        q = p + np.argmax(np.abs(M[p:, p]))
+        q = pivot(M, p)
         piv[p] = q
         if M[q, p] == 0.0:
             return False, M, F, piv
