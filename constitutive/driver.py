@@ -95,6 +95,8 @@ def run(params: Params, state: mdl.State, program: RateProgram, control: Control
         given = nothing
         if status == sl.DONE:
             break
+        if status == sl.PAUSE:
+            continue
         if status == sl.FALLBACK:
             n_fallback += 1
             z = fallback.solve(sv, us, rows[0 if us[2] > 0.0 else 1, :z0.size], float(carry[sl.DT]),

@@ -3,7 +3,8 @@ by `step_solver.newton` under the phase's constraints and limited by the changes
 the J_e-dot program of Eqs. 37, 38 (`program_rate`, `program_increment`, `next_knot`).
 
 `run_steps` advances from the last row of the run's record to the end of the test, or until a
-step needs the driver (a fallback solve, collapsed steps, too many steps). What it keeps
+step needs the driver (a fallback solve, collapsed steps, too many steps), or for CHUNK
+evaluations. What it keeps
 between calls is in arrays the driver owns: the record (`Store`: per row the state, per step
 its control figures), the carry (CARRY_FIELDS) and the step Jacobians. Step control
 (`driver.Limits`; NUMERICS.md, "Speed"): a step's changes against the limits times refine
@@ -23,8 +24,13 @@ from constitutive.kernels import norm
 
 #: statuses of `run_steps`: the end reached; a step whose Newton solve failed (the driver's
 #: fallback solves it, and passes the solution back); steps collapsed below RunConsts.dt_min
-#: (the driver names the loss of uniqueness or fails); no step solvable; max_steps steps made
-DONE, FALLBACK, COLLAPSED, UNSOLVABLE, MAX_STEPS = range(5)
+#: (the driver names the loss of uniqueness or fails); no step solvable; max_steps steps made;
+#: CHUNK evaluations made (the driver calls again)
+DONE, FALLBACK, COLLAPSED, UNSOLVABLE, MAX_STEPS, PAUSE = range(6)
+#: evaluations of the step kernel after which `run_steps` returns to the driver (PAUSE): a
+#: signal is only taken in Python, so a CPU-time limit's (`pipeline.model_run.cpu_limit`) within
+#: ~CHUNK evaluations (~5 ms; each return costs ~10 us)
+CHUNK = 64
 #: what a fallback solve passed back (`run_steps`' given): nothing; a solution; no solution
 NO_GIVEN, GIVEN_Z, GIVEN_NONE = range(3)
 #: the carry's fields (floats): rows recorded, the next dt [s], the strain scale of the
@@ -231,6 +237,7 @@ def run_steps(k, rc, prog, phases, rows, st, carry, jac, given):
     what, z_given, sub_given = given
     idle = ((tens[0, 0].copy(), tens[0, 2].copy(), 0.0, tens[0, 3].copy(), 0.0, 0.0, tens[0, 0].copy()),
             (ss.FREE, False, 0.0, np.zeros(3)), sub_given, z_given)
+    pause_at = carry[N_EVAL] + CHUNK
     while True:
         row = int(carry[ROWS]) - 1
         t = scal[row, 0] - rc.t0
@@ -239,6 +246,8 @@ def run_steps(k, rc, prog, phases, rows, st, carry, jac, given):
             return (DONE,) + idle
         if row >= rc.max_steps:
             return (MAX_STEPS,) + idle
+        if carry[N_EVAL] >= pause_at:
+            return (PAUSE,) + idle
         dt = carry[DT]
         if kt.size > 1 and t < kt[kt.size - 1]:
             dt = min(dt, rc.span * rc.knot_fraction * rc.refine)  # resolve the ramp of Eq. 37/38

@@ -52,9 +52,10 @@ def cpu_limit(seconds: float):
     """Raise RunTimeout in the main thread once this process has used `seconds` of CPU time
     (user + system) inside the block: the profiling timer (ITIMER_PROF, SIGPROF) counts the
     process's CPU time, not the wall clock, so a run's limit does not depend on the machine's
-    load (pipeline/NOTES.md, "Calibration"). The signal is taken between driver steps or inside
-    a compiled kernel; from there numba surfaces the handler's exception as SystemError, which
-    is raised again as the RunTimeout it is."""
+    load (pipeline/NOTES.md, "Calibration"). The signal is taken between calls of the driver's
+    compiled run loop (every `step_loop.CHUNK` evaluations at most) or inside one; from there
+    numba surfaces the handler's exception as SystemError, which is raised again as the
+    RunTimeout it is."""
     fired = []
     message = f"model run exceeded {seconds:g} s of CPU time"
 

@@ -285,7 +285,7 @@ def test_axisymmetric_steps_keep_the_symmetry_and_agree_with_the_general_solve(l
     monkeypatch.setattr(step_loop, "run_steps", lambda *args: modes.append(args[3][0, 0]) or run_steps(*args))
     gen = dr.run_heating(P, 0.727, 150e3, lode_deg, "drained", 10.0, 1e6, 0.05)
     assert gen.stats["fallbacks"] == 0
-    assert modes == [step_solver.DEV]  # really general: the unknowns (v, b) of every moving step
+    assert modes and set(modes) == {step_solver.DEV}  # really general: the unknowns (v, b) of every moving step
     assert gen.table["J_s"][-1] == pytest.approx(tb["J_s"][-1], rel=1e-8)
     assert gen.table["e"][-1] == pytest.approx(tb["e"][-1], abs=1e-10)
 
@@ -374,3 +374,24 @@ def test_table4_runs_agree_with_halved_steps_within_the_step_error(name):
     J_s = np.interp(b["J_e"], a["J_e"], a["J_s"])
     assert np.max(np.abs(J_s - b["J_s"])) < 2e-2 * np.max(b["J_s"])
     assert np.max(np.abs(np.interp(b["J_e"], a["J_e"], a["e"]) / b["e"] - 1.0)) < 3e-5
+
+
+def test_a_cpu_time_limit_stops_a_run_within_a_chunk_of_evaluations():
+    """The compiled run loop returns to the driver every `step_loop.CHUNK` evaluations of the
+    step kernel, where a CPU-time limit's signal is taken (`pipeline.model_run.cpu_limit`):
+    H_0-10_10 (~2500 evaluations) under a limit of 0.01 s stops long before its whole run's CPU
+    time (within 0.3 of it; a chunk is ~64 evaluations, ~5 ms)."""
+    import time
+
+    from pipeline.campaign import load_campaign
+    from pipeline.model_run import RunTimeout, cpu_limit, run_test
+
+    test = load_campaign().test("H_0-10_10")
+    run_test(test, P)
+    c = time.process_time()
+    run_test(test, P)
+    whole, c = time.process_time() - c, time.process_time()
+    with pytest.raises(RunTimeout):
+        with cpu_limit(0.01):
+            run_test(test, P)
+    assert time.process_time() - c < 0.3 * whole
