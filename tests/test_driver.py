@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from constitutive import driver as dr
-from constitutive import mixed_step, uniqueness
+from constitutive import mixed_step, step_loop, step_solver, uniqueness
 from constitutive import model as mdl
 from constitutive.loading import StrainRate, StressComponent
 from constitutive.params import Params, load_params
@@ -270,8 +270,10 @@ def test_axisymmetric_steps_keep_the_symmetry_and_agree_with_the_general_solve(l
     strain direction (`mixed_step.axisymmetric`): the pair of principal components stays equal to
     round-off in the total, quasi-static and collisional stress and in chi, and the run agrees
     with the general two-unknown solve (v, b; forced here) within the solver's tolerance
-    (1e-9 on the residuals). Up to J_e = 0.05: further on, the general solve drifts off the
-    symmetric path (its asymmetric mode is unstable: 3e-5 in J_s by J_e = 0.2, with fallbacks)."""
+    (1e-9 on the residuals). Up to J_e = 0.05: further on, the general solve may drift off the
+    symmetric path (its asymmetric mode is unstable: with the forward-difference backward-Euler
+    Jacobian's round-off it did, by 3e-5 in J_s by J_e = 0.2, with fallbacks; with the analytic
+    one the pair stays exactly equal at 0 deg, so the general solve is told by its unknowns)."""
     i, j = _PAIRS[lode_deg]
     axi = dr.run_heating(P, 0.727, 150e3, lode_deg, "drained", 10.0, 1e6, 0.05)
     tb = axi.table
@@ -279,9 +281,11 @@ def test_axisymmetric_steps_keep_the_symmetry_and_agree_with_the_general_solve(l
         assert np.max(np.abs(tb[col + i] - tb[col + j]) / tb["I1"]) < 1e-13, col
     assert np.max(np.abs(tb[f"chi_{i}{i}"] - tb[f"chi_{j}{j}"])) < 1e-13
     monkeypatch.setattr(mixed_step, "axisymmetric", lambda cons, st: None)
+    modes, run_steps = [], step_loop.run_steps
+    monkeypatch.setattr(step_loop, "run_steps", lambda *args: modes.append(args[3][0, 0]) or run_steps(*args))
     gen = dr.run_heating(P, 0.727, 150e3, lode_deg, "drained", 10.0, 1e6, 0.05)
     assert gen.stats["fallbacks"] == 0
-    assert np.max(np.abs(gen.table["sig_" + i] - gen.table["sig_" + j]) / gen.table["I1"]) > 1e-13  # really general
+    assert modes and set(modes) == {step_solver.DEV}  # really general: the unknowns (v, b) of every moving step
     assert gen.table["J_s"][-1] == pytest.approx(tb["J_s"][-1], rel=1e-8)
     assert gen.table["e"][-1] == pytest.approx(tb["e"][-1], abs=1e-10)
 
@@ -347,3 +351,47 @@ def test_the_rate_program_reads_as_np_interp_does():
                *rng.uniform(0.0, 1.5 * max(ts[-1], 1e-6), 2000)]
         for t in pts:
             assert prog.rate(float(t)) == float(np.interp(float(t), ts, rs)), (prog, t)
+
+
+TABLE4 = ("H_0-10_1", "H_0-100_2", "H_0-10_3", "H_0-10_4", "H_0-10_5", "H_0-10_10", "H_0-10_1_CV", "H_0-100_2_CV")
+
+
+@pytest.mark.parametrize("name", TABLE4)
+def test_table4_runs_agree_with_halved_steps_within_the_step_error(name):
+    """The eight Table 4 tests (Table 3 parameters) by the compiled run loop and the analytic
+    backward-Euler Jacobian (NUMERICS.md, "Speed") against the same runs with halved steps
+    (refine 0.5): J_s within 2e-2 of its largest value and e within 3e-5 relative at every J_e
+    of the halved run. The driver's steps are first order (e.g. backward Euler in T), so these
+    differences are its step error at refine 1; measured at most 1.1e-2 (H_0-100_2_CV, whose
+    J_s falls by orders as the skeleton liquefies at constant volume; 1.5e-3 for the drained
+    tests) and 1.1e-5 (H_0-10_10). The old path (forward-difference Jacobian, the Python run
+    loop) differs from these runs by at most 0.74 of that error (H_0-10_10), most by ~1e-9."""
+    from pipeline.campaign import load_campaign
+    from pipeline.model_run import run_test
+
+    test = load_campaign().test(name)
+    a, b = (run_test(test, P, refine=r).table for r in (1.0, 0.5))
+    J_s = np.interp(b["J_e"], a["J_e"], a["J_s"])
+    assert np.max(np.abs(J_s - b["J_s"])) < 2e-2 * np.max(b["J_s"])
+    assert np.max(np.abs(np.interp(b["J_e"], a["J_e"], a["e"]) / b["e"] - 1.0)) < 3e-5
+
+
+def test_a_cpu_time_limit_stops_a_run_within_a_chunk_of_evaluations():
+    """The compiled run loop returns to the driver every `step_loop.CHUNK` evaluations of the
+    step kernel, where a CPU-time limit's signal is taken (`pipeline.model_run.cpu_limit`):
+    H_0-10_10 (~2500 evaluations) under a limit of 0.01 s stops long before its whole run's CPU
+    time (within 0.3 of it; a chunk is ~64 evaluations, ~5 ms)."""
+    import time
+
+    from pipeline.campaign import load_campaign
+    from pipeline.model_run import RunTimeout, cpu_limit, run_test
+
+    test = load_campaign().test("H_0-10_10")
+    run_test(test, P)
+    c = time.process_time()
+    run_test(test, P)
+    whole, c = time.process_time() - c, time.process_time()
+    with pytest.raises(RunTimeout):
+        with cpu_limit(0.01):
+            run_test(test, P)
+    assert time.process_time() - c < 0.3 * whole
