@@ -82,7 +82,7 @@ def from_steady(records: pd.DataFrame, micro: Micro) -> CriticalState:
             missing[key] = f"no steady drained test at alpha = {lode:g} deg and I <= {I_QS:g}"
             continue
         inertial = sel["I"].to_numpy()
-        ec = (sel["e"] + 2.0 * sel["I1"] / (3.0 * a * micro.E_p)).to_numpy()   # Eq. 22 at Psi = 0
+        ec = cs.Psi(sel["e"].to_numpy(), 0.0, sel["I1"].to_numpy(), a, micro.E_p)   # e_c: Eq. 22 at Psi = 0
         used[key] = sel["test"].tolist()
         out[key] = (_intercept(inertial, ec), _intercept(inertial, sel["eta"].to_numpy()))
     comp, ext = out.get("compression"), out.get("extension")
