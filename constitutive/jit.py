@@ -184,7 +184,7 @@ def has_type(spec: str, x) -> bool:
     if _CHECKED.get(id(x)) is x:
         return True
     good = (type(x).__name__ == name and isinstance(x, tuple) and
-            (all(type(v) is float for v in x) if fields is None else
+            (all(has_type("f", v) for v in x) if fields is None else
              len(x) == len(fields) and all(has_type(s, v) for s, v in zip(fields, x))))
     if good and len(_CHECKED) < 256:
         _CHECKED[id(x)] = x

@@ -76,6 +76,33 @@ SHORT = (
 )
 
 
+NUMPY_FLOATS = (
+    "import sys, dataclasses\n"
+    "import numpy as np\n"
+    "from constitutive import driver as dr, jit\n"
+    "from constitutive.params import Params\n"
+    "p = Params()\n"
+    "f64 = {k: np.float64(v) for k, v in dataclasses.asdict(p.quasi_static).items()}\n"
+    "qs = dataclasses.replace(p.quasi_static, **f64)\n"
+    "r = dr.run_heating(dataclasses.replace(p, quasi_static=qs), 0.727, 150e3, 0.0, 'drained', 10.0, 1e6, 0.02)\n"
+    "print(jit.AOT is not None, 'numba' in sys.modules, repr(float(r.table['J_s'][-1])))\n"
+)
+
+
+def test_numpy_floats_in_the_parameters_keep_the_aot_path():
+    """The staged calibration hands a stage's optimum (numpy float64 values) to the next stage's
+    parameters. Such a set still runs on the AOT module: numba is not imported. Otherwise the first
+    run would compile every kernel inside its CPU limit (20 s), and a sound point would count as
+    failed. The result is the same as with Python floats."""
+    from constitutive import driver as dr
+    from constitutive.params import Params
+
+    want = dr.run_heating(Params(), 0.727, 150e3, 0.0, "drained", 10.0, 1e6, 0.02).table["J_s"][-1]
+    p = _run(NUMPY_FLOATS, jit=False)
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.split() == ["True", "False", repr(float(want))]
+
+
 def test_a_stale_aot_module_falls_back_to_jit():
     """A module whose digest is not the sources' is ignored (one line on stderr): the run is
     numba's, with the same result as this process (AOT or JIT); with the digest current the
