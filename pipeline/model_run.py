@@ -47,6 +47,16 @@ def with_retry(run, refine: float = 1.0, on_retry=None):
         return run(refine / 2)
 
 
+#: [s of CPU time] how often an expired limit looks again whether numba is still compiling
+COMPILE_RECHECK = 0.01
+
+
+def _numba_compiling() -> bool:
+    """Whether numba holds its compiler lock (False when numba was never imported: the AOT path)."""
+    lock = sys.modules.get("numba.core.compiler_lock")
+    return lock is not None and lock.global_compiler_lock.is_locked()
+
+
 @contextlib.contextmanager
 def cpu_limit(seconds: float):
     """Raise RunTimeout in the main thread once this process has used `seconds` of CPU time
@@ -55,11 +65,16 @@ def cpu_limit(seconds: float):
     load (pipeline/NOTES.md, "Calibration"). The signal is taken between calls of the driver's
     compiled run loop (every `step_loop.CHUNK` evaluations at most) or inside one; from there
     numba surfaces the handler's exception as SystemError, which is raised again as the
-    RunTimeout it is."""
+    RunTimeout it is. While numba compiles (the JIT path) the signal waits: an exception raised
+    inside LLVM leaves numba's half-built library, and every later run of the process fails
+    ("no compiled object yet")."""
     fired = []
     message = f"model run exceeded {seconds:g} s of CPU time"
 
     def expired(_signum, _frame):
+        if _numba_compiling():
+            signal.setitimer(signal.ITIMER_PROF, COMPILE_RECHECK)
+            return
         fired.append(True)
         raise RunTimeout(message)
 

@@ -4,6 +4,7 @@ import dataclasses
 import math
 import shutil
 import tomllib
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -414,6 +415,45 @@ def test_cpu_limit_names_a_signal_that_fired_inside_a_compiled_kernel():
     with pytest.raises(SystemError):
         with cpu_limit(10.0):
             raise SystemError("not the signal")
+
+
+COMPILE_UNDER_LIMIT = (
+    "import sys\n"
+    "from constitutive import driver as dr\n"
+    "from constitutive.params import Params\n"
+    "from pipeline.model_run import RunTimeout, cpu_limit\n"
+    "try:\n"
+    "    with cpu_limit(0.05):\n"
+    "        dr.run_heating(Params(), 0.727, 150e3, 0.0, 'drained', 10.0, 1e6, 1.0)\n"
+    "    print('ran')\n"
+    "except RunTimeout:\n"
+    "    from constitutive import jit\n"
+    "    print('timeout', len(jit.JITTED['step_loop.run_steps'].signatures))\n"
+    "r = dr.run_heating(Params(), 0.727, 150e3, 0.0, 'drained', 10.0, 1e6, 0.02)\n"
+    "print(repr(float(r.table['J_s'][-1])))\n"
+)
+
+
+def test_a_limit_expiring_while_numba_compiles_leaves_the_process_able_to_run():
+    """On the JIT path the first run compiles the kernels (tens of s of CPU time). A limit that
+    expires meanwhile waits for the compiler, then stops the run (whole, it takes 0.08 s of CPU
+    time after the compile): the run loop is compiled when the RunTimeout comes, and the next run
+    of the process gives the AOT value. Raised inside the compiler, the RunTimeout had aborted
+    the compile (no signature), and in the calibration's campaign check it had left numba's
+    library half-built: every later run failed ("no compiled object yet")."""
+    import os
+    import subprocess
+    import sys
+
+    from constitutive import driver as dr
+    from constitutive.params import Params
+
+    env = dict(os.environ, PHASEBENCH_JIT="1")
+    p = subprocess.run([sys.executable, "-c", COMPILE_UNDER_LIMIT], capture_output=True, text=True, env=env,
+                       cwd=Path(__file__).resolve().parent.parent)
+    assert p.returncode == 0, p.stderr
+    want = dr.run_heating(Params(), 0.727, 150e3, 0.0, "drained", 10.0, 1e6, 0.02).table["J_s"][-1]
+    assert p.stdout.split() == ["timeout", "1", repr(float(want))]  # the run loop was compiled whole
 
 
 def test_inputs_digest_follows_contents_not_times(tmp_path):
