@@ -231,6 +231,31 @@ def test_measurements_equal_direct_sums(work):
     assert row["sigk_x"] > 0                      # kinetic stress is compressive
 
 
+def test_the_localisation_tool_reads_a_saved_state(work):
+    """dem/tools/localisation.py on a sheared end state: the granular temperature it prints is the
+    one selfcheck.py sums directly (the same u' = v - L x), with a profile line per plane family
+    (pipeline.localisation.FAMILIES); a missing state is one line and a non-zero exit."""
+    from pipeline.localisation import FAMILIES
+
+    table(work, "H_0-100_2")
+    state = work / "work" / "dem" / PRESET / "runs" / "H_0-100_2" / "end.yade.gz"
+    tool = ROOT / "dem" / "tools" / "localisation.py"
+    p = subprocess.run(["yade", "-n", "-j1", "-x", str(tool), str(state)], capture_output=True, text=True)
+    assert p.returncode == 0, p.stdout[-2000:] + p.stderr[-2000:]
+    head = next(line for line in p.stdout.splitlines() if line.startswith(str(state)))
+    T = float(head.split(" T ")[1].split()[0])
+    out = work / "selfcheck-localisation.json"
+    q = subprocess.run(["yade", "-n", "-j1", "-x", str(SCRIPTS / "selfcheck.py"), str(state), str(out),
+                        "2600", "0.001"], capture_output=True, text=True)
+    assert q.returncode == 0, q.stdout[-2000:]
+    assert T == pytest.approx(json.loads(out.read_text())["direct"]["T"], rel=1e-2)  # printed to 3 digits
+    rows = [line.split()[0] for line in p.stdout.splitlines() if "max/min" in line]
+    assert rows == list(FAMILIES)
+    bad = subprocess.run(["yade", "-n", "-j1", "-x", str(tool), str(work / "nowhere.yade.gz")],
+                         capture_output=True, text=True)
+    assert bad.returncode != 0 and "no such state" in bad.stdout + bad.stderr
+
+
 # ---------------------------------------------------------------- physics
 def test_faster_shearing_is_more_agitated(work):
     slow, _ = table(work, "H_0-10_1")
