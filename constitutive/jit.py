@@ -28,7 +28,8 @@ KERNEL_SOURCES = ("critical_state.py", "kinetic.py", "collisional.py", "kernels.
                   "be_tangent.py", "backward_euler.py", "integrator.py", "model.py", "step_solver.py", "step_loop.py")
 AOT_NAME = "_aot_kernels"
 
-#: the kernels the driver calls from Python, compiled into the AOT module ("module.function",
+#: the kernels the driver calls from Python (with the loss-of-uniqueness check of a collapsed
+#: run, `uniqueness.stop_reason`), compiled into the AOT module ("module.function",
 #: exported as module__function), with their argument types: f float64, i int64, b bool, A1-A4
 #: C-contiguous writable float64 arrays of 1-4 dimensions, I1 of int64; MC/QS/KC/RC the constants
 #: of model.model_consts / plastic_law.qs_consts / kinetic.kinetic_consts / step_loop.RunConsts;
@@ -41,6 +42,8 @@ ENTRIES = {
     "step_solver.x_of_z": ("U", "A1"),
     "step_solver.fd_steps": ("i", "A1", "f"),
     "plastic_law.yield_qs": ("QS", "A2", "A2", "f"),
+    "plastic_law.flow_qs": ("QS", "A2", "A2", "f", "f", "f"),
+    "model.chi_weight": ("f", "A2"),
     "collisional.point_kc": ("f", "f", "f", "f", "f", "KC"),
     "kinetic.g2_kc": ("f", "f", "KC"),
 }

@@ -20,7 +20,7 @@ def criterion(params: Params, sig_qs, chi, r_c: float, e: float, sig) -> float:
     """m : D_el : n + H [1/1] (Eqs. 13-14; m in 1/Pa, D_el in Pa) at sigma_qs on the yield
     surface, with chi's rate weighted as in the step (`model.chi_weight` at the total stress sig)."""
     sig_qs, chi = np.asarray(sig_qs, float), np.asarray(chi, float)
-    fl = law.flow(sig_qs, chi, r_c, e, params, mdl.chi_weight(r_c, np.asarray(sig, float)))
+    fl = law.flow(sig_qs, chi, r_c, e, params, mdl.chi_weight(float(r_c), np.array(sig, float)))
     return float(np.sum(fl["m"] * np.tensordot(law.D_el(params), fl["n"]))) + fl["H"]
 
 

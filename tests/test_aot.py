@@ -103,6 +103,28 @@ def test_numpy_floats_in_the_parameters_keep_the_aot_path():
     assert p.stdout.split() == ["True", "False", repr(float(want))]
 
 
+UNIQUENESS_STOP = (
+    "import sys\n"
+    "from constitutive import driver as dr, jit\n"
+    "from constitutive.params import load_params\n"
+    "from pipeline.tables import ROOT\n"
+    "p = load_params(ROOT / 'data' / 'calibration' / 'paper-viscel.toml')\n"
+    "h = dr.run_heating(p, 0.7102, 150e3, 60.0, 'drained', 100.0, 1e6, 1.0)\n"
+    "c = dr.run_cooling(p, h, 100.0 / 0.1, 0.02)\n"
+    "print(jit.AOT is not None, 'numba' in sys.modules, c.stop_reason.startswith('loss of uniqueness'))\n"
+)
+
+
+def test_a_run_stopped_by_loss_of_uniqueness_keeps_the_aot_path():
+    """A run whose steps collapse is checked for loss of uniqueness (`uniqueness.stop_reason`,
+    Eqs. 13-14) from Python. Those kernels are in the AOT module too: the check compiled every
+    kernel with numba, inside the calibration's CPU limit per run (seen on the FrictViscoMat
+    preview). The case is Fig. 19's arrest from 100/s at 60 deg (tests/test_uniqueness.py)."""
+    p = _run(UNIQUENESS_STOP, jit=False)
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.split() == ["True", "False", "True"]
+
+
 def test_a_stale_aot_module_falls_back_to_jit():
     """A module whose digest is not the sources' is ignored (one line on stderr): the run is
     numba's, with the same result as this process (AOT or JIT); with the digest current the
