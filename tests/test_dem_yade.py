@@ -169,10 +169,13 @@ def test_servo_holds_I1_and_lode(work, name):
     assert lode_ok.mean() >= 0.95, f"Lode within 2 deg in {lode_ok.mean():.1%} of rows"
     scale = campaign(work).preset(PRESET).Je_end_scale
     assert cols["J_e"][-1] >= test.Je_end * scale * (1 - 1e-9)
-    assert test.Je_max is not None      # both calibration tests go on past Je_end until steady, at most Je_max
-    assert meta["stop_reason"] in ("steady", "Je_max")
-    assert cols["J_e"][-1] <= test.Je_max * scale * (1 + 1e-3)
-    assert (meta["stop_reason"] == "steady") == bool(meta["steady"])
+    if name == "H_0-10_1":              # on past Je_end until steady, at most Je_max
+        assert test.Je_max is not None and meta["stop_reason"] in ("steady", "Je_max")
+        assert cols["J_e"][-1] <= test.Je_max * scale * (1 + 1e-3)
+        assert (meta["stop_reason"] == "steady") == bool(meta["steady"])
+    else:                               # H_0-10_5 ends at Je_end: past J_e 1 it localises (dem/README)
+        assert test.Je_max is None and meta["stop_reason"] == "Je_end"
+        assert cols["J_e"][-1] <= test.Je_end * scale * (1 + 1e-2)
 
 
 def test_je_dot_follows_eq37_and_strains_follow_it(work):
