@@ -25,6 +25,11 @@ from constitutive.params import Micro
 from pipeline.postprocess import detect_steady, window_inertial
 
 I_QS = 0.01          # [-] largest inertial number taken as quasi-static
+#: what must be steady at a critical state (steady_records): stress and volume. The paper reads
+#: the critical state as "a limit steady state for T going to zero" (Section 3.2); the granular
+#: temperature's own trend is not part of it (at I <= I_QS the kinetic stress is below 1e-3 of
+#: the total). The full criterion (J_s, e, T) makes the phase diagram's steady table (Fig. 2).
+CRITICAL_QUANTITIES = ("J_s", "e")
 I_SPAN = 2.0        # [-] a line in I is fitted only through points spanning this factor in I
 GAMMA_MAX = 1.0e3    # Eq. 36 needs gamma > 3; M_cs(0) rises from 0 at gamma = 3 toward 3 as gamma grows
 
@@ -53,10 +58,11 @@ def gamma_from_M(M0: float) -> float:
 def steady_records(tables: dict, campaign, micro: Micro) -> pd.DataFrame:
     """The steady-table columns from_steady reads (test, control, lode_deg, steady, I, e, eta, I1) of
     heating tables {test: columns} (DEM or model tables) of `campaign`: each test's last window by
-    the post-processing's criterion (detect_steady), I its window mean (window_inertial)."""
+    the post-processing's criterion (detect_steady) on CRITICAL_QUANTITIES, I its window mean
+    (window_inertial)."""
     rows = []
     for name, columns in tables.items():
-        test, r = campaign.test(name), detect_steady(columns)
+        test, r = campaign.test(name), detect_steady(columns, quantities=CRITICAL_QUANTITIES)
         rows.append({"test": name, "control": test.control, "lode_deg": test.lode_deg, "steady": float(r.steady),
                      "I": window_inertial(columns, r, micro),
                      **{k: r.means[k] for k in ("e", "eta", "I1")}})

@@ -195,9 +195,9 @@ class SteadyResult:
 
 
 def _window_stats(Je: np.ndarray, cols: dict, width: float, crit: SteadyCriterion) -> tuple[bool, dict, dict]:
-    """(passes, trend, scatter) of each steady quantity over one window of J_e width `width`."""
+    """(passes, trend, scatter) of each quantity of `cols` over one window of J_e width `width`."""
     ok, trend, scatter = True, {}, {}
-    for q in STEADY_QUANTITIES:
+    for q in cols:
         y = cols[q]
         b, a = np.polyfit(Je, y, 1)
         tt, st, relative = crit.tolerances(q)
@@ -208,14 +208,18 @@ def _window_stats(Je: np.ndarray, cols: dict, width: float, crit: SteadyCriterio
     return ok, trend, scatter
 
 
-def detect_steady(columns: dict, criterion: SteadyCriterion = SteadyCriterion()) -> SteadyResult:
-    """Apply `criterion` to a heating series (arrays J_e, J_s, e, T, ...; J_e non-decreasing).
+def detect_steady(columns: dict, criterion: SteadyCriterion = SteadyCriterion(),
+                  quantities: tuple[str, ...] = STEADY_QUANTITIES) -> SteadyResult:
+    """Apply `criterion` to a heating series (arrays J_e, J_s, e, T, ...; J_e non-decreasing),
+    on `quantities` (some of STEADY_QUANTITIES).
 
     A series spanning less than window_Je, or with fewer than min_rows rows in its last
     window, is not steady (its means are then over the whole series or that window).
     """
+    if not quantities or set(quantities) - set(STEADY_QUANTITIES):
+        raise ValueError(f"quantities {quantities!r} must be some of {STEADY_QUANTITIES}")
     Je = np.asarray(columns["J_e"], dtype=float)
-    cols = {q: np.asarray(columns[q], dtype=float) for q in STEADY_QUANTITIES}
+    cols = {q: np.asarray(columns[q], dtype=float) for q in quantities}
     W = criterion.window_Je
 
     def window(end):

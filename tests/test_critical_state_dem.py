@@ -93,17 +93,37 @@ def test_critical_spec_errors_are_one_line():
 
 
 def test_a_calibration_test_that_is_not_steady_gives_no_critical_state():
-    """The ViscElMat H_0-10_1 and H_0-10_5 are not steady by the criterion at J_e 1: source "steady"
-    refuses them (one line naming both), where source "ends" reads their end windows anyway."""
+    """The ViscElMat H_0-10_1 is not steady at J_e 1 (e drifts by 0.0088 over the last 0.2): source
+    "steady" refuses it (one line naming the tests and their states), where source "ends" reads
+    the end windows anyway."""
     spec = cal.load_spec()
     ref = cal.load_reference(ROOT / "data" / "dem" / "paper-viscel", spec.reference_tests)
-    with pytest.raises(UserError, match=r"H_0-10_1: not steady.*H_0-10_5: not steady"):
+    with pytest.raises(UserError, match=r"\(compression\).*H_0-10_1: not steady.*H_0-10_5: steady"):
         critical.derive(ref, spec, load_campaign(), MICRO)
     data = _spec_data()
     data["critical"] = {"source": "ends"}
     ends = critical.derive(ref, cal.spec_from_dict(data), load_campaign(), MICRO)
     assert ends.gamma is None and list(ends.points["steady"]) == [0.0, 0.0]
     assert ends.e_cc == pytest.approx(cal.critical_void_ratio(*ref.steady["H_0-10_1"][:2], MICRO))
+
+
+def test_a_critical_state_is_steady_in_stress_and_volume_whatever_T_does():
+    """csd.CRITICAL_QUANTITIES: the ViscElMat H_0-10_5 has J_s and e steady over its last window
+    but T not (the full criterion of the phase diagram refuses it). As a critical state (the limit
+    for T -> 0, Section 3.2) it counts, and gives e_ce; under the full criterion it would not."""
+    from pipeline.postprocess import detect_steady
+
+    ref = cal.load_reference(ROOT / "data" / "dem" / "paper-viscel", ("H_0-10_5",))
+    cols = ref.tables["H_0-10_5"]
+    full, crit = detect_steady(cols), detect_steady(cols, quantities=csd.CRITICAL_QUANTITIES)
+    assert not full.steady and crit.steady
+    assert full.trend["T"] > 0.15 or full.scatter["T"] > 0.5       # what fails is T alone
+    rec = csd.steady_records({"H_0-10_5": cols}, load_campaign(), MICRO)
+    assert list(rec["steady"]) == [1.0]
+    assert csd.from_steady(rec, MICRO).e_ce == pytest.approx(
+        cs.Psi(crit.means["e"], 0.0, crit.means["I1"], cs.a(MICRO.mu_p), MICRO.E_p), rel=1e-12)
+    with pytest.raises(ValueError, match="must be some of"):
+        detect_steady(cols, quantities=("J_s", "Z"))
 
 
 @pytest.fixture(scope="module")

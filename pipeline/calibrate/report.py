@@ -51,7 +51,8 @@ def _critical_section(crit, a: float) -> list[str]:
          "the pressure term is below 1e-4 at 150 kPa, so this choice moves e_c by less than 1e-4.", ""]
     if crit.source == "steady":
         L += [f"Source \"steady\" (Section 4; pipeline/critical_state_dem.py): the drained tests of [critical] tests "
-              f"that are steady by the criterion at I <= {I_QS:g}; e_cc and M_cs(0) at alpha 0, e_ce at 60 deg, each "
+              f"that are steady in J_s and e by the criterion (a critical state is the limit for T -> 0, Section 3.2: "
+              f"T's own trend is not part of it) at I <= {I_QS:g}; e_cc and M_cs(0) at alpha 0, e_ce at 60 deg, each "
               "the intercept at I = 0 of a straight line through the points in I (points within a factor "
               f"{I_SPAN:g} in I: their mean); gamma from M_cs(0) by inverting Eq. 36. "
               f"**M_cs(0) = {crit.M_cs0:.4f}, gamma = {crit.gamma:.4f}** "
