@@ -55,13 +55,14 @@ def resolidification_time(table: dict) -> float | None:
     return first_crossing(t - t[0], lr, 0.0)
 
 
-def fit(model: dict, dem: dict, column: str) -> float:
-    """pipeline.compare.nrmse, or NaN where the DEM curve is flat (no range to scale by)."""
+def fit(model: dict, dem: dict, column: str, hi: float | None = None) -> float:
+    """pipeline.compare.nrmse on [0, hi] (default: the DEM's span), or NaN where the DEM curve is
+    flat (no range to scale by)."""
     y = np.asarray(dem[column], float)
     y = y[np.isfinite(y)]
     if y.size < 2 or not np.ptp(y) > 0:
         return float("nan")
-    return nrmse(model, dem, column)
+    return nrmse(model, dem, column, hi=hi)
 
 
 def test_metrics(test, dem: dict, model: dict) -> TestMetrics:
@@ -71,7 +72,8 @@ def test_metrics(test, dem: dict, model: dict) -> TestMetrics:
         fits = {c: fit(m, d, c) for c in CURVES}
         st = steady_errors(m, d, axis="t")
         return TestMetrics(test.name, "cooling", fits, st, resolidification_time(dem), resolidification_time(model))
-    fits = {c: fit(model, dem, c) for c in CURVES}
+    # over the test as defined, [0, Je_end], where the model ends: a DEM test with Je_max goes on until steady
+    fits = {c: fit(model, dem, c, hi=test.Je_end) for c in CURVES}
     return TestMetrics(test.name, "heating", fits, steady_errors(model, dem),
                        energetic_transition_Je(dem), energetic_transition_Je(model))
 

@@ -1,4 +1,6 @@
 """pipeline.compare: curves at common J_e, normalised RMSE, steady-state errors."""
+import math
+
 import numpy as np
 import pytest
 
@@ -96,3 +98,24 @@ def test_nrmse_of_a_dem_table_that_stops_one_output_row_past_the_end():
     g = je_grid(0.0, 1.0, 200)  # the window ends where the model does
     expected = np.sqrt(np.mean((200.0 * np.tanh(g / 0.05)) ** 2)) / np.ptp(dem["J_s"])
     assert np.isfinite(v) and v == pytest.approx(expected, rel=1e-3)
+
+
+def test_a_dem_test_that_went_on_past_je_end_is_compared_over_the_test_as_defined():
+    """H_0-10_1 has Je_max: its DEM table goes on past Je_end = 1 until steady (to 1.144 on
+    FrictViscoMat), the model run ends at Je_end. The report's and the calibration's fit are over
+    [0, Je_end], finite; over the DEM's whole span the model is short and the nRMSE is NaN."""
+    from figures.metrics import test_metrics
+    from pipeline.campaign import load_campaign
+    test = load_campaign().test("H_0-10_1")
+    J = np.linspace(0.0, 1.144, 1145)
+    dem = {"t": J / 10.0, "J_e": J, "J_s": 1e4 * np.tanh(J / 0.05), "e": 0.70 - 0.01 * np.tanh(J / 0.2),
+           "chi_xx": 0.6 + 0.05 * np.tanh(J / 0.1), "T": np.full(J.size, 1e-4), "E_el": np.full(J.size, 5.0),
+           "E_kf": np.full(J.size, 1.0)}
+    Jm = np.linspace(0.0, test.Je_end, 400)
+    model = {"t": Jm / 10.0, "J_e": Jm, "J_s": 1.02e4 * np.tanh(Jm / 0.05), "e": 0.70 - 0.011 * np.tanh(Jm / 0.2),
+             "chi_xx": 0.6 + 0.05 * np.tanh(Jm / 0.1), "T": np.full(Jm.size, 1e-4),
+             "E_el": np.full(Jm.size, 5.0), "E_kf": np.full(Jm.size, 1.0)}
+    assert math.isnan(nrmse(model, dem, "J_s"))
+    m = test_metrics(test, dem, model)
+    for c in ("J_s", "e"):
+        assert m.nrmse[c] == pytest.approx(nrmse(model, dem, c, hi=test.Je_end), rel=1e-12) and m.nrmse[c] > 0

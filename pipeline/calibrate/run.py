@@ -118,7 +118,9 @@ def calibrate(reference: Reference, spec: Spec, micro: Micro, campaign_path=None
         except MODEL_FAILURES as exc:
             print(f"calibrate: the final run of {t} failed ({type(exc).__name__}: {exc})", file=sys.stderr)
             table = None
-        fit.update({(t, c): nrmse(table, reference.tables[t], c) if table is not None else math.nan for c in CURVES})
+        # over [0, Je_end], where the model ends (a DEM test with Je_max goes on until steady)
+        fit.update({(t, c): nrmse(table, reference.tables[t], c, hi=test.Je_end) if table is not None else math.nan
+                    for c in CURVES})
     return Result(params, staged, tuple(results), joint, kept, joint_checks, checks, critical, fit,
                   time.perf_counter() - t0,
                   runs + 2, jobs, reference, spec,
