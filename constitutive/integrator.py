@@ -76,6 +76,12 @@ APEX_SAMPLES = 32
 #: ln of the smallest cap size [Pa] the apex lets r_c shrink to (1e-200 Pa: far below any stress
 #: the model resolves, far above the floats' range, so that sigma = (r/r_c) r_c stays a normal float)
 LNRC_MIN = math.log(1e-200)
+#: ln of the cap size [Pa] below which the skeleton counts as collapsed and the rest of a plastic
+#: path is taken as at the apex (`apex_rest`): sigma_qs (<= r_c) is then 1e-50 Pa or less, nothing
+#: on the scale of any stress. Off the apex, the substeps' products of stresses underflow near
+#: r_c = 1e-80 Pa (a division by zero at r_c = 3e-84 Pa), so a liquefied run's steps collapsed there
+#: (NUMERICS.md, "Collapsed caps").
+LNRC_COLLAPSED = math.log(1e-50)
 #: slots of an update's scratch (`update_qs`) after flow_to's and return_to_surface's: the two
 #: rates of a modified-Euler substep (`plastic_rates`), the strain piece, the predictor (sigma,
 #: chi), the corrector's sigma, a temporary, the accepted state (sigma, chi, eps_pl)
@@ -220,7 +226,10 @@ def at_apex(k, sig, chi, lnrc, e, deps, s_ref, s_floor, w):
     |sigma| below s_floor [Pa]; and deps heads for the apex: chi : D_el : deps < 0 (a dilating
     increment), or its elastic trial lies outside the surface and the return from it runs to
     the vertex (`returns_to_vertex`; always so for an increment that does not compact,
-    tr deps <= APEX_ISOCHORIC |deps|). e, w: as in `flow_qs`."""
+    tr deps <= APEX_ISOCHORIC |deps|). A collapsed cap (ln r_c < LNRC_COLLAPSED) counts as the
+    apex whatever sigma and deps. e, w: as in `flow_qs`."""
+    if lnrc < LNRC_COLLAPSED:
+        return True
     r, rc, s = ddot(sig, chi), math.exp(lnrc), norm(sig)
     if not (r < APEX_RATIO * rc and s < APEX_SHED * s_ref or r < APEX_NEAR * rc and s < s_floor):
         return False

@@ -54,3 +54,33 @@ def test_an_arrest_that_reaches_the_cap_tip_stops_by_loss_of_uniqueness():
     assert _criterion(CAL, tb, -1) < 0.0
     before = int(np.searchsorted(tb["t"], tb["t"][-1] - 5e-4))
     assert _criterion(CAL, tb, before) > 0.0
+
+
+#: a staged-then-jointly-refined calibration on the FrictViscoMat DEM (session 15's preview: the
+#: joint refinement of data/calibration/stages.toml, 4 digits), whose joint set was rejected
+#: because S_300_150kPa's steps collapsed
+FRICTVISCO_JOINT = dict(E=7.5e8, nu=0.4445, beta=0.3302, gamma=3.2991, delta_1=9.93e-05, delta_2=1.739,
+                        theta_cc=0.1488, theta_ce=0.1424, theta_psi=2.029, c_pc=500.0, c_ppsi=9.619e-08,
+                        B_p=0.0001004, xi_psi=5.75)
+
+
+def test_a_liquefied_run_whose_cap_collapses_past_1e_50_Pa_completes():
+    """Fig. 1's 300/s point with that set: liquefied, Eq. 31 shrinks r_c by ~50x per 0.002 of J_e,
+    with sigma_qs on the surface inside it (r/r_c 0.09, not at the apex). Near r_c = 1e-80 Pa the
+    substeps' products of stresses underflowed and the steps collapsed (J_e 0.133). Below
+    LNRC_COLLAPSED (1e-50 Pa) the path is now taken as at the apex: the run reaches J_e = 1,
+    sigma_qs stays below 1e-50 Pa, and halving the steps moves the end state by less than 1e-3."""
+    import dataclasses
+
+    from constitutive.integrator import LNRC_COLLAPSED
+    from constitutive.params import Collisional, QuasiStatic
+    p = dataclasses.replace(Params(), quasi_static=QuasiStatic(**FRICTVISCO_JOINT),
+                            collisional=Collisional(e_cc=0.6798, e_ce=0.6899))
+    ends = [dr.run_heating(p, 0.727, 150e3, 0.0, "drained", 300.0, 1e6, 1.0, refine=r).table for r in (1.0, 0.5)]
+    for tb in ends:
+        assert tb["J_e"][-1] == pytest.approx(1.0, rel=1e-6)
+        assert abs(tb["I1"][-1] / 150e3 - 1.0) < 1e-3
+        assert tb["r_c"].min() < np.exp(LNRC_COLLAPSED)                 # it went through the collapse
+        assert np.max(np.abs([tb[f"sigqs_{a}"][-1] for a in "xyz"])) < 1e-50
+    for c in ("e", "eta"):
+        assert ends[0][c][-1] == pytest.approx(ends[1][c][-1], abs=1e-3)
