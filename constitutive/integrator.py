@@ -77,11 +77,13 @@ APEX_SAMPLES = 32
 #: the model resolves, far above the floats' range, so that sigma = (r/r_c) r_c stays a normal float)
 LNRC_MIN = math.log(1e-200)
 #: ln of the cap size [Pa] below which the skeleton counts as collapsed and the rest of a plastic
-#: path is taken as at the apex (`apex_rest`): sigma_qs (<= r_c) is then 1e-50 Pa or less, nothing
+#: path is taken as at the apex (`apex_rest`): sigma_qs (<= r_c) is then 1e-70 Pa or less, nothing
 #: on the scale of any stress. Off the apex, the substeps' products of stresses underflow near
-#: r_c = 1e-80 Pa (a division by zero at r_c = 3e-84 Pa), so a liquefied run's steps collapsed there
-#: (NUMERICS.md, "Collapsed caps").
-LNRC_COLLAPSED = math.log(1e-50)
+#: r_c = 1e-80 Pa (a division by zero at r_c = 3e-84 Pa), so a liquefied run's steps collapsed there.
+#: Not higher: a cap regrown from the apex (sigma left near the vertex) past this size meets a
+#: compacting arrest on the ordinary path, which cannot return across that many decades (at 1e-50
+#: Pa, C_100-0_7 of that run collapsed; NUMERICS.md, "Collapsed caps").
+LNRC_COLLAPSED = math.log(1e-70)
 #: slots of an update's scratch (`update_qs`) after flow_to's and return_to_surface's: the two
 #: rates of a modified-Euler substep (`plastic_rates`), the strain piece, the predictor (sigma,
 #: chi), the corrector's sigma, a temporary, the accepted state (sigma, chi, eps_pl)

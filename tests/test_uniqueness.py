@@ -64,12 +64,12 @@ FRICTVISCO_JOINT = dict(E=7.5e8, nu=0.4445, beta=0.3302, gamma=3.2991, delta_1=9
                         B_p=0.0001004, xi_psi=5.75)
 
 
-def test_a_liquefied_run_whose_cap_collapses_past_1e_50_Pa_completes():
+def test_a_liquefied_run_whose_cap_collapses_past_1e_70_Pa_completes():
     """Fig. 1's 300/s point with that set: liquefied, Eq. 31 shrinks r_c by ~50x per 0.002 of J_e,
     with sigma_qs on the surface inside it (r/r_c 0.09, not at the apex). Near r_c = 1e-80 Pa the
     substeps' products of stresses underflowed and the steps collapsed (J_e 0.133). Below
-    LNRC_COLLAPSED (1e-50 Pa) the path is now taken as at the apex: the run reaches J_e = 1,
-    sigma_qs stays below 1e-50 Pa, and halving the steps moves the end state by less than 1e-3."""
+    LNRC_COLLAPSED (1e-70 Pa) the path is now taken as at the apex: the run reaches J_e = 1,
+    sigma_qs stays below 1e-70 Pa, and halving the steps moves the end state by less than 1e-3."""
     import dataclasses
 
     from constitutive.integrator import LNRC_COLLAPSED
@@ -81,6 +81,22 @@ def test_a_liquefied_run_whose_cap_collapses_past_1e_50_Pa_completes():
         assert tb["J_e"][-1] == pytest.approx(1.0, rel=1e-6)
         assert abs(tb["I1"][-1] / 150e3 - 1.0) < 1e-3
         assert tb["r_c"].min() < np.exp(LNRC_COLLAPSED)                 # it went through the collapse
-        assert np.max(np.abs([tb[f"sigqs_{a}"][-1] for a in "xyz"])) < 1e-50
+        assert np.max(np.abs([tb[f"sigqs_{a}"][-1] for a in "xyz"])) < 1e-70
     for c in ("e", "eta"):
         assert ends[0][c][-1] == pytest.approx(ends[1][c][-1], abs=1e-3)
+
+
+def test_the_arrest_of_that_set_from_100_per_s_completes():
+    """C_100-0_7 with the same set: H_0-100_2's cap ends at 3e-57 Pa (above LNRC_COLLAPSED) and
+    regrows in the arrest on the ordinary path. With the threshold at 1e-50 Pa the heating ended
+    at the apex, the regrown cap left it at 1e-50 Pa under a compacting increment, and the steps
+    collapsed there (t = 9.6e-5 s)."""
+    import dataclasses
+
+    from constitutive.params import Collisional, QuasiStatic
+    p = dataclasses.replace(Params(), quasi_static=QuasiStatic(**FRICTVISCO_JOINT),
+                            collisional=Collisional(e_cc=0.6798, e_ce=0.6899))
+    h = dr.run_heating(p, 0.727, 150e3, 0.0, "drained", 100.0, 1e6, 1.0)
+    c = dr.run_cooling(p, h, 1e6, 0.02)
+    assert c.stop_reason == "" and c.table["t"][-1] - c.table["t"][0] > 0.02
+    assert c.table["r_c"][-1] > 1e3 * c.table["r_c"].min()          # the skeleton re-forms
