@@ -235,9 +235,10 @@ def test_calibrated_model_fits_the_calibration_tests():
     params = load_params(PAPER_CAL)
     for t in (COMPRESSION, EXTENSION):
         dem, _ = read_table(PAPER_DEM / f"{t}.csv")
-        model = cal.model_table(params, started_at(CAMPAIGN.test(t), dem["e"][0]), 1.0)
-        for column in ("J_s", "e"):
-            assert nrmse(model, dem, column) < 0.10, (t, column)
+        test = started_at(CAMPAIGN.test(t), dem["e"][0])
+        model = cal.model_table(params, test, 1.0)
+        for column in ("J_s", "e"):  # over the test as defined: the DEM's H_0-10_1 goes on past Je_end
+            assert nrmse(model, dem, column, hi=test.Je_end) < 0.10, (t, column)
 
 
 @needs_paper
