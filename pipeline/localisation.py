@@ -18,6 +18,11 @@ FAMILIES = {"x": (1, 0, 0), "y": (0, 1, 0), "z": (0, 0, 1), "x+y": (1, 1, 0), "x
             "x+z": (1, 0, 1), "x-z": (1, 0, -1), "y+z": (0, 1, 1), "y-z": (0, 1, -1)}
 
 
+def fluctuating_energy(pos, vel, vel_grad) -> np.ndarray:
+    """|v'|^2 = |v - L x|^2 [m^2/s^2] per particle (pos [m], vel [m/s]: (N, 3); vel_grad [1/s])."""
+    return np.sum((np.asarray(vel, float) - np.asarray(pos, float) @ np.asarray(vel_grad, float).T) ** 2, axis=1)
+
+
 def fluctuation_profiles(pos, vel, vel_grad, h_size, bins: int = 10) -> dict[str, np.ndarray]:
     """{family: mean |v'|^2 per slab / mean |v'|^2 over all particles} (FAMILIES; `bins`
     slabs each). pos [m], vel [m/s]: (N, 3); vel_grad [1/s], h_size [m] (columns: the cell's
@@ -27,7 +32,7 @@ def fluctuation_profiles(pos, vel, vel_grad, h_size, bins: int = 10) -> dict[str
         raise ValueError(f"pos and vel must be (N, 3), got {pos.shape} and {vel.shape}")
     if bins < 2 or pos.shape[0] < 5 * bins:
         raise ValueError(f"{bins} slabs need at least 5 particles each, got {pos.shape[0]} particles")
-    e2 = np.sum((vel - pos @ np.asarray(vel_grad, float).T) ** 2, axis=1)
+    e2 = fluctuating_energy(pos, vel, vel_grad)
     frac = np.linalg.solve(np.asarray(h_size, float), pos.T).T % 1.0
     out = {}
     for name, m in FAMILIES.items():

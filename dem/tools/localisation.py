@@ -13,7 +13,7 @@ from yade import O
 
 ROOT = os.path.join(os.path.dirname(os.path.abspath(sys.argv[0])), "..", "..")  # yade sets __file__ to itself
 sys.path.insert(0, ROOT)
-from pipeline.localisation import contrast, fluctuation_profiles  # noqa: E402
+from pipeline.localisation import contrast, fluctuating_energy, fluctuation_profiles  # noqa: E402
 
 if len(sys.argv) < 2:
     sys.exit("usage: yade -n -j1 -x dem/tools/localisation.py STATE.yade.gz ...")
@@ -25,7 +25,7 @@ for path in sys.argv[1:]:
     vel = np.array([list(b.state.vel) for b in O.bodies])
     L, H = np.array(O.cell.velGrad), np.array(O.cell.hSize)
     prof = fluctuation_profiles(pos, vel, L, H)
-    e2 = np.sum((vel - pos @ L.T) ** 2, axis=1)
+    e2 = fluctuating_energy(pos, vel, L)
     fam, c = contrast(prof)
     print(f"{path}: {len(pos)} spheres, velGrad diag {np.round(np.diag(L), 3).tolist()} 1/s, "
           f"T {e2.mean() / 3:.3g} m^2/s^2; largest contrast {fam}: {c:.2f}")
