@@ -87,7 +87,8 @@ def test_loose_specimens_share_stages_one_and_two():
     after_II = {round(m["e_after_stage_II"], 12) for m in metas.values()}
     assert len(after_II) == 1, after_II
     for n, m in metas.items():
-        assert 0.0 <= m["e_after_stage_II"] - m["e0"] < 0.002, f"{n}: stage III moved e by {m['e_after_stage_II'] - m['e0']:.4f}"
+        moved = m["e_after_stage_II"] - m["e0"]
+        assert 0.0 <= moved < 0.002, f"{n}: stage III moved e by {moved:.4f}"
 
 
 @pytest.mark.parametrize("name", SPECIMENS)
