@@ -80,9 +80,8 @@ LNRC_MIN = math.log(1e-200)
 #: path is taken as at the apex (`apex_rest`): sigma_qs (<= r_c) is then 1e-70 Pa or less, nothing
 #: on the scale of any stress. Off the apex, the substeps' products of stresses underflow near
 #: r_c = 1e-80 Pa (a division by zero at r_c = 3e-84 Pa), so a liquefied run's steps collapsed there.
-#: Not higher: a cap regrown from the apex (sigma left near the vertex) past this size meets a
-#: compacting arrest on the ordinary path, which cannot return across that many decades (at 1e-50
-#: Pa, C_100-0_7 of that run collapsed; NUMERICS.md, "Collapsed caps").
+#: A cap regrowing from below it stays collapsed until it reaches the substeps' stress resolution
+#: (`collapsed`; NUMERICS.md, "Collapsed caps").
 LNRC_COLLAPSED = math.log(1e-70)
 #: slots of an update's scratch (`update_qs`) after flow_to's and return_to_surface's: the two
 #: rates of a modified-Euler substep (`plastic_rates`), the strain piece, the predictor (sigma,
@@ -221,6 +220,18 @@ def return_to_surface(k, sig, chi, lnrc, epl, e, w, ws):
 
 
 @njit(cache=True)
+def collapsed(sig, chi, lnrc, s_floor):
+    """Whether the cap has collapsed: ln r_c < LNRC_COLLAPSED, or it is regrowing from there, with
+    sigma still at the vertex (r = sigma : chi below APEX_RATIO r_c) and r_c below the substeps'
+    stress resolution s_floor [Pa]. Such a cap has no elastic range on the scale of any stress,
+    and the whole increment is plastic at the apex (`apex_rest`): the crossing of f = 0 is found
+    to 1e-15 of the path (`crossing`), 1e-15 |D_el : deps| >> r_c, which would leave sigma
+    outside the cap (NUMERICS.md, "Collapsed caps")."""
+    rc = math.exp(lnrc)
+    return lnrc < LNRC_COLLAPSED or (rc < s_floor and ddot(sig, chi) < APEX_RATIO * rc)
+
+
+@njit(cache=True)
 def at_apex(k, sig, chi, lnrc, e, deps, s_ref, s_floor, w):
     """Whether sigma is at the apex of the yield surface and deps keeps it there: sigma is
     within APEX_RATIO r_c of the vertex and has shed its load (APEX_SHED; s_ref =
@@ -228,9 +239,9 @@ def at_apex(k, sig, chi, lnrc, e, deps, s_ref, s_floor, w):
     |sigma| below s_floor [Pa]; and deps heads for the apex: chi : D_el : deps < 0 (a dilating
     increment), or its elastic trial lies outside the surface and the return from it runs to
     the vertex (`returns_to_vertex`; always so for an increment that does not compact,
-    tr deps <= APEX_ISOCHORIC |deps|). A collapsed cap (ln r_c < LNRC_COLLAPSED) counts as the
-    apex whatever sigma and deps. e, w: as in `flow_qs`."""
-    if lnrc < LNRC_COLLAPSED:
+    tr deps <= APEX_ISOCHORIC |deps|). A collapsed cap (`collapsed`) counts as the apex whatever
+    deps. e, w: as in `flow_qs`."""
+    if collapsed(sig, chi, lnrc, s_floor):
         return True
     r, rc, s = ddot(sig, chi), math.exp(lnrc), norm(sig)
     if not (r < APEX_RATIO * rc and s < APEX_SHED * s_ref or r < APEX_NEAR * rc and s < s_floor):
@@ -374,7 +385,7 @@ def update_qs(k, sig, chi, rc, epl, e, deps, substeps, s_floor, w):
     """
     one_e = 1.0 + e
     tr = trace(deps)
-    a_el = elastic_fraction(k, sig, chi, rc, deps)
+    a_el = 0.0 if collapsed(sig, chi, math.log(rc), s_floor) else elastic_fraction(k, sig, chi, rc, deps)
     dsig_el = elastic_qs(k, deps)
     sig = lin(1.0, sig, a_el, dsig_el)
     kinds, ends = substeps

@@ -100,3 +100,67 @@ def test_the_arrest_of_that_set_from_100_per_s_completes():
     c = dr.run_cooling(p, h, 1e6, 0.02)
     assert c.stop_reason == "" and c.table["t"][-1] - c.table["t"][0] > 0.02
     assert c.table["r_c"][-1] > 1e3 * c.table["r_c"].min()          # the skeleton re-forms
+
+
+def _outside(params, tb) -> float:
+    """The largest f (Eq. 15) of the table's quasi-static states, over the rows where it is defined."""
+    from constitutive import plastic_law as law
+    worst = -np.inf
+    for i in range(len(tb["t"])):
+        sqs = np.diag([tb[f"sigqs_{a}"][i] for a in "xyz"])
+        chi = np.diag([tb[f"chi_{a}{a}"][i] for a in "xyz"])
+        if np.sum(sqs * chi) > 0.0:
+            worst = max(worst, law.yield_function(sqs, chi, tb["r_c"][i], params))
+    return worst
+
+
+def _joint():
+    import dataclasses
+
+    from constitutive.params import Collisional, QuasiStatic
+    return dataclasses.replace(Params(), quasi_static=QuasiStatic(**FRICTVISCO_JOINT),
+                               collisional=Collisional(e_cc=0.6798, e_ce=0.6899))
+
+
+def _arrest(lode, rate, t1, refine=1.0):
+    from constitutive.integrator import LNRC_COLLAPSED
+    p = _joint()
+    h = dr.run_heating(p, 0.7365, 150e3, lode, "drained", rate, 1e6, 1.0, refine=refine)
+    assert h.final.r_c < np.exp(LNRC_COLLAPSED)                         # collapsed in the heating
+    return dr.run_cooling(p, h, rate / t1, 0.02, refine=refine)
+
+
+@pytest.mark.parametrize("lode, rate, t1", [(0.0, 300.0, 1e-5), (0.0, 300.0, 1e-3), (60.0, 300.0, 1e-4),
+                                            (60.0, 100.0, 1e-3)])
+def test_an_arrest_regrows_a_collapsed_cap(lode, rate, t1):
+    """Fig. 19's arrests with that set from the DEM's loose start (e0 0.7365): the heating at 300/s
+    ends with the cap at the floor, 1e-200 Pa (at 100/s and 60 deg at 3e-109 Pa), and the arrest
+    compacts it back. The crossing of f = 0 from the elastic trial is resolved to 1e-15 of the
+    increment, far more than so small a cap: sigma_qs landed outside it (r/r_c = 1e54 at r_c
+    1e-70 Pa), and the steps collapsed once the cap regrew past LNRC_COLLAPSED (17 of the report's
+    runs, at r_c 1.0-1.6e-70 Pa). Now such a cap counts as collapsed until it reaches the substeps'
+    stress resolution (`integrator.collapsed`): each arrest comes to rest with the skeleton
+    re-formed and no row outside the cap."""
+    c = _arrest(lode, rate, t1)
+    tb = c.table
+    assert c.stop_reason == "" and tb["t"][-1] == pytest.approx(t1 + 0.02, rel=1e-9)
+    assert c.final.r_c > 1e4                                           # the skeleton re-forms
+    assert _outside(_joint(), tb) < 1e-6
+
+
+@pytest.mark.parametrize("lode, rate", [(0.0, 300.0), (60.0, 100.0)])
+def test_a_regrown_cap_converges_with_the_steps(lode, rate):
+    """Halving the steps (refine 0.5 to 0.25) moves the state at rest after a 1e-3 s arrest by less
+    than 1e-4 in e and 3e-3 in eta (measured: 3e-5 and 1.7e-3; the default steps are within 2e-3
+    of refine 0.25 here, 5e-3 after the 1e-5 s arrest from 300/s)."""
+    ends = [_arrest(lode, rate, 1e-3, r).table for r in (0.5, 0.25)]
+    assert ends[0]["e"][-1] == pytest.approx(ends[1]["e"][-1], abs=1e-4)
+    assert ends[0]["eta"][-1] == pytest.approx(ends[1]["eta"][-1], abs=3e-3)
+
+
+@pytest.mark.xfail(strict=True, raises=RuntimeError, reason="open: NUMERICS.md, 'Collapsed caps' (session 16)")
+def test_the_end_of_a_fast_arrest_at_half_steps():
+    """Open: with the steps halved, the 1e-4 s arrest from 300/s at 60 deg collapses its steps
+    2.5e-8 s after the end of the ramp (t1), with the cap still collapsed (r_c 3e-174 Pa); at the
+    default steps and at a quarter it completes. It did so before the change for regrown caps too."""
+    _arrest(60.0, 300.0, 1e-4, 0.5)
