@@ -217,6 +217,21 @@ def stop_note(rate: float, t1: float, reason: str) -> str:
     return textwrap.fill(keep, NOTE_WIDTH, break_long_words=False, break_on_hyphens=False).replace("\xa0", " ")
 
 
+def cap_floor() -> float:
+    """The smallest cap size [Pa] the integrator lets r_c shrink to, exp(LNRC_MIN)."""
+    from constitutive.integrator import LNRC_MIN  # the model is imported only where a figure needs it
+
+    return math.exp(LNRC_MIN)
+
+
+def at_floor(inp, base: str, rate: float) -> bool:
+    """Whether the heating of the Fig. 19 sweep from `rate` left its cap at the integrator's floor
+    (`cap_floor`): Eq. 31 has no floor, so its arrests then regrow a cap from a numerical depth,
+    and the compaction at rest depends on it (constitutive/NUMERICS.md, "Collapsed caps")."""
+    tb = inp.model(sweep_heating(inp, base, rate), "cal")
+    return tb is not None and "r_c" in tb and float(np.min(tb["r_c"])) <= cap_floor() * (1.0 + 1e-9)
+
+
 def fig19(inp) -> Drawn:
     """Fig. 19: eta/M_cs(alpha) at rest against the arrest time t1, compression and extension."""
     fig, axes = style.figure(1, 2, height=3.8)
@@ -225,7 +240,7 @@ def fig19(inp) -> Drawn:
     rates, t1s = sweep_axes(inp)
     cmap = style.plt.get_cmap("viridis")
     rate_col = {r: cmap(k / max(1, len(rates) - 1) * 0.9) for k, r in enumerate(rates)}
-    facts = {}
+    facts, floored = {}, {}
     stopped = getattr(inp.runner, "stopped", {})
     for ax, base in zip(axes, SWEEP_BASES):
         lode = inp.test(base).lode_deg
@@ -236,7 +251,9 @@ def fig19(inp) -> Drawn:
             why = [stopped.get(grid[(base, rate, t1)].name) for t1 in t1s]
             ratio = [math.nan if t is None or w else at_rest(t)["eta"] / mcs for t, w in zip(tables, why)]
             facts[(lode, rate)] = ratio
-            ax.plot(t1s, ratio, marker="o", ms=4, color=rate_col[rate], **style.line("cal"))
+            floored[(lode, rate)] = at_floor(inp, base, rate)
+            ax.plot(t1s, ratio, marker="o", ms=4, color=rate_col[rate],
+                    mfc="white" if floored[(lode, rate)] else rate_col[rate], **style.line("cal"))
             notes += [stop_note(rate, t1, w) for t1, w in zip(t1s, why) if w]
         if notes:  # runs stopped by a loss of uniqueness (constitutive.uniqueness): no state at rest
             ax.text(0.03, 0.97, "\n".join(notes), transform=ax.transAxes, fontsize=7, va="top", ha="left",
@@ -253,6 +270,9 @@ def fig19(inp) -> Drawn:
     style.panel_letters(axes)
     handles = [Line2D([], [], color=rate_col[r], marker="o", ms=4, label=f"model, from {r:g}/s", **style.line("cal"))
                for r in rates]
+    if any(floored.values()):
+        handles.append(Line2D([], [], color="0.3", marker="o", ms=4, mfc="white", ls="none",
+                              label="open: the heating's cap at the floor"))
     handles.append(Line2D([], [], color="0.5", marker="s", mec="k", ms=8, ls="none",
                           label="DEM (campaign cooling tests)"))
     style.figure_legend(fig, handles)
@@ -262,16 +282,23 @@ def fig19(inp) -> Drawn:
                      f"{num(ratio[-1])} at {t1s[-1]:.0e} s")
     failed = sum(1 for t in grid.values() if (t, "cal") in inp.failed)
     stops = [f"{t.name}: {stopped[t.name]}" for t in grid.values() if t.name in stopped]
+    at = [f"{r:g}/s at {lo:g} deg" for (lo, r), f in floored.items() if f]
+    floor_note = (f" Open markers: the heating ({', '.join(at)}) left the cap at the integrator's floor, r_c = "
+                  f"{cap_floor():.0e} Pa (Eq. 31 has none), so the arrest regrows it from that numerical depth: "
+                  "the compaction at rest, and with it the ratio of the slower arrests, depends on the floor "
+                  "(constitutive/NUMERICS.md, \"Collapsed caps\")." if at else "")
     caption = ("Stress ratio at rest over the critical stress ratio M_cs(alpha) (Eq. 36, calibrated gamma) against the "
                "arrest time t1 of Eq. 38, for several initial strain rates: calibrated-model sweep (lines; "
                f"{len(grid)} cooling runs, each from the steady end of its heating test, then "
                f"{grid[next(iter(grid))].rest_time:g} s "
                "at rest) and the DEM's cooling tests (squares). The paper expects fast arrests from high rates to "
                "leave an almost isotropic stress (small ratio) and the effect to fade at low rates. "
-               + "; ".join(parts) + "." + (f" {failed} model runs failed and are left out." if failed else "")
+               + "; ".join(parts) + "." + floor_note
+               + (f" {failed} model runs failed and are left out." if failed else "")
                + (f" Stopped before rest (left out, named on the panel): {'; '.join(stops)}." if stops else ""))
     return Drawn("fig19_rest_ratio", "Fig. 19: stress ratio at rest", fig, caption,
-                 {"ratio": {f"{k[0]:g}deg_{k[1]:g}": v for k, v in facts.items()}})
+                 {"ratio": {f"{k[0]:g}deg_{k[1]:g}": v for k, v in facts.items()},
+                  "cap_at_floor": {f"{k[0]:g}deg_{k[1]:g}": v for k, v in floored.items()}})
 
 
 def model_plan(inp) -> list:

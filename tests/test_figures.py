@@ -300,3 +300,22 @@ def test_fig00_draws_each_laws_critical_state_beside_the_papers(tmp_path):
     assert drawn.facts["FrictViscoMat"]["used"] == ["A", "B"]
     assert f"FrictViscoMat: M_cs(0) {M0:.3f}" in drawn.caption and "+28% on the paper's" in drawn.caption
     assert "ViscElMat: M_cs(0) 0.434 (gamma 3.114), -22% on the paper's" in drawn.caption   # paper-viscel's table
+
+
+def test_fig19_marks_the_rates_whose_heating_left_the_cap_at_the_floor():
+    """A sweep heating whose cap reached the integrator's floor (exp(LNRC_MIN)) is flagged, so that
+    Fig. 19 draws its arrests with open markers and says that their state at rest depends on the
+    floor (NUMERICS.md, "Collapsed caps"); one whose cap stayed above it is not."""
+    from types import SimpleNamespace
+
+    from figures import cooling
+
+    campaign = load_campaign()
+    floor = cooling.cap_floor()
+
+    def model(test, which):
+        return {"r_c": np.array([8e4, floor if test.Je_dot_f == 300.0 else 3e-56, 9e4])}
+
+    inp = SimpleNamespace(campaign=campaign, test=campaign.test, model=model)
+    assert cooling.at_floor(inp, "H_0-10_1", 300.0)
+    assert not cooling.at_floor(inp, "H_0-10_1", 100.0)
