@@ -184,6 +184,24 @@ def _peak(table: dict) -> tuple[int, float, float]:
     return k, float(np.asarray(table["J_e"], float)[k]), float(js[k])
 
 
+#: I1 / I1(0) below which a constant-volume test has liquefied (as tests/test_reference_data.py)
+LIQUEFIED = 0.1
+
+
+def pa(v: float) -> str:
+    """A stress in Pa as 'x Pa' below 1 kPa, else as `kpa` does."""
+    return f"{v:.3g} Pa" if abs(v) < 1e3 else kpa(v)
+
+
+def liquefaction(table: dict) -> dict:
+    """Of a constant-volume table: the J_e where I1 first falls below LIQUEFIED times its start
+    (None if never) and the mean I1 [Pa] over the last 0.2 of J_e."""
+    je, i1 = np.asarray(table["J_e"], float), np.asarray(table["I1"], float)
+    below = np.flatnonzero(i1 < LIQUEFIED * i1[0])
+    return {"liquefied_Je": float(je[below[0]]) if below.size else None,
+            "I1_tail": float(np.mean(i1[je >= je[-1] - 0.2]))}
+
+
 def fig14(inp) -> Drawn:
     """Fig. 14: constant-volume tests at 10/s and 100/s."""
     fig, axes = style.figure(2, 2, height=6.6)
@@ -217,16 +235,25 @@ def fig14(inp) -> Drawn:
         rc = np.asarray(m["r_c"], float)
         growing = bool(k + 1 < len(rc) and rc[k + 1] > rc[k]) if k + 1 < len(rc) else False
         facts[name] = {"peak_Je": je, "peak_Js": js, "rc_growing_at_peak": growing,
-                       "rc_end_over_peak": rc_drop(m)[1], "I1_end": float(m["I1"][-1])}
-    txt = "; ".join(f"{n}: peak J_s {kpa(f['peak_Js'])} at J_e = {f['peak_Je']:.4f}, r_c "
+                       "rc_end_over_peak": rc_drop(m)[1], "I1_end": float(m["I1"][-1]), **liquefaction(m)}
+        d = inp.dem(name)
+        if d is not None:
+            facts[name]["dem"] = dict(zip(("peak_Je", "peak_Js"), _peak(d)[1:]), **liquefaction(d))
+
+    def liq(f):
+        return (f"I1 below {LIQUEFIED:.0%} of its start from J_e = {f['liquefied_Je']:.2g}"
+                if f["liquefied_Je"] is not None else f"I1 never below {LIQUEFIED:.0%} of its start")
+    txt = "; ".join(f"{n}: peak J_s {kpa(f['peak_Js'])} at J_e = {f['peak_Je']:.2g}, r_c "
                     f"{'still growing' if f['rc_growing_at_peak'] else 'not growing'} there, final r_c "
-                    f"{f['rc_end_over_peak']:.2%} of its peak, final I1 {kpa(f['I1_end'])}"
+                    f"{f['rc_end_over_peak']:.2%} of its peak, {liq(f)}, final I1 {kpa(f['I1_end'])}"
                     for n, f in facts.items())
+    dem = "; ".join(f"{n}: peak J_s {kpa(f['dem']['peak_Js'])} at J_e = {f['dem']['peak_Je']:.2g}, {liq(f['dem'])}, "
+                    f"I1 over the last 0.2 of J_e {pa(f['dem']['I1_tail'])}" for n, f in facts.items() if "dem" in f)
     caption = ("Constant-volume heating at 10/s and 100/s: (A) J_s-J_e, (B) the same magnified around the peak, "
                "(C) the stress path I1-J_s with the peak H (loss of controllability) of the calibrated model, "
                "(D) r_c (model; log scale). The paper expects the peak while r_c still grows, then a collapse of "
                "r_c, and the two rates coinciding before the transition and differing after it. Calibrated model: "
-               + txt + "." + describe_missing(missing))
+               + txt + "." + (f" DEM: {dem}." if dem else "") + describe_missing(missing))
     return Drawn("fig14_constant_volume", "Fig. 14: constant volume", fig, caption, facts)
 
 

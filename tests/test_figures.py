@@ -319,3 +319,15 @@ def test_fig19_marks_the_rates_whose_heating_left_the_cap_at_the_floor():
     inp = SimpleNamespace(campaign=campaign, test=campaign.test, model=model)
     assert cooling.at_floor(inp, "H_0-10_1", 300.0)
     assert not cooling.at_floor(inp, "H_0-10_1", 100.0)
+
+
+def test_fig14_reads_when_a_constant_volume_table_liquefied():
+    """The first J_e where I1 is below 10% of its start, and the mean I1 over the last 0.2 of J_e."""
+    from figures.components import liquefaction
+
+    je = np.linspace(0.0, 1.0, 11)
+    i1 = np.array([150e3, 20e3, 14e3, 16e3, 9e3, 1e3, 1e3, 1e3, 2e3, 2e3, 2e3])
+    got = liquefaction({"J_e": je, "I1": i1})
+    assert got["liquefied_Je"] == pytest.approx(0.2)
+    assert got["I1_tail"] == pytest.approx(2e3)
+    assert liquefaction({"J_e": je, "I1": np.full(11, 150e3)})["liquefied_Je"] is None
