@@ -222,6 +222,18 @@ def chi_weight(rc, sig):
 
 
 @njit(cache=True)
+def lode_at_rest(Dd, D, chi):
+    """cos 3 alpha where the total stress is isotropic: that of the deviatoric strain rate Dd, or,
+    where that too is below 1e-9 of |D| (an isotropic increment at rest, whose deviator is
+    rounding), that of the back stress chi, the fabric's memory (1, compression, if chi is
+    isotropic too). The rounding's sign would flip e_c (Eq. 12) between e_cc and e_ce."""
+    if norm(Dd) > 1e-9 * norm(D):
+        return cos3(Dd)
+    cd = dev(chi)
+    return cos3(cd) if norm(cd) > 1e-9 else 1.0
+
+
+@njit(cache=True)
 def step_kernel(k, sig_qs, chi, rc, epl, e, T, sig_prev, deps, dt, substeps):
     """One step (see the module docstring); substeps as in `integrator.update_qs`; chi's rate
     weighted by `chi_weight` at the start of the step. Returns
@@ -233,7 +245,7 @@ def step_kernel(k, sig_qs, chi, rc, epl, e, T, sig_prev, deps, dt, substeps):
     Dd = dev(D)
     Je_dot = norm(Dd)
     sd = dev(sig_prev)
-    c3 = cos3(sd) if norm(sd) > 1e-12 * abs(trace(sig_prev)) else cos3(Dd)
+    c3 = cos3(sd) if norm(sd) > 1e-12 * abs(trace(sig_prev)) else lode_at_rest(Dd, D, chi)
     ec = lode_lin(kq.ec_0, kq.ec_60, c3)  # Eq. 12 at the total stress' Lode angle
     g2 = _g2(ec, M_cs_compiled(math.acos(c3) / 3.0, kq.gamma), kc)
     Ef0 = _E_f(e, T, ec, kc) if T > 0.0 else 0.0  # E_f(T = 0) = 0 (Eqs. 6-8)

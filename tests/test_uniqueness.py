@@ -158,9 +158,29 @@ def test_a_regrown_cap_converges_with_the_steps(lode, rate):
     assert ends[0]["eta"][-1] == pytest.approx(ends[1]["eta"][-1], abs=3e-3)
 
 
-@pytest.mark.xfail(strict=True, raises=RuntimeError, reason="open: NUMERICS.md, 'Collapsed caps' (session 16)")
 def test_the_end_of_a_fast_arrest_at_half_steps():
-    """Open: with the steps halved, the 1e-4 s arrest from 300/s at 60 deg collapses its steps
-    2.5e-8 s after the end of the ramp (t1), with the cap still collapsed (r_c 3e-174 Pa); at the
-    default steps and at a quarter it completes. It did so before the change for regrown caps too."""
-    _arrest(60.0, 300.0, 1e-4, 0.5)
+    """With the steps halved, the 1e-4 s arrest from 300/s at 60 deg collapsed its steps 2.5e-8 s
+    after the end of the ramp (before the change for regrown caps too). There the total stress is
+    isotropic (the collisional part, the cap collapsed) and so is the rest step's increment: the
+    Lode angle that picks e_c (Eq. 12) was that of the increment's rounding, and its sign flipped
+    e_c between e_cc and e_ce, so I1 jumped by half between neighbouring increments and the rest
+    step's solve could not find I1. Now it is the back stress's (`model.lode_at_rest`): the arrest
+    completes at every step size, within 2e-3 in eta at rest."""
+    ends = [_arrest(60.0, 300.0, 1e-4, r).table for r in (1.0, 0.5, 0.25)]
+    for tb in ends:
+        assert tb["t"][-1] == pytest.approx(1e-4 + 0.02, rel=1e-9)
+    for tb in ends[:2]:
+        assert tb["eta"][-1] == pytest.approx(ends[2]["eta"][-1], abs=2e-3)
+
+
+def test_an_isotropic_step_from_an_isotropic_state_is_smooth_in_its_increment():
+    """At that state (t1 + 2.4e-8 s, half steps), I1 after an isotropic increment v rises with v at
+    dt = 1e-9 and 1e-8 s (before: 125 kPa at v = 1e-8 between 82 and 86 kPa at dt = 1e-9 s)."""
+    from constitutive import model as mdl
+    p = _joint()
+    h = dr.run_heating(p, 0.7365, 150e3, 60.0, "drained", 300.0, 1e6, 1.0, refine=0.5)
+    st = dr.run_cooling(p, h, 300.0 / 1e-4, 2.4e-8, refine=0.5).final
+    assert np.ptp(np.diag(st.sig)) < 1e-6 * np.trace(st.sig)           # an isotropic total stress
+    for dt in (1e-9, 1e-8):
+        i1 = [np.trace(mdl.step(p, st, np.eye(3) * v / 3.0, dt).sig) for v in np.geomspace(1e-9, 1e-7, 9)]
+        assert np.all(np.diff(i1) > 0.0), (dt, i1)
