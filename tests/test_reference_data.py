@@ -81,14 +81,26 @@ def test_specimen_void_ratio(name):
 
 def test_loose_specimens_share_stages_one_and_two():
     """The known e0 misses are the shared packing's: every loose specimen starts from the same stage
-    I-II state (its e after stage II), and stage III moves e by less than 0.002 (an elastic
-    compression from 15 kPa to at most 500 kPa; loose at 150 kPa: 0.0011)."""
+    I-II state (its e after stage II, static at 15 kPa), and stage III compresses it as linear
+    contacts do, elastically: e falls in proportion to the pressure added, the same per kPa for
+    every specimen within 20% (FrictViscoMat: 7.8e-6 to 8.4e-6 per kPa, 50 to 500 kPa), and not at
+    all at 15 kPa (below 1e-4)."""
     metas = {n: specimen_meta(n) for n in SPECIMENS if n.startswith("loose")}
     after_II = {round(m["e_after_stage_II"], 12) for m in metas.values()}
     assert len(after_II) == 1, after_II
+    prep = {m["protocol"]["prep_I1"] for m in metas.values()}
+    assert len(prep) == 1, prep
+    per_kpa = {}
     for n, m in metas.items():
-        moved = m["e_after_stage_II"] - m["e0"]
-        assert 0.0 <= moved < 0.002, f"{n}: stage III moved e by {moved:.4f}"
+        moved, added = m["e_after_stage_II"] - m["e0"], (m["I1"] - m["protocol"]["prep_I1"]) / 1e3
+        if added < 1.0:
+            assert abs(moved) < 1e-4, f"{n}: stage III moved e by {moved:.2g} at its preparation pressure"
+        else:
+            per_kpa[n] = moved / added
+    if len(per_kpa) < 2:
+        pytest.skip("fewer than two loose specimens above the preparation pressure")
+    lo, hi = min(per_kpa.values()), max(per_kpa.values())
+    assert lo > 0.0 and hi <= 1.2 * lo, per_kpa
 
 
 @pytest.mark.parametrize("name", SPECIMENS)
