@@ -165,7 +165,8 @@ def test_lode_angle_held(name):
     """Appendix A.2 servo: alpha_sigma within 2 deg of its target in 95% of the rows after the ramp,
     while the specimen is controllable. A liquefied constant-volume test is held on average
     instead (test_lode_angle_held_on_average_once_liquefied). On the paper's loose specimen both
-    constant-volume tests peak in their first row (J_e 0.001-0.002, within the ramp)."""
+    constant-volume tests peak in their first row (J_e 0.001): at 10/s that row is just past the
+    ramp, at 100/s within it, so this checks one row at 10/s and none at 100/s."""
     c = standing(name)
     if c.empty:
         pytest.skip(f"{name} peaks during the ramp: no controllable row after it")
