@@ -184,7 +184,7 @@ def _peak(table: dict) -> tuple[int, float, float]:
     return k, float(np.asarray(table["J_e"], float)[k]), float(js[k])
 
 
-#: I1 / I1(0) below which a constant-volume test has liquefied (as tests/test_reference_data.py)
+#: I1 / I1(0) below which a constant-volume test has liquefied (Section 5.1.4, static liquefaction)
 LIQUEFIED = 0.1
 
 
@@ -193,12 +193,13 @@ def pa(v: float) -> str:
     return f"{v:.3g} Pa" if abs(v) < 1e3 else kpa(v)
 
 
-def liquefaction(table: dict) -> dict:
-    """Of a constant-volume table: the J_e where I1 first falls below LIQUEFIED times its start
-    (None if never) and the mean I1 [Pa] over the last 0.2 of J_e."""
+def liquefaction(table) -> dict:
+    """Of a constant-volume table (DEM or model): the first row where I1 falls below LIQUEFIED
+    times its start and its J_e (None, None if never), and the mean I1 [Pa] over the last 0.2 of J_e."""
     je, i1 = np.asarray(table["J_e"], float), np.asarray(table["I1"], float)
     below = np.flatnonzero(i1 < LIQUEFIED * i1[0])
-    return {"liquefied_Je": float(je[below[0]]) if below.size else None,
+    row = int(below[0]) if below.size else None
+    return {"liquefied_row": row, "liquefied_Je": None if row is None else float(je[row]),
             "I1_tail": float(np.mean(i1[je >= je[-1] - 0.2]))}
 
 

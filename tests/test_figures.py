@@ -328,6 +328,6 @@ def test_fig14_reads_when_a_constant_volume_table_liquefied():
     je = np.linspace(0.0, 1.0, 11)
     i1 = np.array([150e3, 20e3, 14e3, 16e3, 9e3, 1e3, 1e3, 1e3, 2e3, 2e3, 2e3])
     got = liquefaction({"J_e": je, "I1": i1})
-    assert got["liquefied_Je"] == pytest.approx(0.2)
+    assert got["liquefied_row"] == 2 and got["liquefied_Je"] == pytest.approx(0.2)
     assert got["I1_tail"] == pytest.approx(2e3)
     assert liquefaction({"J_e": je, "I1": np.full(11, 150e3)})["liquefied_Je"] is None

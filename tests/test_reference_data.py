@@ -15,6 +15,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from figures.components import LIQUEFIED, liquefaction
 from pipeline import dem_engine
 from pipeline import postprocess as pp
 from pipeline.campaign import Cooling, load_campaign
@@ -138,16 +139,7 @@ def test_I1_held(name):
     assert share >= 0.95, f"I1 within 2% in {share:.1%} of the rows"
 
 
-#: I1 / I1(0) below which a constant-volume test has liquefied (Section 5.1.4, static liquefaction).
-LIQUEFIED = 0.1
 UNDRAINED = [n for n, t in CAMPAIGN.tests.items() if t.control == "constant_volume"]
-
-
-def liquefaction_row(name: str) -> int:
-    """Index of the first row where I1 < LIQUEFIED I1(0); past the end if it never gets there."""
-    c = table(name)
-    below = np.flatnonzero(c["I1"].to_numpy() < LIQUEFIED * c["I1"].iloc[0])
-    return int(below[0]) if below.size else len(c)
 
 
 def standing(name: str) -> pd.DataFrame:
@@ -175,8 +167,10 @@ def test_lode_angle_held(name):
 
 
 def liquefied(name: str) -> pd.DataFrame:
+    """The rows of a constant-volume test from its liquefaction on (`figures.components.liquefaction`)."""
     c = table(name)
-    return c[c.index >= liquefaction_row(name)]
+    row = liquefaction(c)["liquefied_row"]
+    return c.iloc[:0] if row is None else c[c.index >= row]
 
 
 @pytest.mark.parametrize("name", UNDRAINED)
@@ -186,10 +180,11 @@ def test_loose_specimen_liquefies_at_constant_volume(name):
     stays a fluid: over the last 0.2 of J_e it is collisional (E_el/E_kf < 1, Section 2) and its
     mean I1 is still below 10% of the start (FrictViscoMat: 0.09% at 10/s, 8.5% at 100/s)."""
     c = table(name)
-    assert liquefaction_row(name) < len(c), f"{name}: I1 never below {LIQUEFIED:.0%} of its start"
+    liq = liquefaction(c)
+    assert liq["liquefied_row"] is not None, f"{name}: I1 never below {LIQUEFIED:.0%} of its start"
     tail = c[c["J_e"] >= c["J_e"].iloc[-1] - 0.2]
     assert (tail["E_el"] < tail["E_kf"]).all()
-    assert tail["I1"].mean() < LIQUEFIED * c["I1"].iloc[0], f"{name}: mean I1 {tail['I1'].mean():.4g} Pa at the end"
+    assert liq["I1_tail"] < LIQUEFIED * c["I1"].iloc[0], f"{name}: mean I1 {liq['I1_tail']:.4g} Pa at the end"
 
 
 @pytest.mark.parametrize("name", UNDRAINED)
@@ -213,10 +208,7 @@ def test_liquefied_pressure_scales_as_bagnold():
     as the square of the shear rate, so at constant volume the liquefied I1 at 100/s is about 100
     times that at 10/s (a factor 50-200, exponent 2 +- 0.3; FrictViscoMat: 93). Means over the
     last 0.2 of J_e."""
-    def tail_I1(name):
-        c = table(name)
-        return c.loc[c["J_e"] >= c["J_e"].iloc[-1] - 0.2, "I1"].mean()
-    ratio = tail_I1("H_0-100_2_CV") / tail_I1("H_0-10_1_CV")
+    ratio = liquefaction(table("H_0-100_2_CV"))["I1_tail"] / liquefaction(table("H_0-10_1_CV"))["I1_tail"]
     assert 50 <= ratio <= 200, f"I1(100/s) / I1(10/s) = {ratio:.3g}"
 
 
