@@ -11,7 +11,9 @@ SPEC: micro, dem (campaign tables), state (a saved specimen), mode, steps, out (
       specimen, which then gets cheap);
   mode "peritriax": the same with PeriTriaxController (x strain-controlled at rate_x, y and z at
       I1/3 in stress), which measures the contact stress in C++ every step.
-Writes {mode, steps, wall, steps_per_s, n_particles, Z_end} to out.
+Writes {mode, steps, wall, steps_per_s, n_particles, Z_end, engines, interactions, real} to
+out (peritriax also stress_end); engines: each engine's time per step [ms] from YADE's own
+timers (O.timingEnabled), over the timed steps; interactions (real ones) at the end.
 """
 import json
 import os
@@ -52,9 +54,16 @@ else:
     common.build_engines(0.0, extra)
     O.cell.velGrad = Matrix3.Zero
     O.run(200, True)                   # warm-up: the collider's first sort, the caches
+    O.timingEnabled = True
+    for e in O.engines:
+        e.execTime = 0
     t0 = time.time()
     O.run(SPEC["steps"], True)
     wall = time.time() - t0
     result = {"mode": SPEC["mode"], "steps": SPEC["steps"], "wall": wall, "steps_per_s": SPEC["steps"] / wall,
-              "n_particles": len(O.bodies), "Z_end": utils.avgNumInteractions()}
+              "n_particles": len(O.bodies), "Z_end": utils.avgNumInteractions(),
+              "engines": [[type(e).__name__, e.execTime / 1e6 / SPEC["steps"]] for e in O.engines],
+              "interactions": len(O.interactions), "real": sum(1 for i in O.interactions if i.isReal)}
+    if SPEC["mode"] == "peritriax":   # what the controller reached: tension positive [Pa], as YADE gives it
+        result["stress_end"] = [triax.stress[i] for i in range(3)]
 common.write_json(SPEC["out"], result)

@@ -259,6 +259,31 @@ def test_the_localisation_tool_reads_a_saved_state(work):
     assert bad.returncode != 0 and "no such state" in bad.stdout + bad.stderr
 
 
+def test_the_bench_times_the_campaign_servo_under_yade_timers(work):
+    """bench/bench_dem.py, one short round on the tiny specimen: the three setups run, the servo
+    through the campaign's own triaxial.py under YADE's engine timers (bench/yade_timed.py), each
+    controller gets a time of its own beside the law's, and the servo's recorded velGrad replays
+    its path bit for bit. (A benchmark: no time is asserted.)"""
+    table(work, "H_0-10_1")
+    p = subprocess.run([sys.executable, str(ROOT / "bench" / "bench_dem.py"), "--campaign", str(work / "campaign.toml"),
+                        "--preset", PRESET, "--steps", "300", "--rounds", "1"],
+                       cwd=work, capture_output=True, text=True, env=dict(os.environ, PYTHONPATH=str(ROOT)))
+    assert p.returncode == 0, p.stdout[-2000:] + p.stderr[-2000:]
+    bench = work / "work" / "dem" / PRESET / "bench"
+    for path, controller in ((bench / "H_0-10_1" / "engines.json", "PyRunner"),
+                             (bench / "peritriax.json", "PeriTriaxController")):
+        engines = dict(json.loads(path.read_text())["engines"])
+        assert list(engines) == ["ForceResetter", "InsertionSortCollider", "InteractionLoop", controller,
+                                 "NewtonIntegrator"]
+        assert engines[controller] > 0 and engines["InteractionLoop"] > 0
+    timed = json.loads((bench / "H_0-10_1" / "engines.json").read_text())
+    assert timed["same_path"]      # the servo acts through velGrad alone: its replay is the same path
+    assert [n for n, _ in timed["replay_engines"]] == [n for n, _ in timed["engines"]]
+    meta = json.loads((bench / "H_0-10_1" / "meta.json").read_text())["bench"]
+    assert meta["steps"] == 300 and meta["servo_s"] > 0
+    assert "over PeriTriaxController" in p.stdout
+
+
 # ---------------------------------------------------------------- physics
 def test_faster_shearing_is_more_agitated(work):
     slow, _ = table(work, "H_0-10_1")
