@@ -56,6 +56,7 @@ DEM_FIRST ?= C_10-0_6 C_10-0_9
 # JOBS YADE runs at a time; one more core slot for the cheap jobs (finalize, tables), which
 # would otherwise wait hours for a YADE run to end before its table lands in data/
 dem: setup ## regenerate the DEM reference data of PRESET (default paper) with JOBS YADE runs at a time
+	$(PY) -m pipeline.snakemake_lock  # the lock a killed run left (the end of a session), never a live run's
 	$(VENV)/bin/snakemake -s dem/Snakefile --cores $$(( $(JOBS) + 1 )) --resources yade=$(JOBS) \
 	  --config preset=$(PRESET) --keep-going \
 	  --prioritize $(foreach t,$(DEM_FIRST),data/dem/$(PRESET)/$(t).csv) $(DEM_ARGS)
